@@ -1,25 +1,31 @@
-"""``streetnavd mission``: mission files (validate now; upload, show and import come with issue 6)."""
+"""``streetnavd mission ACTION``: mission files.
+
+Each action lives in its own module ``streetnavd.commands.mission_<action>`` with
+``add_parser(subparsers)`` (registers itself) and ``run(args) -> int``; this module only dispatches.
+"""
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+import importlib
 
 NAME = "mission"
-HELP = "mission files: validate"
+HELP = "mission files: validate, import, upload, show"
+
+#: Action modules in the order ``--help`` lists them.
+ACTION_MODULES = ["validate"]
+
+
+def _modules():
+    return [importlib.import_module(f"streetnavd.commands.mission_{name}") for name in ACTION_MODULES]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="mission_command", metavar="ACTION", required=True)
-    v = sub.add_parser("validate", help="check a mission file and print its summary (exit 2 when invalid)")
-    v.add_argument("file", type=Path)
+    for mod in _modules():
+        p = mod.add_parser(sub)
+        p.set_defaults(_mission_run=mod.run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from streetnavd.mission import load_mission
-
-    if args.mission_command == "validate":
-        mission = load_mission(args.file)
-        print(mission.summary())
-        return 0
-    raise AssertionError(args.mission_command)
+    return int(args._mission_run(args) or 0)
