@@ -40,3 +40,9 @@ logging:
   level: info                        # debug | info | warning | error (JSON lines when not on a TTY)
 
 state_dir: null                      # where an uploaded mission lives (systemd: /var/lib/streetnavd)
+
+control:                             # the local control socket: `streetnavd mission upload|show` (docs/control.md)
+  socket: null                       # null: $RUNTIME_DIRECTORY/control.sock when systemd sets it (the unit:
+                                     # /run/streetnavd/control.sock), else state_dir/control.sock, else none
+  group: null                        # group let in besides the daemon's user (name or gid); null: the daemon's
+                                     # own group. Mode 0660: nobody else can connect

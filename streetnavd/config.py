@@ -27,6 +27,9 @@ logging:
   dir: /var/log/streetnavd
   level: info
 state_dir: /var/lib/streetnavd
+control:                           # the local control socket (docs/control.md)
+  socket: null                     # null: $RUNTIME_DIRECTORY/control.sock (systemd), else state_dir/control.sock
+  group: null                      # group let in besides the daemon's user (null: the daemon's own group)
 ```
 """
 
@@ -87,6 +90,12 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class ControlConfig:
+    socket: Path | None = None  # None: $RUNTIME_DIRECTORY/control.sock, else state_dir/control.sock
+    group: str | None = None  # a group name or number; None: the daemon's own group
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -94,6 +103,7 @@ class DaemonConfig:
     flight: FlightConfig = field(default_factory=FlightConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     state_dir: Path | None = None
+    control: ControlConfig = field(default_factory=ControlConfig)
     source: Path | None = None
 
 
@@ -105,7 +115,8 @@ def load_config(path: str | Path) -> DaemonConfig:
 def parse_config(data: Any, source: Path) -> DaemonConfig:
     chk = Checker(str(source))
     base = source.parent
-    top = chk.mapping(data, "", set(), {"mavlink", "camera", "mission", "flight", "logging", "state_dir"})
+    top = chk.mapping(data, "", set(), {"mavlink", "camera", "mission", "flight", "logging", "state_dir",
+                                               "control"})
     if top is None:
         raise ValidationError(str(source), chk.errors)
 
@@ -209,10 +220,19 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
 
     mission = path_of(top.get("mission"), "mission") if "mission" in top else None
     state_dir = path_of(top.get("state_dir"), "state_dir") if "state_dir" in top else None
+    control = ControlConfig()
+    if "control" in top and top["control"] is not None:
+        ct = chk.mapping(top["control"], "control", set(), {"socket", "group"})
+        if ct is not None:
+            group = ct.get("group")
+            if isinstance(group, int) and not isinstance(group, bool):
+                group = str(group)  # a gid
+            control = ControlConfig(path_of(ct.get("socket"), "control.socket"),
+                                    chk.string(group, "control.group") if group is not None else None)
     if chk.errors:
         raise ValidationError(str(source), chk.errors)
     return DaemonConfig(mavlink=mav, camera=cam, mission=mission, flight=flight, logging=logging_cfg,
-                        state_dir=state_dir, source=source)
+                        state_dir=state_dir, control=control, source=source)
 
 
 def _check_url(chk: Checker, url: str, path: str) -> None:

@@ -9,7 +9,10 @@ Around the core (:mod:`streetnavd.daemon`) it sets up what operations need (:cla
   once the autopilot's heartbeat is in and the camera delivered a frame (the simulated camera:
   once it has truth to render from; on the ground it renders nothing), ``WATCHDOG=1``,
   ``STATUS=`` with phase, mode, waypoint, navigator mode and fix state; ``STOPPING=1`` at the end;
-- a health file for containers (``STREETNAVD_HEALTH_FILE``), written from the same loop.
+- a health file for containers (``STREETNAVD_HEALTH_FILE``), written from the same loop;
+- the control socket (:mod:`streetnavd.control`, docs/control.md): ``status``, ``mission.show``,
+  ``mission.upload`` served from the same event loop; an accepted mission replaces the core's
+  mission and navigator here (:func:`_activate`), between two ticks.
 """
 
 from __future__ import annotations
@@ -188,7 +191,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
                  waypoints=len(mission.waypoints), camera=cfg.camera.source, auto_takeoff=settings.auto_takeoff,
                  logs=str(services.flight_dir) if services.flight_dir else None,
                  systemd=notifier.enabled, watchdog_s=notifier.watchdog_s)
-        asyncio.run(run_daemon(core, services.source, on_tick=services.on_tick))
+        control = _control_plane(cfg, core, camera, args.mission or cfg.mission)
+        asyncio.run(_serve(run_daemon(core, services.source, on_tick=_ticks(services, control)), control))
     finally:
         if services is not None:
             services.close()
@@ -196,6 +200,65 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
             source.close()
         link.close()
     return 0
+
+
+def _control_plane(cfg, core, camera, started_with: Path | None):
+    """The control socket's server and service, or ``None`` when there is nowhere to put the socket."""
+    from streetnavd.control.paths import daemon_socket_path
+    from streetnavd.control.server import ControlServer
+    from streetnavd.control.service import ControlService
+    from streetnavd.control.store import MissionStore
+    from streetnavd.log import get_logger
+
+    path = daemon_socket_path(cfg.control.socket, cfg.state_dir)
+    if path is None:
+        get_logger("streetnavd.run").warning("control_socket_off", reason="no control.socket and no state_dir")
+        return None
+    store = MissionStore(cfg.state_dir) if cfg.state_dir is not None else None
+    service = ControlService(core, store, lambda mission: _activate(core, cfg, camera, mission),
+                             loads_at_start=started_with)
+    service.server = ControlServer(path, service.handle, group=cfg.control.group)
+    return service
+
+
+def _activate(core, cfg, camera, mission) -> None:
+    """Make ``mission`` the core's: a fresh navigator, and the settings the run derived from the mission."""
+    from dataclasses import replace
+
+    from streetnavd.core.navigator import Navigator
+
+    navigator = Navigator(mission, camera)
+    core.s = replace(core.s, takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
+                     on_complete=cfg.flight.on_complete or mission.guidance.on_complete)
+    core.mission = mission
+    core.navigator = navigator
+
+
+def _ticks(services, control):
+    if control is None:
+        return services.on_tick
+
+    def on_tick(core, now_s: float) -> None:
+        services.on_tick(core, now_s)
+        control.on_tick(now_s)
+
+    return on_tick
+
+
+async def _serve(daemon, control) -> None:
+    """Start the control socket on the daemon's loop, run the daemon, close the socket."""
+    if control is None:
+        await daemon
+        return
+    try:
+        await control.server.start()
+    except BaseException:
+        daemon.close()  # never awaited: say so to Python instead of a warning
+        raise
+    try:
+        await daemon
+    finally:
+        await control.server.close()
 
 
 def _make_source(cfg, camera, mission, link):
