@@ -51,7 +51,7 @@ MISSION_FILE = "mission.yaml"
 VERSIONS_DIR = "missions"
 LOCK_FILE = ".mission.lock"
 _STAGING_PREFIX = ".staging-"
-_HEADER_RE = re.compile(r"^# streetnavd stored mission: version (\S+)")
+_HEADER_RE = re.compile(r"^# streetnavd stored mission: version ([0-9A-Za-z-]+)")
 _PART_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,99}$")
 _STALE_STAGING_S = 3600.0
 
