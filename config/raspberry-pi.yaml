@@ -22,6 +22,9 @@ mission: /var/lib/streetnavd/mission.yaml
 
 flight:
   auto_takeoff: false                # the pilot takes off and switches to GUIDED
+
+safety:
+  resume_on_guided: true             # fly on when the pilot switches back to GUIDED
   camera_fail_action: loiter
   camera_fail_timeout_s: 5.0
 

@@ -31,8 +31,19 @@ flight:
   auto_takeoff: false                # GUIDED, arm and take off by itself (only when you mean it)
   takeoff_alt_m: null                # null: the mission altitude
   on_complete: null                  # hover | land; null: the mission's guidance.on_complete
-  camera_fail_action: loiter         # after camera_fail_timeout_s without good frames: loiter | land | rtl
-  camera_fail_timeout_s: 5.0
+
+safety:                              # what the daemon does when things go wrong: README "Failure behaviour"
+  resume_on_guided: true             # after the pilot took over (left GUIDED): fly on when GUIDED returns;
+                                     # false: no more setpoints until the vehicle is disarmed (a new flight)
+  camera_timeout_s: 0.5              # no camera frame for this long is a camera failure
+  camera_fail_timeout_s: 5.0         # camera failed this long (holding position meanwhile): camera_fail_action
+  camera_fail_action: loiter         # loiter | land | rtl (a mode change sent to the autopilot)
+  camera_recover_frames: 3           # good frames in a row before the daemon navigates again
+  frozen_frames: 5                   # this many repeats of one frame in a row: the camera is frozen
+  frozen_mad_dn: 0.5                 # a frame repeats the previous one when their mean absolute difference
+                                     # is under this many grey levels (sensor noise alone gives ~2)
+  black_level_dn: 16                 # black frame: 97% of the pixels at or under this grey level
+  saturated_level_dn: 250            # saturated frame: 97% of the pixels at or over this grey level
 
 logging:
   dir: null                          # a folder per run: mavlink.tlog, track.csv (+ diagnostics), rotated;

@@ -21,8 +21,16 @@ flight:
   auto_takeoff: false              # arm and take off by itself (only when you mean it)
   takeoff_alt_m: null              # default: the mission altitude
   on_complete: null                # hover | land (default: the mission's)
-  camera_fail_action: loiter       # after camera_fail_timeout_s without good frames: loiter | land | rtl
-  camera_fail_timeout_s: 5.0
+safety:                            # README "Failure behaviour"
+  resume_on_guided: true           # after a pilot takeover, fly on when GUIDED returns (false: stay silent)
+  camera_timeout_s: 0.5            # no frame for this long is a camera failure
+  camera_fail_timeout_s: 5.0       # camera failed this long (hold meanwhile): camera_fail_action
+  camera_fail_action: loiter       # loiter | land | rtl
+  camera_recover_frames: 3         # good frames in a row before navigating again
+  frozen_frames: 5                 # repeats of one frame in a row: frozen
+  frozen_mad_dn: 0.5               # mean abs difference (grey levels) under which a frame repeats
+  black_level_dn: 16               # black: 97% of the pixels at or under this level
+  saturated_level_dn: 250          # saturated: 97% of the pixels at or over this level
 logging:
   dir: /var/log/streetnavd
   level: info
@@ -45,6 +53,8 @@ from streetnavd.schema import Checker, load_yaml_file
 ESTIMATE_KINDS = ("vision_position_estimate", "odometry")
 CAMERA_SOURCES = ("opencv", "folder", "sim")
 FAIL_ACTIONS = ("loiter", "land", "rtl")
+SAFETY_KEYS = ("resume_on_guided", "camera_timeout_s", "camera_fail_timeout_s", "camera_fail_action",
+               "camera_recover_frames", "frozen_frames", "frozen_mad_dn", "black_level_dn", "saturated_level_dn")
 
 
 @dataclass(frozen=True)
@@ -79,8 +89,21 @@ class FlightConfig:
     auto_takeoff: bool = False
     takeoff_alt_m: float | None = None
     on_complete: str | None = None
-    camera_fail_action: str = "loiter"
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """What the daemon does when things go wrong (README "Failure behaviour")."""
+
+    resume_on_guided: bool = True
+    camera_timeout_s: float = 0.5
     camera_fail_timeout_s: float = 5.0
+    camera_fail_action: str = "loiter"
+    camera_recover_frames: int = 3
+    frozen_frames: int = 5
+    frozen_mad_dn: float = 0.5
+    black_level_dn: int = 16
+    saturated_level_dn: int = 250
 
 
 @dataclass(frozen=True)
@@ -101,6 +124,7 @@ class DaemonConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     mission: Path | None = None
     flight: FlightConfig = field(default_factory=FlightConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     state_dir: Path | None = None
     control: ControlConfig = field(default_factory=ControlConfig)
@@ -115,7 +139,7 @@ def load_config(path: str | Path) -> DaemonConfig:
 def parse_config(data: Any, source: Path) -> DaemonConfig:
     chk = Checker(str(source))
     base = source.parent
-    top = chk.mapping(data, "", set(), {"mavlink", "camera", "mission", "flight", "logging", "state_dir",
+    top = chk.mapping(data, "", set(), {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir",
                                                "control"})
     if top is None:
         raise ValidationError(str(source), chk.errors)
@@ -188,6 +212,7 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                 chk.error("camera.folder", "is required with camera.source: folder")
 
     flight = FlightConfig()
+    legacy_safety: dict[str, tuple[Any, str]] = {}
     if "flight" in top:
         f = chk.mapping(top["flight"], "flight", set(), {"auto_takeoff", "takeoff_alt_m", "on_complete",
                                                          "camera_fail_action", "camera_fail_timeout_s"})
@@ -201,14 +226,13 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
             if f.get("on_complete") is not None and (o := chk.string(f["on_complete"], "flight.on_complete",
                                                                      choices=("hover", "land"))):
                 vals["on_complete"] = o
-            if "camera_fail_action" in f and (a := chk.string(f["camera_fail_action"], "flight.camera_fail_action",
-                                                              choices=FAIL_ACTIONS)):
-                vals["camera_fail_action"] = a
-            if "camera_fail_timeout_s" in f and (v := chk.number(f["camera_fail_timeout_s"],
-                                                                 "flight.camera_fail_timeout_s",
-                                                                 minimum=0.5, maximum=120.0)) is not None:
-                vals["camera_fail_timeout_s"] = v
+            # Older configs had the camera failure keys here; they now live in safety (which wins).
+            for key in ("camera_fail_action", "camera_fail_timeout_s"):
+                if key in f:
+                    legacy_safety[key] = (f[key], f"flight.{key}")
             flight = FlightConfig(**vals)
+
+    safety = _parse_safety(chk, top.get("safety") if "safety" in top else None, legacy_safety)
 
     logging_cfg = LoggingConfig()
     if "logging" in top:
@@ -231,8 +255,41 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                                     chk.string(group, "control.group") if group is not None else None)
     if chk.errors:
         raise ValidationError(str(source), chk.errors)
-    return DaemonConfig(mavlink=mav, camera=cam, mission=mission, flight=flight, logging=logging_cfg,
-                        state_dir=state_dir, control=control, source=source)
+    return DaemonConfig(mavlink=mav, camera=cam, mission=mission, flight=flight, safety=safety,
+                        logging=logging_cfg, state_dir=state_dir, control=control, source=source)
+
+
+def _parse_safety(chk: Checker, data: Any, legacy: dict[str, tuple[Any, str]]) -> SafetyConfig:
+    """The ``safety`` section; ``legacy`` holds ``flight.camera_fail_*`` values of older configs."""
+    items: dict[str, tuple[Any, str]] = dict(legacy)
+    if data is not None:
+        s = chk.mapping(data, "safety", set(), set(SAFETY_KEYS))
+        if s is None:
+            return SafetyConfig()
+        items.update({k: (v, f"safety.{k}") for k, v in s.items()})
+    vals: dict[str, Any] = {}
+    numbers = {  # key: (minimum, maximum, whole)
+        "camera_timeout_s": (0.05, 10.0, False), "camera_fail_timeout_s": (0.5, 120.0, False),
+        "camera_recover_frames": (1, 100, True), "frozen_frames": (1, 100, True),
+        "frozen_mad_dn": (0.0, 50.0, False), "black_level_dn": (0, 254, True), "saturated_level_dn": (1, 255, True),
+    }
+    for key, (value, path) in items.items():
+        if key == "resume_on_guided":
+            if (b := chk.boolean(value, path)) is not None:
+                vals[key] = b
+        elif key == "camera_fail_action":
+            if (a := chk.string(value, path, choices=FAIL_ACTIONS)) is not None:
+                vals[key] = a
+        else:
+            lo, hi, whole = numbers[key]
+            if (v := chk.number(value, path, minimum=lo, maximum=hi)) is not None:
+                if whole and v != int(v):
+                    chk.error(path, "must be a whole number")
+                vals[key] = int(v) if whole else v
+    cfg = SafetyConfig(**vals)
+    if cfg.black_level_dn >= cfg.saturated_level_dn:
+        chk.error("safety.black_level_dn", "must be below safety.saturated_level_dn")
+    return cfg
 
 
 def _check_url(chk: Checker, url: str, path: str) -> None:

@@ -8,8 +8,23 @@ to take off; what to do at the end) on a clock given by its caller. Two runners 
 - ``streetnavd.simulation`` (``streetnavd sim``): lockstep with the in-process fake autopilot on a
   simulated clock, faster than real time and deterministic.
 
-Setpoints go out only while the autopilot is in GUIDED and armed; a pilot who switches mode has
-taken over and gets no more commands until GUIDED returns.
+Failure behaviour (README "Failure behaviour"; keys in the config's ``safety`` section):
+
+- *pilot takeover*: setpoints go out only while the autopilot is in GUIDED and armed. ArduPilot
+  heartbeats at once on a mode change, so the next tick after a switch sends nothing more; with
+  ``resume_on_guided`` the daemon flies on when GUIDED returns, without it it stays silent until
+  the vehicle is disarmed (or :meth:`DaemonCore.resume` is called). Automatic take-off never
+  switches an armed vehicle back to GUIDED.
+- *link loss* (no autopilot heartbeat for ``heartbeat_timeout_s``): no setpoints; the navigator
+  keeps estimating and the estimate keeps going out (a link that fails one way only still
+  carries it); the link reconnects by itself (TCP: :class:`~streetnavd.vehicle_link.VehicleLink`).
+  A *reboot* (time_boot_ms goes back) sends the origin and the stream requests again.
+- *camera failure* (no frame for ``camera_timeout_s``; a black, saturated, wrong-sized or frozen
+  frame, see :mod:`streetnavd.camera.health`): the frame never reaches the navigator and no
+  estimate goes out for it; setpoints become a hold (zero velocity, the last yaw); after
+  ``camera_fail_timeout_s`` the daemon asks the autopilot for ``camera_fail_action`` (LOITER, LAND
+  or RTL). When ``camera_recover_frames`` good frames in a row arrive it navigates again (a mode
+  it changed itself stays as it is: returning to GUIDED is the pilot's decision).
 """
 
 from __future__ import annotations
@@ -24,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from streetnavd.camera.health import FrameHealth, FrameHealthConfig, FrameVerdict
 from streetnavd.camera.sources import Frame
 from streetnavd.core.guidance import Setpoint
 from streetnavd.core.navigator import NavResult
@@ -52,6 +68,29 @@ class CoreSettings:
     origin_resend_s: float = 1.0
     static_estimate_hz: float = 20.0
     command_retry_s: float = 1.5
+    #: After a pilot takeover, fly on when GUIDED returns (False: only after a disarm or resume()).
+    resume_on_guided: bool = True
+    #: No camera frame for this long (while navigating) is a camera failure.
+    camera_timeout_s: float = 0.5
+    #: A camera failure this long (holding meanwhile) triggers ``camera_fail_action``.
+    camera_fail_timeout_s: float = 5.0
+    camera_fail_action: str = "loiter"  # loiter | land | rtl
+    camera_recover_frames: int = 3
+    frame_health: FrameHealthConfig = field(default_factory=FrameHealthConfig)
+
+
+def safety_settings(safety: Any) -> dict[str, Any]:
+    """CoreSettings fields from the config's ``safety`` section (a :class:`~streetnavd.config.SafetyConfig`)."""
+    return {
+        "resume_on_guided": safety.resume_on_guided,
+        "camera_timeout_s": safety.camera_timeout_s,
+        "camera_fail_timeout_s": safety.camera_fail_timeout_s,
+        "camera_fail_action": safety.camera_fail_action,
+        "camera_recover_frames": safety.camera_recover_frames,
+        "frame_health": FrameHealthConfig(frozen_frames=safety.frozen_frames, frozen_mad_dn=safety.frozen_mad_dn,
+                                          black_level_dn=safety.black_level_dn,
+                                          saturated_level_dn=safety.saturated_level_dn),
+    }
 
 
 @dataclass
@@ -64,6 +103,13 @@ class CoreCounters:
     link_losses: int = 0
     reboots_seen: int = 0
     origin_sent: int = 0
+    takeovers: int = 0  # the autopilot left GUIDED while we flew, not at our request
+    setpoints_hold: int = 0  # zero-velocity setpoints sent because the camera failed
+    frames_refused: int = 0  # frames the health check kept from the navigator
+    estimates_withheld: int = 0  # navigator results not sent (camera failed or recovering)
+    camera_failures: int = 0
+    camera_recoveries: int = 0
+    camera_fail_actions: int = 0
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -94,6 +140,21 @@ class DaemonCore:
         self._last_static_s: float | None = None
         #: (t, roll, pitch, yaw, alt) AHRS/baro samples while sitting at the start (heading calibration).
         self.ground_samples: list[tuple[float, float, float, float, float]] = []
+        cam = getattr(navigator, "camera", None)
+        self.health = FrameHealth(getattr(cam, "width_px", None), getattr(cam, "height_px", None),
+                                  settings.frame_health)
+        self._verdict: FrameVerdict | None = None  # of the frame process_frame just checked
+        self._last_frame_s: float | None = None
+        #: Why the camera is failing now (a health verdict or "no_frames"), or None.
+        self.camera_fault: str | None = None
+        self._camera_bad_since_s: float | None = None
+        self._good_run = 0
+        self._camera_action_done = False
+        self._camera_action_mode: CopterMode | None = None
+        self._camera_cmd_s = -math.inf
+        self._was_guided = False
+        #: True after a takeover when ``resume_on_guided`` is off: no setpoints until disarm/resume().
+        self.held_off = False
 
     # ---- the loop -------------------------------------------------------------------------------
 
@@ -110,8 +171,10 @@ class DaemonCore:
                 self.counters.link_losses += 1
                 log.warning("autopilot_link_lost", timeout_s=self.s.heartbeat_timeout_s)
             self._connected = connected
+        self._check_camera(now_s)
         if not connected:
             return
+        self._watch_takeover()
         if link.state.reboots != self._reboots_seen:  # autopilot rebooted: origin and streams again
             self._reboots_seen = link.state.reboots
             self.counters.reboots_seen += 1
@@ -130,6 +193,99 @@ class DaemonCore:
             self._send_static_estimate(now_s)
         self._resend_setpoint(now_s)
 
+    def _watch_takeover(self) -> None:
+        st = self.link.state
+        guided = st.guided and st.armed
+        if not st.armed and self.held_off:
+            self.held_off = False  # a new flight: the pilot landed and disarmed
+            log.info("takeover_cleared", reason="disarmed")
+        if self._was_guided and not guided and st.armed and self.phase in (PHASE_MISSION, PHASE_COMPLETE):
+            ours = self._camera_action_mode is not None and st.custom_mode == self._camera_action_mode
+            if not ours:
+                self.counters.takeovers += 1
+                if not self.s.resume_on_guided:
+                    self.held_off = True
+                log.warning("pilot_takeover", mode=st.mode_name, resume_on_guided=self.s.resume_on_guided)
+        elif not self._was_guided and guided and self.phase in (PHASE_MISSION, PHASE_COMPLETE):
+            log.info("guided_again", resuming=not self.held_off)
+        self._was_guided = guided
+
+    def resume(self) -> None:
+        """Fly on after a takeover when ``resume_on_guided`` is off (e.g. from the control socket)."""
+        self.held_off = False
+
+    # ---- camera failure -------------------------------------------------------------------------
+
+    def _camera_watched(self) -> bool:
+        return self._nav_started and self.phase in (PHASE_MISSION, PHASE_COMPLETE)
+
+    def _set_camera_fault(self, reason: str, now_s: float) -> None:
+        self._good_run = 0
+        if self.camera_fault is None:
+            self.counters.camera_failures += 1
+            self._camera_bad_since_s = now_s
+            self._camera_action_done = False
+            log.warning("camera_failed", reason=reason, hold=True, action=self.s.camera_fail_action,
+                        action_after_s=self.s.camera_fail_timeout_s)
+        elif reason != self.camera_fault:
+            log.warning("camera_failure_changed", reason=reason, was=self.camera_fault)
+        self.camera_fault = reason
+
+    def _on_frame_checked(self, verdict: FrameVerdict | None, now_s: float) -> None:
+        if not self._camera_watched():
+            return
+        self._last_frame_s = now_s
+        if verdict is None:
+            return
+        if not verdict.usable:
+            self.counters.frames_refused += 1
+            self.counters.extra[f"frames_{verdict.status}"] = self.counters.extra.get(f"frames_{verdict.status}", 0) + 1
+        if verdict.failure:
+            self._set_camera_fault(verdict.status, now_s)
+        elif not verdict.usable:
+            self._good_run = 0  # a repeat: refused, not yet a failure
+        else:
+            self._good_run += 1
+            if self.camera_fault is not None and self._good_run >= self.s.camera_recover_frames:
+                log.info("camera_recovered", was=self.camera_fault,
+                         failed_s=round(now_s - (self._camera_bad_since_s or now_s), 3),
+                         action_taken=self._camera_action_done)
+                self.counters.camera_recoveries += 1
+                self.camera_fault = None
+                self._camera_bad_since_s = None
+
+    def _check_camera(self, now_s: float) -> None:
+        if not self._camera_watched():
+            return
+        if self._last_frame_s is None:
+            self._last_frame_s = now_s
+        if now_s - self._last_frame_s > self.s.camera_timeout_s and self.camera_fault != "no_frames":
+            self._set_camera_fault("no_frames", now_s)
+        if self.camera_fault is None or self._camera_action_done or not self._connected:
+            return
+        assert self._camera_bad_since_s is not None
+        if now_s - self._camera_bad_since_s < self.s.camera_fail_timeout_s:
+            return
+        target = {"loiter": CopterMode.LOITER, "land": CopterMode.LAND, "rtl": CopterMode.RTL}[
+            self.s.camera_fail_action]
+        st = self.link.state
+        if st.custom_mode == target or not st.armed:
+            self._camera_action_done = True
+            log.warning("camera_fail_action_done", mode=target.name)
+            return
+        if not st.guided:
+            self._camera_action_done = True  # the pilot has it already: not ours to change
+            log.warning("camera_fail_action_skipped", mode=st.mode_name)
+            return
+        if now_s - self._camera_cmd_s >= self.s.command_retry_s:
+            self._camera_cmd_s = now_s
+            self._camera_action_mode = target
+            self.link.set_mode(target)
+            self.counters.camera_fail_actions += 1
+            log.warning("camera_fail_action", mode=target.name, failed_s=round(now_s - self._camera_bad_since_s, 3))
+
+    # ---- origin, take-off -----------------------------------------------------------------------
+
     def _maybe_send_origin(self, now_s: float) -> None:
         origin = self.mission.origin
         if origin is None or self.link.state.origin_acknowledged:
@@ -146,7 +302,8 @@ class DaemonCore:
             if st.armed and st.guided and alt >= self.s.nav_start_alt_fraction * self.s.takeoff_alt_m:
                 self.phase = PHASE_MISSION  # the pilot took off and handed over in GUIDED
                 log.info("mission_start", alt_m=alt)
-            elif self.s.auto_takeoff and self._estimate_streaming():
+            elif self.s.auto_takeoff and self._estimate_streaming() and not (st.armed and not st.guided):
+                # (armed in another mode: a pilot flies it; never switch it to GUIDED from here)
                 self._auto_takeoff_step(now_s)
         elif self.phase == PHASE_TAKEOFF:
             if alt >= self.s.nav_start_alt_fraction * self.s.takeoff_alt_m:
@@ -208,13 +365,17 @@ class DaemonCore:
         if self._last_setpoint_s is not None and now_s < self._last_setpoint_s + period - 1e-6:
             return
         st = self.link.state
-        if not (st.guided and st.armed):
+        if not (st.guided and st.armed) or self.held_off:
             self.counters.setpoints_withheld += 1
             self._last_setpoint_s = now_s
             return
         if self.phase == PHASE_COMPLETE and self.s.on_complete == "land":
             return
-        self.link.send_setpoint(self._setpoint, int(now_s * 1000))
+        sp = self._setpoint
+        if self.camera_fault is not None:
+            sp = Setpoint.hold(sp.yaw_rad)  # no picture: stop where we are, keep the heading
+            self.counters.setpoints_hold += 1
+        self.link.send_setpoint(sp, int(now_s * 1000))
         self.counters.setpoints_sent += 1
         # Keep the average rate when ticks do not divide the period; restart after a gap.
         last = self._last_setpoint_s
@@ -235,6 +396,10 @@ class DaemonCore:
                 return None
             self._nav_started = True
             self._calibrate_heading()
+        verdict = self.health.check(frame.image)
+        self._verdict = verdict
+        if not verdict.usable:
+            return None  # never navigate on a broken or repeated frame
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
         return self.navigator.step(frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, frame.t_s)
 
@@ -242,9 +407,17 @@ class DaemonCore:
                 truth_ned: tuple[float, float, float] | None = None) -> None:
         """Send what a processed frame produced: the estimate now; the setpoint at the resend rate."""
         self.counters.frames += 1
-        if not self._connected or result is None:
+        verdict, self._verdict = self._verdict, None
+        self._on_frame_checked(verdict, now_s)
+        # Sent while the link is lost too (it may be lost one way only), never before it was up.
+        if result is None or self.link.state.last_heartbeat_s is None:
             return
         self.last_result = result
+        if self.camera_fault is not None:  # recovering: the navigator runs, nothing goes out yet
+            self.counters.estimates_withheld += 1
+            if self.flight_log is not None:
+                self.flight_log.write(result, frame_ms, truth_ned)
+            return
         att = self.link.attitude_at(frame.t_s)
         self.link.send_estimate(int(frame.t_s * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, att.yaw_rad, result.cov_ne_m2)
@@ -339,4 +512,4 @@ async def run_daemon(core: DaemonCore, source: Any, tick_hz: float = 50.0, stop:
         log.info("daemon_stopped", **{k: v for k, v in vars(core.counters).items() if k != "extra"})
 
 
-__all__ = ["CoreSettings", "DaemonCore", "run_daemon"]
+__all__ = ["CoreSettings", "DaemonCore", "run_daemon", "safety_settings"]

@@ -7,10 +7,19 @@ COMMAND_ACK, STATUSTEXT, GPS_GLOBAL_ORIGIN. Sends: our HEARTBEAT as an onboard c
 ODOMETRY, SET_POSITION_TARGET_LOCAL_NED (velocity + yaw, type_mask 2503, LOCAL_NED), commands.
 
 Time is the caller's (``now_s``): the daemon passes the wall clock, the simulation its own clock.
+
+Robustness (README "Failure behaviour"): malformed input never raises out of :meth:`poll` (parse
+errors arrive as BAD_DATA and are counted in ``state.bad_data``; messages with non-finite values
+are dropped and counted in ``state.bad_values``); with a signing key every outgoing frame is
+signed and the timestamp is kept near the wall clock; with ``require_signing`` unsigned or wrongly
+signed input is dropped and counted in ``state.signature_rejections``. A ``tcp:`` link whose
+connection dies (EOF, reset, or no heartbeat for ``tcp_silence_reconnect_s``) is reopened by
+:meth:`poll` at most every ``reconnect_period_s``, one non-blocking attempt each time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -19,7 +28,7 @@ import numpy as np
 
 from streetnavd.core.guidance import Setpoint
 from streetnavd.errors import InputError
-from streetnavd.mavlink.connection import dialect_module, open_link
+from streetnavd.mavlink.connection import connect_tcp_once, dialect_module, open_link, parse_link_url
 from streetnavd.mavlink.constants import (
     MAV_AUTOPILOT_INVALID,
     MAV_TYPE_ONBOARD_CONTROLLER,
@@ -28,8 +37,14 @@ from streetnavd.mavlink.constants import (
     CopterMode,
     MavCmd,
 )
+from streetnavd.mavlink.signing import TIMESTAMP_BUMP_PERIOD_S, keep_timestamp_current
 
 MAV_FRAME_LOCAL_NED = 1
+#: Float fields that must be finite for a message to be used.
+_FLOAT_FIELDS = {"ATTITUDE": ("roll", "pitch", "yaw"), "ALTITUDE": ("altitude_relative",),
+                 "LOCAL_POSITION_NED": ("x", "y", "z")}
+#: Messages whose time_boot_ms is the autopilot's boot clock (a reboot makes it go back).
+_BOOT_CLOCK_MESSAGES = frozenset({"SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"})
 MAV_STATE_ACTIVE = 4
 #: Messages we ask the autopilot for, and at which rate (Hz).
 STREAMS_HZ = {"ATTITUDE": 50.0, "GLOBAL_POSITION_INT": 10.0, "SYSTEM_TIME": 1.0, "LOCAL_POSITION_NED": 10.0}
@@ -61,6 +76,9 @@ class AutopilotState:
     acks: deque = field(default_factory=lambda: deque(maxlen=20))
     bad_data: int = 0
     signature_rejections: int = 0
+    bad_values: int = 0  # well-formed messages with NaN/inf where numbers belong: dropped
+    #: Largest time_boot_ms seen since the last boot (any message that carries it).
+    boot_ms_high: int | None = None
 
     @property
     def mode_name(self) -> str:
@@ -79,6 +97,11 @@ class AutopilotState:
 class VehicleLink:
     """One MAVLink connection to one autopilot (sysid ``system_id``)."""
 
+    #: A dead ``tcp:`` connection is retried at most this often.
+    reconnect_period_s = 1.0
+    #: A ``tcp:`` link without any autopilot heartbeat for this long is reopened (a half-open socket).
+    tcp_silence_reconnect_s = 6.0
+
     def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
                  estimate: str = "vision_position_estimate", signing_key: bytes | None = None,
                  require_signing: bool = False):
@@ -86,13 +109,19 @@ class VehicleLink:
         self.system_id = system_id
         self.component_id = component_id
         self.estimate_kind = estimate
+        self._signing_key = signing_key
+        self._require_signing = require_signing
+        self._last_ts_bump_s: float | None = None
+        self._tcp = url.startswith("tcp:")
+        self._tcp_dead = False
+        self._next_reconnect_s = -math.inf
+        self._last_rx_s: float | None = None
+        self.reconnects = 0
+        self.reconnect_failures = 0
         self.conn = _open(url, system_id, component_id)
         self.mav = self.conn.mav
         self._d = dialect_module()
-        if signing_key is not None:
-            from streetnavd.mavlink.signing import setup_link_signing
-
-            setup_link_signing(self.conn, signing_key, require_signing)
+        self._setup_conn(self.conn)
         self.state = AutopilotState()
         self._attitude: deque[AttitudeSample] = deque(maxlen=256)
         self._last_hb_sent_s: float | None = None
@@ -107,19 +136,72 @@ class VehicleLink:
         self.tap = None
         self.mav.set_send_callback(self._on_send)
 
+    def _setup_conn(self, conn) -> None:
+        if self._signing_key is not None:
+            from streetnavd.mavlink.signing import setup_link_signing
+
+            setup_link_signing(conn, self._signing_key, self._require_signing)
+        if self._tcp:
+            # pymavlink's own reconnect blocks for seconds and prints; note the death, reopen in poll().
+            conn.handle_eof = conn.handle_disconnect = conn.reconnect = self._on_tcp_death
+
+    def _on_tcp_death(self) -> None:
+        self._tcp_dead = True
+
+    @property
+    def signing(self):
+        """The pymavlink signing state (counters ``reject_count``, ``badsig_count``, ``goodsig_count``)."""
+        return self.mav.signing
+
+    def _maybe_reconnect(self, now_s: float) -> None:
+        if not self._tcp:
+            return
+        hb = self.state.last_heartbeat_s
+        silent_since = hb if hb is not None else self._last_rx_s
+        if silent_since is not None and now_s - silent_since > self.tcp_silence_reconnect_s:
+            self._tcp_dead = True
+        if not self._tcp_dead or now_s < self._next_reconnect_s:
+            return
+        self._next_reconnect_s = now_s + self.reconnect_period_s
+        try:
+            conn = connect_tcp_once(parse_link_url(self.url), self.system_id, self.component_id)
+        except (OSError, InputError):
+            self.reconnect_failures += 1
+            return
+        old_ts = self.mav.signing.timestamp if self._signing_key is not None else 0
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        self._setup_conn(conn)
+        if self._signing_key is not None:  # never reuse a timestamp the peer has seen
+            conn.mav.signing.timestamp = max(conn.mav.signing.timestamp, old_ts + 1)
+        conn.mav.set_send_callback(self._on_send)
+        self.conn, self.mav = conn, conn.mav
+        self._tcp_dead = False
+        self._last_rx_s = now_s
+        if hb is not None:
+            self.state.last_heartbeat_s = min(hb, now_s)
+        self.reconnects += 1
+
     # ---- receiving ------------------------------------------------------------------------------
 
     def poll(self, now_s: float) -> list:
         """Read everything waiting; returns the messages (already folded into ``state``)."""
+        self._maybe_reconnect(now_s)
+        if self._last_rx_s is None:
+            self._last_rx_s = now_s
         out = []
-        while True:
+        for _ in range(10_000):  # a flood cannot keep the loop here for ever
             try:
                 msg = self.conn.recv_msg()
             except (OSError, ValueError):
                 self.state.bad_data += 1
                 break
+            except Exception:  # a parser bug on garbage must not take the daemon down
+                self.state.bad_data += 1
+                continue
             if msg is None:
                 break
+            self._last_rx_s = now_s
             out.append(msg)
             if self.tap is not None and msg.get_type() != "BAD_DATA":
                 self.tap("in", msg)
@@ -139,6 +221,12 @@ class VehicleLink:
         src = msg.get_srcSystem()
         if src != self.system_id:
             return
+        if kind in _FLOAT_FIELDS and not all(math.isfinite(getattr(msg, f)) for f in _FLOAT_FIELDS[kind]):
+            st.bad_values += 1
+            return
+        boot_ms = getattr(msg, "time_boot_ms", None) if kind in _BOOT_CLOCK_MESSAGES else None
+        if boot_ms is not None and msg.get_srcComponent() == 1:
+            self._boot_clock(int(boot_ms))
         if kind == "HEARTBEAT":
             if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
                 return  # another companion or a GCS: not the autopilot
@@ -155,9 +243,6 @@ class VehicleLink:
             st.alt_m = float(msg.altitude_relative)
             st.alt_t_s = now_s
         elif kind == "SYSTEM_TIME":
-            if st.time_boot_ms is not None and msg.time_boot_ms + 1000 < st.time_boot_ms:
-                st.reboots += 1
-                st.origin_acknowledged = False
             st.time_boot_ms = int(msg.time_boot_ms)
         elif kind == "GPS_GLOBAL_ORIGIN":
             st.origin_acknowledged = True
@@ -167,6 +252,16 @@ class VehicleLink:
             st.acks.append((now_s, int(msg.command), int(msg.result)))
         elif kind == "STATUSTEXT":
             st.statustext.append((now_s, str(msg.text)))
+
+    def _boot_clock(self, boot_ms: int) -> None:
+        """A time_boot_ms more than a second behind the latest one seen: the autopilot rebooted."""
+        st = self.state
+        if st.boot_ms_high is not None and boot_ms + 1000 < st.boot_ms_high:
+            st.reboots += 1
+            st.origin_acknowledged = False
+            st.boot_ms_high = boot_ms
+            return
+        st.boot_ms_high = boot_ms if st.boot_ms_high is None else max(st.boot_ms_high, boot_ms)
 
     def connected(self, now_s: float, timeout_s: float) -> bool:
         hb = self.state.last_heartbeat_s
@@ -203,6 +298,10 @@ class VehicleLink:
         return self._last_hb_sent_s is None or now_s - self._last_hb_sent_s >= period_s
 
     def send_heartbeat(self, now_s: float) -> None:
+        if self._signing_key is not None and (self._last_ts_bump_s is None
+                                              or now_s - self._last_ts_bump_s >= TIMESTAMP_BUMP_PERIOD_S):
+            keep_timestamp_current(self.conn)  # as MAVProxy does: a restarted peer must not see it stale
+            self._last_ts_bump_s = now_s
         self.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
         self._last_hb_sent_s = now_s
         self._count("HEARTBEAT")

@@ -143,7 +143,7 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     from streetnavd.config import load_config
     from streetnavd.core.geometry import CameraModel
     from streetnavd.core.navigator import Navigator
-    from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon
+    from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon, safety_settings
     from streetnavd.errors import InputError
     from streetnavd.log import configure_logging, get_logger
     from streetnavd.mission import load_mission
@@ -185,7 +185,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
                                 heartbeat_timeout_s=cfg.mavlink.heartbeat_timeout_s,
                                 auto_takeoff=cfg.flight.auto_takeoff,
                                 takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
-                                on_complete=cfg.flight.on_complete or mission.guidance.on_complete)
+                                on_complete=cfg.flight.on_complete or mission.guidance.on_complete,
+                                **safety_settings(cfg.safety))
         core = DaemonCore(mission, Navigator(mission, camera), link, settings, services.flight_log)
         log.info("daemon_start", mavlink=cfg.mavlink.url, mission=str(mission_path),
                  waypoints=len(mission.waypoints), camera=cfg.camera.source, auto_takeoff=settings.auto_takeoff,

@@ -131,6 +131,27 @@ def open_link(url: str | LinkUrl, source_system: int, source_component: int):
     return conn
 
 
+def connect_tcp_once(url: LinkUrl, source_system: int, source_component: int, timeout_s: float = 0.5):
+    """One attempt to open a ``tcp:`` link, bounded by ``timeout_s`` (pymavlink retries and sleeps).
+
+    Raises OSError when the peer is not there; the caller decides when to try again.
+    """
+    use_mavlink2_dialect()
+    from pymavlink import mavutil
+
+    class _OneShotTcp(mavutil.mavtcp):
+        def do_connect(self) -> None:
+            sock = socket.create_connection(self.destination_addr, timeout=timeout_s)
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            mavutil.set_close_on_exec(sock.fileno())
+            self.port = sock
+
+    conn = _OneShotTcp(f"{url.host}:{url.port}", source_system=source_system, source_component=source_component)
+    conn.mav.robust_parsing = True
+    return conn
+
+
 def local_port(conn) -> int | None:
     """The local port a pymavlink UDP or TCP-listening connection is bound to (after port 0)."""
     sock = getattr(conn, "listen", None) or getattr(conn, "port", None)

@@ -40,13 +40,39 @@ def key_from_passphrase(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
-def load_signing_key(path: str | Path) -> bytes:
+#: Permission bits a key file must not have: readable or writable by its group or by others.
+FORBIDDEN_KEY_MODE_BITS = 0o066
+
+
+def check_key_file_private(path: str | Path) -> None:
+    """Refuse a key file that anyone but its owner (the service user) can read or change.
+
+    Whoever can read the key can sign commands the autopilot will obey. systemd's
+    ``LoadCredential=`` hands the service a 0400 copy (docs/deployment.md); by hand,
+    ``chmod 600 FILE``.
+    """
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+    except OSError as exc:
+        raise InputError(f"signing key {p}: cannot read: {exc.strerror or exc}") from exc
+    bad = mode & FORBIDDEN_KEY_MODE_BITS
+    if bad:
+        who = " and ".join(w for w, bits in (("its group", 0o060), ("others", 0o006)) if bad & bits)
+        raise InputError(f"signing key {p}: mode {mode & 0o777:04o} lets {who} read or change it; "
+                         f"it must be readable by the service user only (chmod 600 {p})")
+
+
+def load_signing_key(path: str | Path, require_private: bool = True) -> bytes:
     """Read a key file: 32 raw bytes, 64 hex digits, or a one-line passphrase (hashed as MAVProxy does).
 
     Raw means exactly 32 bytes that are not all printable text; a 32-character passphrase is
-    therefore still treated as a passphrase.
+    therefore still treated as a passphrase. With ``require_private`` (the default) a file that
+    its group or others may read or write is refused (:func:`check_key_file_private`).
     """
     p = Path(path)
+    if require_private:
+        check_key_file_private(p)
     try:
         data = p.read_bytes()
     except OSError as exc:

@@ -39,6 +39,7 @@ import math
 import select
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 
@@ -70,7 +71,7 @@ from streetnavd.sim.autopilot_mission import MissionServer, Reply
 from streetnavd.sim.autopilot_params import EK3_SRC_EXTNAV, ParamTable
 from streetnavd.sim.fake_clock import Clock, MonotonicClock
 from streetnavd.sim.fake_faults import Fault
-from streetnavd.sim.fake_handlers import AutopilotMessageHandlers
+from streetnavd.sim.fake_handlers import AutopilotMessageHandlers, SetpointRecord
 from streetnavd.sim.fake_link import FakeLink
 from streetnavd.sim.fake_messages import BUILDERS, AutopilotView, TruthView
 from streetnavd.sim.fake_telemetry import TelemetrySchedule
@@ -247,6 +248,10 @@ class FakeAutopilot(AutopilotMessageHandlers):
         self.missions.on_change = self._on_mission_change
         self.missions.home_provider = self._home_geo
         self._counts = AutopilotCounters()
+        #: Every SET_POSITION_TARGET_LOCAL_NED as it arrived (what tests measure the daemon by).
+        self.setpoint_log: deque[SetpointRecord] = deque(maxlen=100_000)
+        #: Every mode change: (vehicle time s, mode, reason).
+        self.mode_log: list[tuple[float, CopterMode, str]] = []
         self.truth_origin = GeoOrigin(self.config.origin_lat_deg, self.config.origin_lon_deg, self.config.origin_alt_m)
         self.params.on_change(self._on_param_change)
 
@@ -481,6 +486,10 @@ class FakeAutopilot(AutopilotMessageHandlers):
         for ev in self.control.drain_events():
             if ev.kind == "mode":
                 self._counts.mode_changes += 1
+                self.mode_log.append((self._t_s, CopterMode(ev.data[0]), str(ev.data[1])))
+                # ArduPilot sends a HEARTBEAT at once on every mode change (Copter::set_mode), so a
+                # companion learns of a pilot's takeover within a link latency, not a second.
+                self._pending.append(BUILDERS["HEARTBEAT"](self._view()))  # type: ignore[arg-type]
                 log.info("mode", mode=CopterMode(ev.data[0]).name, reason=ev.data[1], t_s=round(self._t_s, 3))
             elif ev.kind == "disarm":
                 self._home_locked = False

@@ -12,6 +12,7 @@ The mixin uses the FakeAutopilot state it documents there (``_t_s``, ``control``
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from streetnavd.core.geometry import wrap_angle_rad
 from streetnavd.log import get_logger
@@ -43,6 +44,17 @@ log = get_logger("streetnavd.fake_autopilot")
 #: Messages for these (target) components are for us.
 _FOR_US_COMPONENTS = (0, AUTOPILOT_COMPID)
 _FTP_ERR_FILE_NOT_FOUND = 10
+
+
+@dataclass(frozen=True)
+class SetpointRecord:
+    """A SET_POSITION_TARGET_LOCAL_NED as the fake autopilot received it."""
+
+    t_s: float  # vehicle time of receipt
+    mode: CopterMode  # flight mode when it arrived
+    type_mask: int
+    velocity_ned_m_s: tuple[float, float, float]
+    yaw_rad: float
 
 
 class AutopilotMessageHandlers:
@@ -271,6 +283,8 @@ class AutopilotMessageHandlers:
 
     def _on_set_position_target_local_ned(self, link: FakeLink, msg) -> None:
         self._counts.setpoints_received += 1
+        self.setpoint_log.append(SetpointRecord(self._t_s, self.control.mode, int(msg.type_mask),
+                                                (float(msg.vx), float(msg.vy), float(msg.vz)), float(msg.yaw)))
         if self.control.mode != CopterMode.GUIDED:
             self._counts.setpoints_ignored_not_guided += 1
             return

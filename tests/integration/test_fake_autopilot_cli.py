@@ -130,6 +130,7 @@ def test_udpout_link_sends_to_a_listener():
 def test_signing_options_as_a_process(tmp_path):
     key_file = tmp_path / "key.txt"
     key_file.write_text("process passphrase\n")
+    key_file.chmod(0o600)
     key = key_from_passphrase("process passphrase")
     with fake_process(tmp_path, extra_args=("--signing-key", str(key_file), "--require-signing"),
                       wait=False) as fp:

@@ -25,24 +25,36 @@ def test_key_from_passphrase_is_sha256_like_mavproxy():
     assert len(KEY) == 32
 
 
+def _private(path, content: bytes):
+    path.write_bytes(content)
+    path.chmod(0o600)
+    return path
+
+
 def test_load_signing_key_forms(tmp_path):
     raw = bytes(range(32))
-    (tmp_path / "raw.key").write_bytes(raw)
-    assert load_signing_key(tmp_path / "raw.key") == raw
-    (tmp_path / "hex.key").write_text(raw.hex() + "\n")
-    assert load_signing_key(tmp_path / "hex.key") == raw
-    (tmp_path / "pass.key").write_text("correct horse battery staple\n")
-    assert load_signing_key(tmp_path / "pass.key") == hashlib.sha256(b"correct horse battery staple").digest()
+    assert load_signing_key(_private(tmp_path / "raw.key", raw)) == raw
+    assert load_signing_key(_private(tmp_path / "hex.key", raw.hex().encode() + b"\n")) == raw
+    assert load_signing_key(_private(tmp_path / "pass.key", b"correct horse battery staple\n")) == \
+        hashlib.sha256(b"correct horse battery staple").digest()
     # A printable 32-character file is a passphrase, not a raw key.
-    (tmp_path / "p32.key").write_text("a" * 32)
-    assert load_signing_key(tmp_path / "p32.key") == hashlib.sha256(b"a" * 32).digest()
+    assert load_signing_key(_private(tmp_path / "p32.key", b"a" * 32)) == hashlib.sha256(b"a" * 32).digest()
+
+
+@pytest.mark.parametrize("mode", [0o640, 0o604, 0o644, 0o620, 0o602])
+def test_load_signing_key_refuses_a_file_others_can_read_or_change(tmp_path, mode):
+    path = _private(tmp_path / "k.key", b"a passphrase\n")
+    path.chmod(mode)
+    with pytest.raises(InputError, match=r"readable by the service user only \(chmod 600"):
+        load_signing_key(path)
+    path.chmod(0o400)
+    assert load_signing_key(path) == key_from_passphrase("a passphrase")
 
 
 @pytest.mark.parametrize(("content", "message"), [(b"", "empty"), (b"one\ntwo\n", "one line"),
                                                    (b"\xff\xfe\x00", "not 32 raw bytes")])
 def test_load_signing_key_rejects_bad_files(tmp_path, content, message):
-    path = tmp_path / "bad.key"
-    path.write_bytes(content)
+    path = _private(tmp_path / "bad.key", content)
     with pytest.raises(InputError, match=message):
         load_signing_key(path)
     with pytest.raises(InputError, match="cannot read"):

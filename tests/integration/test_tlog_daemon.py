@@ -66,8 +66,10 @@ class Camera:
 
     def _run(self):
         k = 0
-        img = np.zeros((60, 80), np.uint8)
+        rng = np.random.default_rng(0)
         while not self._stop.wait(0.05):
+            # A textured, noisy picture: black or repeated frames are camera failures (camera.health).
+            img = rng.integers(40, 200, (60, 80), dtype=np.uint8)
             self.slot.put(Frame(img, time.monotonic(), k))
             k += 1
 

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from streetnavd.cli import main
-from streetnavd.config import DaemonConfig, load_config
+from streetnavd.config import SAFETY_KEYS, DaemonConfig, load_config
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "config").glob("*.yaml"))
@@ -29,12 +29,12 @@ def test_documented_defaults_are_the_defaults():
     cfg = load_config(ROOT / "config" / "streetnavd.yaml")
     assert cfg == DaemonConfig(source=cfg.source)
     data = yaml.safe_load((ROOT / "config" / "streetnavd.yaml").read_text())
-    assert set(data) == {"mavlink", "camera", "mission", "flight", "logging", "state_dir"}
+    assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
                                     "heartbeat_timeout_s", "signing"}
     assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed"}
-    assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete", "camera_fail_action",
-                                   "camera_fail_timeout_s"}
+    assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete"}
+    assert set(data["safety"]) == set(SAFETY_KEYS)
 
 
 def test_example_configs_say_what_they_are_for():
