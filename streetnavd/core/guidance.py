@@ -23,6 +23,9 @@ class GuidanceParams:
     max_climb_m_s: float = 2.0
     #: Never command more speed than stops the vehicle at the waypoint with this deceleration.
     max_decel_m_s2: float = 1.5
+    #: Commanded horizontal velocity changes at most this fast (a step at a waypoint would tilt
+    #: a copter by 20+ deg: the camera looks 40 m ahead and VO loses its features).
+    max_accel_m_s2: float = 1.5
     #: Holding over a point (mission complete, waiting for a fix): speed per metre, and its cap.
     hold_gain_1_s: float = 0.6
     hold_max_speed_m_s: float = 3.0
@@ -44,6 +47,19 @@ class Setpoint:
     @classmethod
     def hold(cls, yaw_rad: float) -> Setpoint:
         return cls(0.0, 0.0, 0.0, yaw_rad)
+
+
+def slew_limited(sp: Setpoint, prev: Setpoint | None, dt_s: float, p: GuidanceParams) -> Setpoint:
+    """Limit the change of the horizontal velocity command to ``max_accel_m_s2`` (yaw unchanged)."""
+    if prev is None or not dt_s > 0:
+        return sp
+    dvn, dve = sp.vn_m_s - prev.vn_m_s, sp.ve_m_s - prev.ve_m_s
+    dv = math.hypot(dvn, dve)
+    limit = p.max_accel_m_s2 * dt_s
+    if dv <= limit:
+        return sp
+    k = limit / dv
+    return Setpoint(prev.vn_m_s + k * dvn, prev.ve_m_s + k * dve, sp.vd_m_s, sp.yaw_rad)
 
 
 def heading_rad(from_north_m: float, from_east_m: float, to_north_m: float, to_east_m: float) -> float:

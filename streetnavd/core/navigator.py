@@ -21,7 +21,7 @@ import numpy as np
 
 from streetnavd.core.estimator import EstimatorConfig, PositionEstimator
 from streetnavd.core.geometry import CameraModel, wrap_angle_rad
-from streetnavd.core.guidance import GuidanceParams, Setpoint, hold_over, velocity_to_waypoint
+from streetnavd.core.guidance import GuidanceParams, Setpoint, hold_over, slew_limited, velocity_to_waypoint
 
 if TYPE_CHECKING:  # the mission types only; core never reads files
     from streetnavd.mission import Mission
@@ -47,6 +47,8 @@ class NavConfig:
     #: Closed loop: at a landmark waypoint with no accepted fix yet on this approach, hover over
     #: it up to this long, matching, before passing it on VO alone (0 = the paper: never wait).
     landmark_wait_s: float = 4.0
+    #: Approach every waypoint within the braking distance (see step), not only the last one.
+    brake_at_waypoints: bool = True
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,8 @@ class Navigator:
         self._closest_m = math.inf
         self._approach_fixes = 0
         self._wait_since_s: float | None = None
+        self._last_setpoint: Setpoint | None = None
+        self._last_t_s: float | None = None
 
     @property
     def complete(self) -> bool:
@@ -189,12 +193,21 @@ class Navigator:
             wp = self.mission.waypoints[self.waypoint_index]
             pn, pe = self._previous_point()
             last = self.waypoint_index == len(self.mission.waypoints) - 1
+            # Closed loop, every waypoint is approached within the braking distance: at Eq. 4's
+            # lower bound the vehicle cannot turn inside thr2 after a fix moves the estimate, and
+            # orbits the waypoint (yawing through 360 deg, which also starves VO). Replay flies no
+            # guidance, so there it does not matter.
+            stop_there = last or (self.config.brake_at_waypoints and self.config.advance == "thr2")
             sp = velocity_to_waypoint(est.north_m, est.east_m, alt_c, self.mission.altitude_m,
-                                      wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=last)
+                                      wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
             # Velocities are in the estimate's NED frame (the one the autopilot's position comes
             # from); the yaw target goes to the autopilot in its own, AHRS, heading frame.
             setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(sp.yaw_rad - est.yaw_offset_rad))
             self._last_yaw = setpoint.yaw_rad
+        diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
+        setpoint = slew_limited(setpoint, self._last_setpoint,
+                                t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance)
+        self._last_setpoint, self._last_t_s = setpoint, t_s
         rep = est.reported_ne()
         return NavResult(
             t_s=t_s, mode=mode, waypoint_index=self.waypoint_index,

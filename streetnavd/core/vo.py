@@ -74,6 +74,11 @@ class VoConfig:
     min_inlier_ratio: float = 0.35
     ransac_threshold_px: float = 0.8
     ransac_hypotheses: int = 48
+    #: Also solve a small heading correction of the AHRS since the keyframe (4 unknowns, see
+    #: _solve): the AHRS heading lags and jitters by tenths of a degree while the vehicle turns,
+    #: which at 150 px from the centre is more than the RANSAC threshold.
+    solve_yaw: bool = True
+    max_yaw_correction_rad: float = math.radians(4.0)
     keyframe_shift_px: float = 60.0  # median feature travel since the keyframe (longer: roofs stand out)
     keyframe_keep_ratio: float = 0.6  # new keyframe when fewer of its features remain inliers
     max_speed_m_s: float = 40.0
@@ -140,6 +145,7 @@ class VisualOdometry:
         self._c_kf = np.zeros(3)  # the keyframe camera's position, keyframe NED
         self._vel = np.zeros(3)  # last measured velocity (prediction of the next positions)
         self._vel_ok = False
+        self._yaw_corr = 0.0  # heading correction of the AHRS since the keyframe (solve_yaw)
         self._keyframe = 0
 
     # ---- geometry -------------------------------------------------------------------------------
@@ -199,6 +205,7 @@ class VisualOdometry:
         self._n_kf = len(pts)
         self._c_prev = np.array([0.0, 0.0, -alt_m])
         self._c_kf = self._c_prev.copy()
+        self._yaw_corr = 0.0  # a keyframe takes the AHRS heading as it is (no long-term VO yaw drift)
         self._keyframe += 1
         return len(pts) >= cfg.min_features
 
@@ -212,52 +219,80 @@ class VisualOdometry:
         b2 = np.einsum("ij,ij->i", a2, ground)
         return a1, a2, b1, b2
 
-    def _solve(self, ground: np.ndarray, xy: np.ndarray, r_ned_from_cam: np.ndarray, c_guess: np.ndarray):
+    def _solve(self, ground: np.ndarray, xy: np.ndarray, r_ned_from_cam: np.ndarray, c_guess: np.ndarray,
+               yaw_guess_rad: float = 0.0):
         """RANSAC over 2-point hypotheses, then weighted least squares on the inliers.
 
-        Returns (c, inlier mask, cov, rms_px) or None when the geometry is degenerate.
+        Unknowns: the camera position and, with ``solve_yaw``, a small heading correction
+        ``delta`` of the AHRS since the keyframe (the true camera rotation is Rz(delta) R_ahrs).
+        The pinhole constraint of a ground point X seen at normalized (x, y) is linear in
+        C' = Rz(-delta) C and delta after linearizing Rz(-delta) X ~ X + delta w, w = (X_e, -X_n, 0):
+        ``(r1 - x r3) . (X + delta w - C') = 0`` and the same with (r2 - y r3).
+
+        Returns (c, delta, inlier mask, cov of c, rms_px) or None when the geometry is degenerate.
         """
         cfg = self.config
         n = len(ground)
         r_cam = r_ned_from_cam.T
         a1, a2, b1, b2 = self._equations(ground, xy, r_cam)
+        r3 = r3_of(r_cam)
+        if cfg.solve_yaw:
+            w = np.stack([ground[:, 1], -ground[:, 0], np.zeros(n)], axis=1)
+            a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1, w)[:, None]], axis=1)
+            a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2, w)[:, None]], axis=1)
+            w_depth = w @ r3
+            cg, sg = math.cos(yaw_guess_rad), math.sin(yaw_guess_rad)
+            u_guess = np.array([cg * c_guess[0] + sg * c_guess[1], -sg * c_guess[0] + cg * c_guess[1],
+                                c_guess[2], yaw_guess_rad])
+        else:
+            w_depth = np.zeros(n)
+            u_guess = c_guess
+        m = a1.shape[1]
         f = self.camera.fx_px
-        # Hypotheses: pairs of points (2 points x 2 equations for 3 unknowns).
+
+        def depth_of(u: np.ndarray) -> np.ndarray:  # u: (..., m) -> (..., n)
+            d = ground @ r3 - np.asarray(u[..., :3] @ r3)[..., None]
+            return d + u[..., 3:4] * w_depth if m == 4 else d
+
+        # Hypotheses: pairs of points (2 points x 2 equations for 3 or 4 unknowns).
         h = cfg.ransac_hypotheses
         i = self._rng.integers(0, n, h)
         j = (i + 1 + self._rng.integers(0, n - 1, h)) % n
-        a = np.stack([a1[i], a2[i], a1[j], a2[j]], axis=1)  # (h, 4, 3)
+        a = np.stack([a1[i], a2[i], a1[j], a2[j]], axis=1)  # (h, 4, m)
         b = np.stack([b1[i], b2[i], b1[j], b2[j]], axis=1)  # (h, 4)
         ata = np.einsum("hki,hkj->hij", a, a)
         atb = np.einsum("hki,hk->hi", a, b)
         good = np.abs(np.linalg.det(ata)) > 1e-12
         if not good.any():
             return None
-        c_h = np.linalg.solve(ata[good] + np.eye(3) * 1e-12, atb[good][..., None])[..., 0]  # (g, 3)
-        c_h = np.concatenate([c_h, c_guess[None, :]])  # the prediction is a hypothesis too
-        depth = (ground[None, :, :] - c_h[:, None, :]) @ r3_of(r_cam)  # (g, n)
+        u_h = np.linalg.solve(ata[good] + np.eye(m) * 1e-12, atb[good][..., None])[..., 0]  # (g, m)
+        u_h = np.concatenate([u_h, u_guess[None, :]])  # the prediction is a hypothesis too
+        if m == 4:
+            u_h = u_h[np.abs(u_h[:, 3]) < cfg.max_yaw_correction_rad]
+            if len(u_h) == 0:
+                return None
+        depth = depth_of(u_h)  # (g, n)
         depth = np.where(depth > 1e-3, depth, np.inf)
-        e1 = (c_h @ a1.T - b1[None, :]) / depth
-        e2 = (c_h @ a2.T - b2[None, :]) / depth
+        e1 = (u_h @ a1.T - b1[None, :]) / depth
+        e2 = (u_h @ a2.T - b2[None, :]) / depth
         err_px = f * np.sqrt(e1 * e1 + e2 * e2)
         inl_count = (err_px < cfg.ransac_threshold_px).sum(axis=1)
         best = int(np.argmax(inl_count))
         inl = err_px[best] < cfg.ransac_threshold_px
-        c = c_h[best]
+        u = u_h[best]
         for _ in range(3):
             if inl.sum() < 3:
                 return None
-            d = np.maximum((ground[inl] - c) @ r3_of(r_cam), 1e-3)
-            w = 1.0 / d
-            aa = np.concatenate([a1[inl] * w[:, None], a2[inl] * w[:, None]])
-            bb = np.concatenate([b1[inl] * w, b2[inl] * w])
+            wgt = 1.0 / np.maximum(depth_of(u)[inl], 1e-3)
+            aa = np.concatenate([a1[inl] * wgt[:, None], a2[inl] * wgt[:, None]])
+            bb = np.concatenate([b1[inl] * wgt, b2[inl] * wgt])
             ata1 = aa.T @ aa
             if np.linalg.cond(ata1) > 1e12:
                 return None
-            c = np.linalg.solve(ata1, aa.T @ bb)
-            d_all = np.maximum((ground - c) @ r3_of(r_cam), 1e-3)
-            e1 = (a1 @ c - b1) / d_all
-            e2 = (a2 @ c - b2) / d_all
+            u = np.linalg.solve(ata1, aa.T @ bb)
+            d_all = np.maximum(depth_of(u), 1e-3)
+            e1 = (a1 @ u - b1) / d_all
+            e2 = (a2 @ u - b2) / d_all
             err = f * np.sqrt(e1 * e1 + e2 * e2)
             new_inl = err < cfg.ransac_threshold_px
             if (new_inl == inl).all():
@@ -265,12 +300,21 @@ class VisualOdometry:
             inl = new_inl
         if inl.sum() < 3:
             return None
-        res = (aa @ c - bb)
-        dof = max(1, len(bb) - 3)
+        res = (aa @ u - bb)
+        dof = max(1, len(bb) - m)
         sigma2 = float(res @ res) / dof
         cov = sigma2 * np.linalg.inv(ata1)
         rms_px = float(np.sqrt(np.mean(err[inl] ** 2)))
-        return c, inl, cov, rms_px
+        if m == 4:
+            delta = float(u[3])
+            if abs(delta) >= cfg.max_yaw_correction_rad:
+                return None
+            cd, sd = math.cos(delta), math.sin(delta)
+            c = np.array([cd * u[0] - sd * u[1], sd * u[0] + cd * u[1], u[2]])  # C = Rz(delta) C'
+        else:
+            delta = 0.0
+            c = u
+        return c, delta, inl, cov[:3, :3], rms_px
 
     # ---- the step -------------------------------------------------------------------------------
 
@@ -298,7 +342,7 @@ class VisualOdometry:
 
         # Predict where the keyframe's ground points appear now, track from there.
         c_pred = self._c_prev + (self._vel * dt if self._vel_ok else 0.0)
-        guess = self._project(self._ground, c_pred, r_k).astype(np.float32)
+        guess = self._project(self._ground, c_pred, _rz(self._yaw_corr) @ r_k).astype(np.float32)
         bad_guess = ~np.isfinite(guess).all(axis=1)
         guess[bad_guess] = self._pts[bad_guess]
         nxt, status, err = cv2.calcOpticalFlowPyrLK(
@@ -312,10 +356,10 @@ class VisualOdometry:
         if tracked < cfg.min_tracked:
             return self._fail(TRACKING_LOST, image, nxt[ok], r_k, alt_m, t_s, tracked, 0, dt)
         ground, pts, pts_kf = self._ground[ok], nxt[ok], self._pts_kf[ok]
-        sol = self._solve(ground, self._normalized(pts), r_k, c_pred)
+        sol = self._solve(ground, self._normalized(pts), r_k, c_pred, self._yaw_corr)
         if sol is None:
             return self._fail(PNP_FAILED, image, pts, r_k, alt_m, t_s, tracked, 0, dt)
-        c, inl, cov_c, rms_px = sol
+        c, yaw_corr, inl, cov_c, rms_px = sol
         n_inl = int(inl.sum())
         if n_inl < cfg.min_inliers or n_inl < cfg.min_inlier_ratio * tracked:
             return self._fail(TOO_FEW_INLIERS, image, pts, r_k, alt_m, t_s, tracked, n_inl, dt)
@@ -328,6 +372,7 @@ class VisualOdometry:
         self._vel = delta / dt
         self._vel_ok = True
         self._c_prev = c
+        self._yaw_corr = yaw_corr
         self._pts, self._ground, self._pts_kf = pts[inl], ground[inl], pts_kf[inl]
         travel = float(np.median(np.linalg.norm(self._pts - self._pts_kf, axis=1)))
         new_kf = (travel > cfg.keyframe_shift_px or n_inl < cfg.keyframe_keep_ratio * self._n_kf
@@ -367,6 +412,12 @@ class VisualOdometry:
         started = self._start_keyframe(image, keep_pts, r_k, alt_m)
         self._remember(image, t_s, started)
         return _not_ok(reason, tracked, inliers, self._keyframe, started, dt)
+
+
+def _rz(yaw_rad: float) -> np.ndarray:
+    """Rotation about the NED down axis (a heading change)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def r3_of(r_cam_from_ned: np.ndarray) -> np.ndarray:

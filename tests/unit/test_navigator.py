@@ -7,6 +7,7 @@ removing drift, offsets learnt, completion.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from streetnavd.core.geometry import CameraModel
+from streetnavd.core.guidance import GuidanceParams
 from streetnavd.core.navigator import MODE_LANDMARK, MODE_VO, NavConfig, Navigator
 from streetnavd.mission import Guidance, Landmark, Mission, Waypoint
 
@@ -144,11 +146,28 @@ def test_vo_only_drifts_and_misses_the_waypoints():
 
 def test_speed_profile_follows_eq4():
     _, log, mission = _fly(use_landmarks=True)
+    g = GuidanceParams()
     wp1 = mission.waypoints[0]
-    speeds_far = [r.setpoint.speed_m_s for r, _ in log
-                  if np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m) > 25 and r.waypoint_index == 0
-                  and np.hypot(r.north_m, r.east_m) > 25]
-    assert speeds_far and max(speeds_far) == pytest.approx(10.0)
-    near = [r.setpoint.speed_m_s for r, _ in log if r.waypoint_index == 0
-            and 5 < np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m) < 8]
-    assert near and all(4.0 - 1e-9 <= v <= 4.0 + 1e-9 for v in near)
+
+    def dist(r):
+        return np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m)
+
+    first_leg = [r for r, _ in log if r.waypoint_index == 0]
+    far = [r for r in first_leg if dist(r) > 25 and np.hypot(r.north_m, r.east_m) > 25]
+    assert far and all(r.diagnostics["speed_target_m_s"] == pytest.approx(10.0) for r in far)
+    assert max(r.setpoint.speed_m_s for r in far) > 9.5
+    # The target speed is Eq. 4 (lambda = d / thr1, lower bound V_min) outside the braking
+    # distance, and the braking cap inside it (the vehicle stops over the waypoint).
+    checked = 0
+    for r in first_leg:
+        d = dist(r)
+        eq4 = 10.0 if d > 20.0 else max(d / 20.0 * 10.0, 4.0)
+        brake = math.sqrt(2.0 * g.max_decel_m_s2 * max(0.0, d - 0.5)) + 0.3
+        if d > 1.0:
+            assert r.diagnostics["speed_target_m_s"] == pytest.approx(min(eq4, brake), abs=1e-6)
+            checked += 1
+    assert checked > 50
+    # The command follows the target at most max_accel_m_s2 per second.
+    for (a, _), (b, _) in itertools.pairwise(log):
+        dv = math.hypot(b.setpoint.vn_m_s - a.setpoint.vn_m_s, b.setpoint.ve_m_s - a.setpoint.ve_m_s)
+        assert dv <= g.max_accel_m_s2 * (b.t_s - a.t_s) + 1e-9
