@@ -50,6 +50,10 @@ class SimOptions:
     signing_key: bytes | None = None
     motion_blur: bool = True
     start_align_sigma_deg: float = 1.5
+    #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
+    camera_faults: tuple = ()
+    #: CoreSettings fields to override (e.g. the safety settings).
+    core_overrides: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -90,9 +94,13 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         return tr.t_s, tr.pose, tr.velocity_ned_m_s
 
     cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz)
+    if opts.camera_faults:
+        from streetnavd.camera.faulty import FaultyCameraSource
+
+        cam = FaultyCameraSource(cam, opts.camera_faults, seed=opts.seed)
     flight_log = FlightLog(opts.log_dir / "track.csv") if opts.log_dir is not None else None
     settings = CoreSettings(auto_takeoff=True, takeoff_alt_m=mission.altitude_m,
-                            on_complete=mission.guidance.on_complete)
+                            on_complete=mission.guidance.on_complete, **opts.core_overrides)
     core = DaemonCore(mission, nav, link, settings, flight_log)
     ev = Evaluator([(w.north_m, w.east_m) for w in mission.waypoints if w.landmark is not None],
                    mission.guidance.thr1_m)
@@ -185,6 +193,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         vo_failures=dict(nav.vo_failures),
         daemon=dict(vars(core.counters)),
         autopilot={k: v for k, v in ap.counters().items() if v},
+        signing=_signing_report(opts.signing_key, link, ap),
         learnt_yaw_offset_deg=round(math.degrees(nav.estimator.yaw_offset_rad), 3),
         learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
     )
@@ -194,3 +203,119 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
 def _dist_to_wp(mission, name: str, pose) -> float:
     wp = next(w for w in mission.waypoints if w.name == name)
     return math.hypot(pose.north_m - wp.north_m, pose.east_m - wp.east_m)
+
+
+def _signing_report(key: bytes | None, link: VehicleLink, ap: FakeAutopilot) -> dict | None:
+    """Signature counters of both ends (None when the run was not signed)."""
+    if key is None:
+        return None
+    sg = link.signing
+    return {"daemon_good": sg.goodsig_count, "daemon_bad": sg.badsig_count, "daemon_rejected": sg.reject_count,
+            "autopilot_rejected": ap.counters()["link_signature_rejected"],
+            "autopilot_good": sum(link_.conn.mav.signing.goodsig_count for link_ in ap.links)}
+
+
+# ------------------------------------------------------------------------------------------------
+# A lockstep bench for daemon tests: the daemon's core and the fake autopilot on one clock
+
+
+class TextureCamera:
+    """A stand-in camera for daemon tests that do not need the city: a random texture with fresh
+    sensor noise on every frame (so it is never "frozen"), at ``fps`` on the bench clock, while the
+    vehicle is above ``MIN_ALT_M`` (like the simulated camera)."""
+
+    MIN_ALT_M = 2.0
+
+    def __init__(self, bench: DaemonBench, fps: float = 20.0, size: tuple[int, int] = (160, 120), seed: int = 0,
+                 noise_dn: float = 2.0):
+        self.bench = bench
+        self.period_s = 1.0 / fps
+        rng = np.random.default_rng(seed)
+        w, h = size
+        self._texture = cv2.GaussianBlur(rng.uniform(30, 220, (h, w)).astype(np.float32), (0, 0), 2.0)
+        self._rng = rng
+        self.noise_dn = noise_dn
+        self._next_t: float | None = None
+        self._index = 0
+
+    def latest(self):
+        from streetnavd.camera.sources import Frame
+
+        t = self.bench.t_s
+        if -self.bench.ap.truth().pose.down_m < self.MIN_ALT_M:
+            return None
+        if self._next_t is not None and t + 1e-9 < self._next_t:
+            return None
+        self._next_t = t + self.period_s
+        noisy = self._texture + self._rng.normal(0.0, self.noise_dn, self._texture.shape).astype(np.float32)
+        frame = Frame(np.clip(noisy, 0, 255).astype(np.uint8), t, self._index)
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        pass
+
+
+class DaemonBench:
+    """:class:`DaemonCore` + :class:`VehicleLink` and an in-process :class:`FakeAutopilot` on one
+    :class:`ManualClock`, over a real loopback socket (``udp`` or ``tcp``), stepped in lockstep as
+    :func:`run_simulation` does. ``camera`` is a frame source or ``camera(bench)`` making one.
+
+    Everything the tests assert is measured on the autopilot's side of the socket
+    (``ap.setpoint_log``, ``ap.counters()``) or counted by the daemon.
+    """
+
+    def __init__(self, mission, navigator, settings: CoreSettings, ap_config: FakeAutopilotConfig | None = None,
+                 camera=None, transport: str = "udp", tick_s: float = 0.01, ap_key: bytes | None = None,
+                 ap_require_signing: bool = False, daemon_key: bytes | None = None,
+                 daemon_require_signing: bool = False, daemon_url: str | None = None):
+        self.clock = ManualClock()
+        self.tick_s = tick_s
+        scheme = {"udp": "udpin", "tcp": "tcpin"}[transport]
+        self.ap = FakeAutopilot(ap_config or FakeAutopilotConfig.ideal(), links=[f"{scheme}:127.0.0.1:0"],
+                                clock=self.clock, signing_key=ap_key, require_signing=ap_require_signing)
+        port = self.ap.link_ports()[0]
+        url = daemon_url or (f"udpout:127.0.0.1:{port}" if transport == "udp" else f"tcp:127.0.0.1:{port}")
+        self.port = port
+        self.link = VehicleLink(url, system_id=1, component_id=191, signing_key=daemon_key,
+                                require_signing=daemon_require_signing)
+        self.core = DaemonCore(mission, navigator, self.link, settings)
+        self.camera = camera(self) if callable(camera) else camera
+        self._k = 0
+        #: Called as ``hook(bench)`` after every step.
+        self.hooks: list = []
+
+    @property
+    def t_s(self) -> float:
+        return self.clock.now_s()
+
+    def step(self) -> None:
+        t = self.clock.advance(self.tick_s) if self._k else self.clock.now_s()
+        self.ap.advance(self.tick_s if self._k else 0.0)
+        self.ap.poll()
+        self.core.tick(t)
+        frame = self.camera.latest() if self.camera is not None else None
+        if frame is not None:
+            r = self.core.process_frame(frame)
+            self.core.publish(frame, r, t)
+        self._k += 1
+        for hook in self.hooks:
+            hook(self)
+
+    def run(self, duration_s: float, until=None) -> bool:
+        """Step for ``duration_s`` of bench time, or until ``until(bench)`` is true (then True)."""
+        for _ in range(round(duration_s / self.tick_s)):
+            self.step()
+            if until is not None and until(self):
+                return True
+        return False
+
+    def close(self) -> None:
+        self.link.close()
+        self.ap.close()
+
+    def __enter__(self) -> DaemonBench:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -123,6 +123,7 @@ class VehicleLink:
         self._d = dialect_module()
         self._setup_conn(self.conn)
         self.state = AutopilotState()
+        self._boot_high_s = 0.0  # when boot_ms_high was seen
         self._attitude: deque[AttitudeSample] = deque(maxlen=256)
         self._last_hb_sent_s: float | None = None
         self._streams_requested = False
@@ -226,7 +227,7 @@ class VehicleLink:
             return
         boot_ms = getattr(msg, "time_boot_ms", None) if kind in _BOOT_CLOCK_MESSAGES else None
         if boot_ms is not None and msg.get_srcComponent() == 1:
-            self._boot_clock(int(boot_ms))
+            self._boot_clock(int(boot_ms), now_s)
         if kind == "HEARTBEAT":
             if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
                 return  # another companion or a GCS: not the autopilot
@@ -253,15 +254,22 @@ class VehicleLink:
         elif kind == "STATUSTEXT":
             st.statustext.append((now_s, str(msg.text)))
 
-    def _boot_clock(self, boot_ms: int) -> None:
-        """A time_boot_ms more than a second behind the latest one seen: the autopilot rebooted."""
+    def _boot_clock(self, boot_ms: int, now_s: float) -> None:
+        """A time_boot_ms more than a second behind where the autopilot's clock should be by now
+        (the latest one seen, moved on by our own clock): the autopilot rebooted. Reordered
+        datagrams are a few milliseconds behind, never a second."""
         st = self.state
-        if st.boot_ms_high is not None and boot_ms + 1000 < st.boot_ms_high:
-            st.reboots += 1
-            st.origin_acknowledged = False
+        if st.boot_ms_high is not None:
+            expected_ms = st.boot_ms_high + 1000.0 * max(0.0, now_s - self._boot_high_s)
+            if boot_ms + 1000 < expected_ms and boot_ms < st.boot_ms_high:
+                st.reboots += 1
+                st.origin_acknowledged = False
+                st.boot_ms_high = boot_ms
+                self._boot_high_s = now_s
+                return
+        if st.boot_ms_high is None or boot_ms >= st.boot_ms_high:
             st.boot_ms_high = boot_ms
-            return
-        st.boot_ms_high = boot_ms if st.boot_ms_high is None else max(st.boot_ms_high, boot_ms)
+            self._boot_high_s = now_s
 
     def connected(self, now_s: float, timeout_s: float) -> bool:
         hb = self.state.last_heartbeat_s
