@@ -153,9 +153,9 @@ def test_speed_profile_follows_eq4():
         return np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m)
 
     first_leg = [r for r, _ in log if r.waypoint_index == 0]
-    far = [r for r in first_leg if dist(r) > 25 and np.hypot(r.north_m, r.east_m) > 25]
+    far = [r for r in first_leg if dist(r) > 35 and np.hypot(r.north_m, r.east_m) > 25]  # beyond braking
     assert far and all(r.diagnostics["speed_target_m_s"] == pytest.approx(10.0) for r in far)
-    assert max(r.setpoint.speed_m_s for r in far) > 9.5
+    assert max(r.setpoint.speed_m_s for r in far) > 8.0  # still accelerating at max_accel_m_s2
     # The target speed is Eq. 4 (lambda = d / thr1, lower bound V_min) outside the braking
     # distance, and the braking cap inside it (the vehicle stops over the waypoint).
     checked = 0
