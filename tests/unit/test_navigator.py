@@ -161,7 +161,8 @@ def test_speed_profile_follows_eq4():
     checked = 0
     for r in first_leg:
         d = dist(r)
-        eq4 = 10.0 if d > 20.0 else max(d / 20.0 * 10.0, 4.0)
+        d_eq4 = min(d, np.hypot(r.north_m, r.east_m))  # the nearer of the next and previous point (start)
+        eq4 = 10.0 if d_eq4 > 20.0 else max(d_eq4 / 20.0 * 10.0, 4.0)
         brake = math.sqrt(2.0 * g.max_decel_m_s2 * max(0.0, d - 0.5)) + 0.3
         if d > 1.0:
             assert r.diagnostics["speed_target_m_s"] == pytest.approx(min(eq4, brake), abs=1e-6)
