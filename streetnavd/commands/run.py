@@ -12,7 +12,7 @@ Around the core (:mod:`streetnavd.daemon`) it sets up what operations need (:cla
 - a health file for containers (``STREETNAVD_HEALTH_FILE``), written from the same loop;
 - the control socket (:mod:`streetnavd.control`, docs/control.md): ``status``, ``mission.show``,
   ``mission.upload`` served from the same event loop; an accepted mission replaces the core's
-  mission and navigator here (:func:`_activate`), between two ticks.
+  mission and navigator here (:func:`_prepare`), between two ticks.
 """
 
 from __future__ import annotations
@@ -216,23 +216,31 @@ def _control_plane(cfg, core, camera, started_with: Path | None):
         get_logger("streetnavd.run").warning("control_socket_off", reason="no control.socket and no state_dir")
         return None
     store = MissionStore(cfg.state_dir) if cfg.state_dir is not None else None
-    service = ControlService(core, store, lambda mission: _activate(core, cfg, camera, mission),
+    service = ControlService(core, store, lambda mission: _prepare(core, cfg, camera, mission),
                              loads_at_start=started_with)
     service.server = ControlServer(path, service.handle, group=cfg.control.group)
     return service
 
 
-def _activate(core, cfg, camera, mission) -> None:
-    """Make ``mission`` the core's: a fresh navigator, and the settings the run derived from the mission."""
+def _prepare(core, cfg, camera, mission):
+    """Build a navigator for ``mission`` (in a worker thread) and return what switches the core to it.
+
+    The switch (on the loop, between two ticks) replaces the core's mission and navigator and the
+    settings this command derived from the mission (take-off height, what to do at the end).
+    """
     from dataclasses import replace
 
     from streetnavd.core.navigator import Navigator
 
     navigator = Navigator(mission, camera)
-    core.s = replace(core.s, takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
-                     on_complete=cfg.flight.on_complete or mission.guidance.on_complete)
-    core.mission = mission
-    core.navigator = navigator
+
+    def switch() -> None:
+        core.s = replace(core.s, takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
+                         on_complete=cfg.flight.on_complete or mission.guidance.on_complete)
+        core.mission = mission
+        core.navigator = navigator
+
+    return switch
 
 
 def _ticks(services, control):

@@ -50,15 +50,16 @@ PUSH_TIMEOUT_S = 15.0
 class ControlService:
     """Serves control requests for ``core`` (a :class:`streetnavd.daemon.DaemonCore`).
 
-    ``activate(mission)`` makes a mission the core's (the run command's wiring builds the
-    navigator); ``store`` is ``None`` when the daemon has no state directory.
+    ``prepare(mission)`` builds what a mission needs (the run command's wiring: the navigator) and
+    returns the function that makes it the core's; ``prepare`` runs in a worker thread, that
+    function on the loop. ``store`` is ``None`` when the daemon has no state directory.
     """
 
-    def __init__(self, core: Any, store: MissionStore | None, activate: Callable[[Mission], None],
-                 loads_at_start: Path | None = None):
+    def __init__(self, core: Any, store: MissionStore | None,
+                 prepare: Callable[[Mission], Callable[[], None]], loads_at_start: Path | None = None):
         self.core = core
         self.store = store
-        self.activate = activate
+        self.prepare = prepare
         self.loads_at_start = loads_at_start
         self.pending: StoredMission | None = None
         self.active_version: str | None = None
@@ -151,10 +152,13 @@ class ControlService:
                                         "(--force stores it anyway; it becomes active at the next start)")
         async with self._upload_lock:
             stored = await asyncio.to_thread(self._store, request)
-            # Back on the loop: the phase may have moved on while the thread was storing.
             reason = self.why_not_active(stored.mission)
             if reason is None:
-                self.activate(stored.mission)
+                switch = await asyncio.to_thread(self.prepare, stored.mission)
+                # Back on the loop: the phase may have moved on while the threads worked.
+                reason = self.why_not_active(stored.mission)
+            if reason is None:
+                switch()
                 self.active_version = stored.version
                 self.pending = None
                 self.activations += 1
@@ -224,7 +228,7 @@ class ControlService:
         """From the main loop: a pending mission becomes active as soon as it may."""
         p = self.pending
         if p is not None and self.why_not_active(p.mission) is None:
-            self.activate(p.mission)
+            self.prepare(p.mission)()  # rare (a take-off abandoned): ~10 ms on the loop is acceptable
             self.active_version = p.version
             self.pending = None
             self.activations += 1
