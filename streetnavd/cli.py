@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "mission",
     "replay",
     "world",
+    "landmark",
     "bench",
     "config",
     "plot",

@@ -1,10 +1,19 @@
-"""``streetnavd world``: generate the synthetic city and write it (and a scenario) for people and tools."""
+"""``streetnavd world``: generate the synthetic city and write it (and a scenario) for people and tools.
+
+Besides the preview, street metadata and the scenario's mission, it writes the city's orthophoto in
+the forms ``landmark make`` reads (docs/planning.md): ``orthophoto.png`` with ``orthophoto.json``
+(its GSD, the pixel of NED (0, 0) and the WGS84 origin) and, when rasterio is installed (the
+``geo`` extra), ``orthophoto.tif``, a GeoTIFF in a transverse Mercator projection centred on the
+origin (its grid is the NED grid: no resampling on the way back).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+
+from streetnavd.commands.common import positive_float
 
 NAME = "world"
 HELP = "write the synthetic city: orthophoto, height map, street metadata, preview, scenario mission"
@@ -16,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper", help="also write this scenario's mission and templates")
     parser.add_argument("--full-ortho", action="store_true",
                         help="also write the full-resolution orthophoto (0.1 m/px, large) and height map")
+    parser.add_argument("--ortho-gsd-m-px", type=positive_float, default=0.2,
+                        help="GSD of orthophoto.png/.tif for landmark make (default 0.2, a multiple of 0.1)")
+    parser.add_argument("--no-ortho", action="store_true", help="do not write orthophoto.png/.json/.tif")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,4 +48,14 @@ def run(args: argparse.Namespace) -> int:
           f"{len(world.intersections)} intersections, {len(world.buildings)} buildings; "
           f"{world.raster.width_px}x{world.raster.height_px} px at {world.raster.gsd_m_px} m/px")
     print(f"wrote {args.out}/preview.png, streets.json, scenario/mission.yaml")
+    if not args.no_ortho:
+        from streetnavd.errors import InputError
+        from streetnavd.planning.ortho_export import write_world_orthophoto
+
+        try:
+            written = write_world_orthophoto(world, scenario.mission.origin, args.out, args.ortho_gsd_m_px)
+        except ValueError as exc:
+            raise InputError(f"--ortho-gsd-m-px: {exc}") from None
+        print("wrote " + ", ".join(str(p) for p in written.files))
+        print("landmark make: streetnavd landmark make " + " ".join(written.landmark_make_args) + " ...")
     return 0

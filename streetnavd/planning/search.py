@@ -1,0 +1,207 @@
+"""Finding landmark points (pure computation): better points near a bad one, and points along a path.
+
+With a street map (:func:`pick_mapped_junctions`) the junctions near the path are known and each is
+rated fully (:func:`score_point`, about a second each, most of it the template's border model)
+with its streets' known widths. From the imagery alone (:func:`pick_along_path`,
+:func:`suggest_nearby`) a grid of probes is filtered by the cheap part of the score
+(:func:`~streetnavd.planning.scoring.quick_score`), a street width measured on both sides
+(:func:`~streetnavd.planning.scoring.street_evidence`, snapped onto the centre lines) and
+Algorithm 1 on the template; the best survivors are rated fully. That imagery-only search is weak on
+the simulated city (it finds streets, seldom the junction centres): give a street map when there is one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from streetnavd.core.borders import BorderConfig, extract_borders
+from streetnavd.core.raster import GeoRaster, crop_north_up
+from streetnavd.planning.scoring import (
+    GOOD_SCORE,
+    LandmarkScore,
+    ScoreConfig,
+    quick_score,
+    score_point,
+    street_evidence,
+)
+from streetnavd.planning.street_map import MapJunction
+
+ProgressFn = Callable[[str, int, int], None]
+DEFAULT_CONFIG = ScoreConfig()
+
+
+def _no_progress(_stage: str, _done: int, _total: int) -> None:
+    return None
+
+
+def required_margin_m(config: ScoreConfig) -> float:
+    """Ground a candidate needs around it inside the orthophoto (template, search area, width profile)."""
+    return max(config.template_px * config.template_gsd_m_px / 2 + config.search_radius_m,
+               config.width_profile_m / 2) + 1.0
+
+
+def _best_apart(points: np.ndarray, values: np.ndarray, min_apart_m: float, limit: int) -> list[int]:
+    """Indices of the highest values, greedily, no two closer than ``min_apart_m``."""
+    chosen: list[int] = []
+    for i in np.argsort(-values, kind="stable"):
+        if len(chosen) >= limit:
+            break
+        if all(np.hypot(*(points[i] - points[j])) >= min_apart_m for j in chosen):
+            chosen.append(int(i))
+    return chosen
+
+
+def street_candidates(gray: np.ndarray, raster: GeoRaster, probes: np.ndarray, config: ScoreConfig,
+                      progress: ProgressFn = _no_progress, min_apart_m: float = 8.0,
+                      limit: int = 12) -> list[tuple[float, float]]:
+    """The most promising points near ``probes`` (N, 2), best first, ``min_apart_m`` apart.
+
+    A probe passes when its correlation is unique and sharp (:func:`quick_score`), a street's width
+    is measured on both sides of it (:func:`street_evidence`, which also moves it onto the centre
+    lines it found) and Algorithm 1 finds that street's two kerbs in the template there; candidates
+    rank by the shorter kerb's length.
+    """
+    g = config.template_gsd_m_px
+    margin = required_margin_m(config)
+    pts, rank = [], []
+    for k, (n, e) in enumerate(probes):
+        if k % 25 == 0 or k == len(probes) - 1:
+            progress("probes", k + 1, len(probes))
+        if quick_score(gray, raster, float(n), float(e), config) < GOOD_SCORE:
+            continue
+        ev = street_evidence(gray, raster, float(n), float(e), config)
+        if not ev.confident_streets or not raster.contains(ev.north_m, ev.east_m, margin):
+            continue
+        tpl = crop_north_up(gray, raster, ev.north_m, ev.east_m, config.template_px, g)
+        res = extract_borders(tpl, BorderConfig(), street_polarity=1)
+        if not res.ok or res.border1 is None or res.border2 is None:
+            continue
+        kerb_m = min(res.border1.length_px, res.border2.length_px) * g
+        pts.append((ev.north_m, ev.east_m))
+        rank.append(kerb_m + 0.01 * ev.confident_streets)
+    if not pts:
+        return []
+    arr = np.array(pts)
+    return [pts[i] for i in _best_apart(arr, np.array(rank), min_apart_m, limit)]
+
+
+def _full_scores(gray: np.ndarray, raster: GeoRaster, points: list[tuple[float, float]], config: ScoreConfig,
+                 known_width_m: float | None, progress: ProgressFn) -> list[LandmarkScore]:
+    out = []
+    for k, (n, e) in enumerate(points):
+        out.append(score_point(gray, raster, n, e, known_width_m, config))
+        progress("full scores", k + 1, len(points))
+    return out
+
+
+def suggest_nearby(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float,
+                   known_width_m: float | None = None, config: ScoreConfig = DEFAULT_CONFIG,
+                   radius_m: float = 25.0, step_m: float = 3.0, count: int = 3, full_limit: int = 8,
+                   progress: ProgressFn = _no_progress) -> list[LandmarkScore]:
+    """Good landmark points within ``radius_m`` of a requested one, best first (ties: nearer first)."""
+    margin = required_margin_m(config)
+    offs = np.arange(-radius_m, radius_m + 1e-9, step_m)
+    probes = np.array([(north_m + dn, east_m + de) for dn in offs for de in offs
+                       if math.hypot(dn, de) <= radius_m and raster.contains(north_m + dn, east_m + de, margin)])
+    if probes.size == 0:
+        return []
+    near = [p for p in street_candidates(gray, raster, probes, config, progress, 2 * step_m, full_limit)
+            if math.hypot(p[0] - north_m, p[1] - east_m) <= radius_m]
+    scores = _full_scores(gray, raster, near, config, known_width_m, progress)
+    good = [s for s in scores if s.good]
+    good.sort(key=lambda s: (-round(s.total, 2), math.hypot(s.north_m - north_m, s.east_m - east_m)))
+    return good[:count]
+
+
+@dataclass(frozen=True)
+class PathPosition:
+    along_m: float  # from the path's start
+    offset_m: float  # distance from the path
+
+
+def locate_on_path(path_ne: Sequence[tuple[float, float]], north_m: float, east_m: float) -> PathPosition:
+    """Nearest point of a polyline: distance along it and distance from it."""
+    p = np.array([north_m, east_m])
+    best = PathPosition(0.0, float("inf"))
+    along0 = 0.0
+    for a, b in itertools.pairwise(path_ne):
+        a_, b_ = np.asarray(a, float), np.asarray(b, float)
+        seg = b_ - a_
+        length = float(np.hypot(*seg))
+        t = 0.0 if length == 0 else float(np.clip((p - a_) @ seg / length**2, 0.0, 1.0))
+        d = float(np.hypot(*(a_ + t * seg - p)))
+        if d < best.offset_m:
+            best = PathPosition(along0 + t * length, d)
+        along0 += length
+    return best
+
+
+def pick_along_path(gray: np.ndarray, raster: GeoRaster, path_ne: Sequence[tuple[float, float]],
+                    config: ScoreConfig = DEFAULT_CONFIG, corridor_m: float = 20.0, step_m: float = 4.0,
+                    spacing_m: float = 40.0, count: int | None = None, full_limit: int | None = None,
+                    progress: ProgressFn = _no_progress) -> tuple[list[LandmarkScore], int]:
+    """Good landmark points within ``corridor_m`` of a path, ``spacing_m`` apart (from each other and
+    from the path's start), in path order; at most ``count``. Returns them and the number of probes."""
+    if len(path_ne) < 2:
+        raise ValueError("a path needs at least two points")
+    pts = np.asarray(path_ne, float)
+    margin = required_margin_m(config)
+    lo, hi = pts.min(axis=0) - corridor_m, pts.max(axis=0) + corridor_m
+    grid = [(n, e) for n in np.arange(lo[0], hi[0] + 1e-9, step_m) for e in np.arange(lo[1], hi[1] + 1e-9, step_m)]
+    probes = np.array([c for c in grid if locate_on_path(path_ne, *c).offset_m <= corridor_m
+                       and raster.contains(c[0], c[1], margin)])
+    if probes.size == 0:
+        return [], 0
+    if full_limit is None:
+        full_limit = 24 if count is None else max(8, 4 * count)
+    cands = [p for p in street_candidates(gray, raster, probes, config, progress, 2 * step_m, 3 * full_limit)
+             if locate_on_path(path_ne, *p).offset_m <= corridor_m
+             and math.hypot(p[0] - pts[0][0], p[1] - pts[0][1]) >= spacing_m][:full_limit]
+    scores = [s for s in _full_scores(gray, raster, cands, config, None, progress) if s.good]
+    chosen = _choose_spaced(scores, pts[0], spacing_m, count)
+    chosen.sort(key=lambda s: locate_on_path(path_ne, s.north_m, s.east_m).along_m)
+    return chosen, len(probes)
+
+
+def _choose_spaced(scores: list[LandmarkScore], start_ne: np.ndarray, spacing_m: float,
+                   count: int | None) -> list[LandmarkScore]:
+    chosen: list[LandmarkScore] = []
+    for s in sorted(scores, key=lambda s: -s.total):
+        if count is not None and len(chosen) >= count:
+            break
+        if math.hypot(s.north_m - start_ne[0], s.east_m - start_ne[1]) < spacing_m:
+            continue
+        if all(math.hypot(s.north_m - c.north_m, s.east_m - c.east_m) >= spacing_m for c in chosen):
+            chosen.append(s)
+    return chosen
+
+
+def pick_mapped_junctions(gray: np.ndarray, raster: GeoRaster, path_ne: Sequence[tuple[float, float]],
+                          junctions: Sequence[MapJunction], config: ScoreConfig = DEFAULT_CONFIG,
+                          corridor_m: float = 20.0, spacing_m: float = 40.0, count: int | None = None,
+                          progress: ProgressFn = _no_progress) -> tuple[list[LandmarkScore], int]:
+    """Like :func:`pick_along_path`, with the junctions and street widths taken from a street map:
+    each junction near the path is rated with each of its streets' known widths (the best counts)."""
+    pts = np.asarray(path_ne, float)
+    margin = required_margin_m(config)
+    near = [j for j in junctions if locate_on_path(path_ne, j.north_m, j.east_m).offset_m <= corridor_m
+            and raster.contains(j.north_m, j.east_m, margin)
+            and math.hypot(j.north_m - pts[0][0], j.east_m - pts[0][1]) >= spacing_m]
+    scores = []
+    for k, j in enumerate(near):
+        best = None
+        for width in sorted(set(j.street_widths_m)):
+            s = score_point(gray, raster, j.north_m, j.east_m, width, config, width_source="map")
+            if best is None or s.total > best.total:
+                best = s
+        if best is not None and best.good:
+            scores.append(best)
+        progress("junctions rated", k + 1, len(near))
+    chosen = _choose_spaced(scores, pts[0], spacing_m, count)
+    chosen.sort(key=lambda s: locate_on_path(path_ne, s.north_m, s.east_m).along_m)
+    return chosen, len(near)
