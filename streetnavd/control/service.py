@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,7 @@ from streetnavd.control.peercred import PeerCredentials
 from streetnavd.control.protocol import (
     BAD_REQUEST,
     FLYING,
+    FORBIDDEN,
     NO_STATE_DIR,
     ProtocolError,
     command_of,
@@ -147,6 +149,11 @@ class ControlService:
         has_path, has_yaml = "path" in request, "yaml" in request
         if has_path == has_yaml:
             raise ProtocolError(BAD_REQUEST, "mission.upload needs either 'yaml' (+ 'templates') or 'path'")
+        if has_path and peer.uid not in (0, os.geteuid()):
+            # The daemon would read a file for a peer who may not read it (and echo parts of it in
+            # YAML errors): by path only for the daemon's own user and root.
+            raise ProtocolError(FORBIDDEN, "uploads by path are for the daemon's user and root; send the mission "
+                                           "inline (the default of streetnavd mission upload)")
         if self.flying and not force:
             raise ProtocolError(FLYING, f"a mission is being flown (phase {self.core.phase}); nothing was stored "
                                         "(--force stores it anyway; it becomes active at the next start)")

@@ -134,6 +134,7 @@ class MissionStore:
             raise ProtocolError(TOO_LARGE, f"mission text is {len(raw)} bytes; the limit is {MAX_MISSION_YAML_BYTES}")
         _check_sizes(templates.values())
         rel_paths = {safe_relative_path(k): v for k, v in templates.items()}
+        _check_template_refs(yaml_text, name)
         self.versions_dir.mkdir(parents=True, exist_ok=True)
         staging = self.versions_dir / f"{_STAGING_PREFIX}{secrets.token_hex(8)}"
         staging.mkdir(mode=0o750)
@@ -258,6 +259,28 @@ class MissionStore:
                 continue
             if entry.name not in keep and entry.is_dir():
                 shutil.rmtree(entry, ignore_errors=True)
+
+
+def _check_template_refs(yaml_text: str, name: str) -> None:
+    """Refuse template references that leave the upload before anything reads them.
+
+    ``load_mission`` would open whatever path the YAML names; an inline upload must not make the
+    daemon probe files outside it. Structure errors are left to ``load_mission``'s messages.
+    """
+    try:
+        data = yaml.safe_load(yaml_text)
+    except yaml.YAMLError:
+        return
+    wps = data.get("waypoints") if isinstance(data, dict) else None
+    for i, wp in enumerate(wps if isinstance(wps, list) else []):
+        lm = wp.get("landmark") if isinstance(wp, dict) else None
+        ref = lm.get("template") if isinstance(lm, dict) else None
+        if isinstance(ref, str):
+            try:
+                safe_relative_path(ref)
+            except ProtocolError as exc:
+                raise ProtocolError(INVALID_MISSION, f"{name}: waypoints[{i}].landmark.template: {exc.message}; "
+                                                     "send every template with the mission") from None
 
 
 def _check_sizes(blobs) -> None:

@@ -46,7 +46,7 @@ except PermissionError:
     print(json.dumps({"connect": "EACCES"}))
     sys.exit(0)
 try:
-    s.sendall(b'{"cmd": "status"}\n')
+    s.sendall(sys.argv[2].encode() + b"\n")
 except BrokenPipeError:
     pass  # a refused peer is answered and hung up on at once
 buf = b""
@@ -210,8 +210,9 @@ def test_concurrent_uploads_over_the_socket_leave_one_whole_mission_and_it_is_th
     assert len(list((state / "missions").iterdir())) <= 2
 
 
-def _as_user(sock: Path, uid: int, gid: int, groups: tuple[int, ...] = ()) -> dict:
-    r = subprocess.run([SYSTEM_PYTHON, "-I", "-c", CHILD, str(sock)], user=uid, group=gid,
+def _as_user(sock: Path, uid: int, gid: int, groups: tuple[int, ...] = (), req: dict | None = None) -> dict:
+    line = json.dumps(req or {"cmd": "status"})
+    r = subprocess.run([SYSTEM_PYTHON, "-I", "-c", CHILD, str(sock), line], user=uid, group=gid,
                        extra_groups=list(groups), capture_output=True, text=True, timeout=20, check=False,
                        cwd="/")
     assert r.returncode == 0, r.stderr
@@ -237,6 +238,9 @@ def test_the_socket_is_0660_and_admits_only_its_owner_and_group():
             # In the group (primary or supplementary): admitted.
             assert _as_user(sock, 65534, TEST_GID)["answer"]["ok"] is True
             assert _as_user(sock, 65534, 65534, (TEST_GID,))["answer"]["ok"] is True
+            # A group member may upload inline, but not make the daemon read files by path for it.
+            by_path = _as_user(sock, 65534, TEST_GID, req={"cmd": "mission.upload", "path": "/etc/shadow"})
+            assert by_path["answer"]["code"] == "forbidden" and "by path" in by_path["answer"]["error"]
             assert d.server.refused == 0
             # Someone loosens the mode by hand: the peer check still refuses outsiders, and counts them.
             os.chmod(sock, 0o666)

@@ -86,9 +86,12 @@ def test_an_upload_is_stored_self_contained_and_loads_back_as_the_same_mission(t
     (lambda y, t: (y, {"../escape.png": b"x", **t}), "bad_request", ["../escape.png"]),
     (lambda y, t: (y, {**t, next(iter(t)): b"\0" * (MAX_TEMPLATE_BYTES + 1)}), "too_large", ["limit"]),
     (lambda y, t: ("name: [unclosed\n", t), "invalid_mission", ["not valid YAML"]),
-    (lambda y, t: (y.replace("landmarks/00-wp0.png", "/etc/hostname", 1), t), "invalid_mission", ["waypoints[0]"]),
+    (lambda y, t: (y.replace("landmarks/00-wp0.png", "/etc/hostname", 1), t), "invalid_mission",
+     ["waypoints[0].landmark.template", "send every template"]),
+    (lambda y, t: (y.replace("landmarks/01-wp1.png", "../state/x.png", 1), t), "invalid_mission",
+     ["waypoints[1].landmark.template", "'../state/x.png'"]),
 ], ids=["bad-field", "corrupt-png", "missing-template", "unused-template", "escaping-name", "too-large",
-        "bad-yaml", "outside-template"])
+        "bad-yaml", "outside-template", "escaping-template"])
 def test_a_bad_upload_is_refused_with_the_reason_and_leaves_the_stored_mission_byte_identical(
         tmp_path, mutate, code, words):
     store = MissionStore(tmp_path / "state")
