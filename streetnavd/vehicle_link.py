@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from streetnavd.attitude_history import AttitudeHistory, AttitudeSample
 from streetnavd.core.guidance import Setpoint
 from streetnavd.errors import InputError
 from streetnavd.mavlink.connection import connect_tcp_once, dialect_module, open_link, parse_link_url
@@ -48,14 +49,6 @@ _BOOT_CLOCK_MESSAGES = frozenset({"SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_IN
 MAV_STATE_ACTIVE = 4
 #: Messages we ask the autopilot for, and at which rate (Hz).
 STREAMS_HZ = {"ATTITUDE": 50.0, "GLOBAL_POSITION_INT": 10.0, "SYSTEM_TIME": 1.0, "LOCAL_POSITION_NED": 10.0}
-
-
-@dataclass(frozen=True)
-class AttitudeSample:
-    t_s: float  # receive time on the caller's clock
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
 
 
 @dataclass
@@ -124,7 +117,7 @@ class VehicleLink:
         self._setup_conn(self.conn)
         self.state = AutopilotState()
         self._boot_high_s = 0.0  # when boot_ms_high was seen
-        self._attitude: deque[AttitudeSample] = deque(maxlen=256)
+        self._attitude = AttitudeHistory()  # stamped by time_boot_ms, with rates (see attitude_history)
         self._last_hb_sent_s: float | None = None
         self._streams_requested = False
         self.reset_counter = 0
@@ -236,7 +229,9 @@ class VehicleLink:
             st.custom_mode = int(msg.custom_mode)
             st.armed = bool(msg.base_mode & BaseMode.SAFETY_ARMED)
         elif kind == "ATTITUDE":
-            self._attitude.append(AttitudeSample(now_s, float(msg.roll), float(msg.pitch), float(msg.yaw)))
+            boot_s = int(msg.time_boot_ms) / 1000.0 if msg.get_srcComponent() == 1 else None
+            self._attitude.add(now_s, float(msg.roll), float(msg.pitch), float(msg.yaw),
+                               (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)), boot_s)
         elif kind == "GLOBAL_POSITION_INT":
             st.alt_m = msg.relative_alt / 1000.0
             st.alt_t_s = now_s
@@ -276,22 +271,8 @@ class VehicleLink:
         return hb is not None and now_s - hb <= timeout_s
 
     def attitude_at(self, t_s: float) -> AttitudeSample | None:
-        """AHRS attitude interpolated to ``t_s`` (yaw unwrapped); the newest one if ``t_s`` is later."""
-        samples = self._attitude
-        if not samples:
-            return None
-        if t_s >= samples[-1].t_s or len(samples) == 1:
-            return samples[-1]
-        if t_s <= samples[0].t_s:
-            return samples[0]
-        ts = np.array([s.t_s for s in samples])
-        i = int(np.searchsorted(ts, t_s))
-        a, b = samples[i - 1], samples[i]
-        w = 0.0 if b.t_s == a.t_s else (t_s - a.t_s) / (b.t_s - a.t_s)
-        dyaw = math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
-        return AttitudeSample(t_s, a.roll_rad + w * (b.roll_rad - a.roll_rad),
-                              a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
-                              math.remainder(a.yaw_rad + w * dyaw, 2 * math.pi))
+        """AHRS attitude at ``t_s``: interpolated, or extrapolated with the rates past the newest."""
+        return self._attitude.at(t_s)
 
     # ---- sending --------------------------------------------------------------------------------
 

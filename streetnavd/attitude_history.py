@@ -1,0 +1,131 @@
+"""The autopilot's attitude as a function of time, for stamping camera frames.
+
+A frame needs the attitude at the instant it was exposed. ATTITUDE arrives at 50 Hz while the
+airframe rotates at tens of degrees per second (vibration, manoeuvres), so "the newest sample" is
+up to 20 ms old: 0.3-0.5 deg of error, 0.5-0.9 m on the ground at 100 m, on every frame. Two
+things make it right:
+
+- **Sample time from the autopilot's clock.** ATTITUDE carries ``time_boot_ms``; receive times
+  jitter with the link and with how often the caller polls. :class:`BootClockMap` maps boot time
+  to the caller's clock by the smallest observed (receive - boot) over a sliding window: the
+  least-delayed message bounds the offset, as in NTP's minimum filter.
+- **Rates.** ATTITUDE carries the body rates; between samples the attitude is interpolated, and
+  past the newest sample it is extrapolated with the Euler rates (at most ``max_extrapolation_s``).
+
+Pure computation: no sockets, no clocks of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AttitudeSample:
+    t_s: float  # on the caller's clock (boot time mapped, or receive time when there is none)
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    roll_rate_rad_s: float = 0.0  # Euler angle rates (not body rates)
+    pitch_rate_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+
+def euler_rates(roll_rad: float, pitch_rad: float, p_rad_s: float, q_rad_s: float,
+                r_rad_s: float) -> tuple[float, float, float]:
+    """Body rates (p, q, r) -> Euler angle rates (ZYX: yaw, pitch, roll)."""
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    cp = math.cos(pitch_rad)
+    if abs(cp) < 1e-3:
+        return p_rad_s, q_rad_s, r_rad_s
+    tp = math.tan(pitch_rad)
+    qr = q_rad_s * sr + r_rad_s * cr
+    return p_rad_s + tp * qr, q_rad_s * cr - r_rad_s * sr, qr / cp
+
+
+class BootClockMap:
+    """Autopilot boot time -> the caller's clock, from (receive time, boot time) pairs."""
+
+    def __init__(self, window: int = 250):
+        self._window = window
+        self._offsets: deque[float] = deque(maxlen=window)
+        self._last_boot_s: float | None = None
+
+    def observe(self, recv_s: float, boot_s: float) -> None:
+        if self._last_boot_s is not None and boot_s + 1.0 < self._last_boot_s:
+            self._offsets.clear()  # the autopilot rebooted: a new boot clock
+            self._last_boot_s = boot_s
+        else:
+            self._last_boot_s = boot_s if self._last_boot_s is None else max(self._last_boot_s, boot_s)
+        self._offsets.append(recv_s - boot_s)
+
+    @property
+    def ready(self) -> bool:
+        return len(self._offsets) > 0
+
+    def to_local(self, boot_s: float) -> float:
+        return boot_s + min(self._offsets)
+
+
+class AttitudeHistory:
+    """Recent AHRS samples; :meth:`at` interpolates, or extrapolates a little with the rates."""
+
+    def __init__(self, maxlen: int = 256, max_extrapolation_s: float = 0.1):
+        self._samples: deque[AttitudeSample] = deque(maxlen=maxlen)
+        self.max_extrapolation_s = max_extrapolation_s
+        self.clock = BootClockMap()
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+    def add(self, recv_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float,
+            body_rates_rad_s: tuple[float, float, float] | None = None, boot_s: float | None = None) -> None:
+        """One ATTITUDE message received at ``recv_s`` (with its ``time_boot_ms`` / 1000 if known)."""
+        t = recv_s
+        if boot_s is not None:
+            self.clock.observe(recv_s, boot_s)
+            t = self.clock.to_local(boot_s)
+        rates = (0.0, 0.0, 0.0)
+        if body_rates_rad_s is not None and all(math.isfinite(v) for v in body_rates_rad_s):
+            rates = euler_rates(roll_rad, pitch_rad, *body_rates_rad_s)
+        if self._samples and t <= self._samples[-1].t_s:
+            if t < self._samples[-1].t_s - 1.0:
+                self._samples.clear()  # time went back (reboot, clock change): start again
+            else:
+                return  # a reordered or repeated datagram: keep the history monotonic
+        self._samples.append(AttitudeSample(t, roll_rad, pitch_rad, yaw_rad, *rates))
+
+    def at(self, t_s: float) -> AttitudeSample | None:
+        """The attitude at ``t_s`` (yaw wrapped to [-pi, pi]), or None before the first sample."""
+        samples = self._samples
+        if not samples:
+            return None
+        last = samples[-1]
+        if t_s >= last.t_s or len(samples) == 1:
+            dt = min(max(0.0, t_s - last.t_s), self.max_extrapolation_s)
+            if dt == 0.0:
+                return last
+            return AttitudeSample(t_s, last.roll_rad + dt * last.roll_rate_rad_s,
+                                  last.pitch_rad + dt * last.pitch_rate_rad_s,
+                                  math.remainder(last.yaw_rad + dt * last.yaw_rate_rad_s, 2 * math.pi),
+                                  last.roll_rate_rad_s, last.pitch_rate_rad_s, last.yaw_rate_rad_s)
+        if t_s <= samples[0].t_s:
+            return samples[0]
+        ts = np.fromiter((s.t_s for s in samples), float, len(samples))
+        i = int(np.searchsorted(ts, t_s))
+        a, b = samples[i - 1], samples[i]
+        w = 0.0 if b.t_s == a.t_s else (t_s - a.t_s) / (b.t_s - a.t_s)
+        dyaw = math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
+        return AttitudeSample(t_s, a.roll_rad + w * (b.roll_rad - a.roll_rad),
+                              a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
+                              math.remainder(a.yaw_rad + w * dyaw, 2 * math.pi),
+                              a.roll_rate_rad_s + w * (b.roll_rate_rad_s - a.roll_rate_rad_s),
+                              a.pitch_rate_rad_s + w * (b.pitch_rate_rad_s - a.pitch_rate_rad_s),
+                              a.yaw_rate_rad_s + w * (b.yaw_rate_rad_s - a.yaw_rate_rad_s))
