@@ -25,6 +25,9 @@ REPORT_KEYS = ("mission_complete", "frames", "flight_time_s", "path_length_m", "
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper", help="scenario name (default: paper)")
+    parser.add_argument("--mission", type=Path, default=None, metavar="FILE",
+                        help="fly this mission file over the seeded world instead of the scenario's "
+                        "(e.g. from 'landmark make' on 'world' output; docs/planning.md)")
     parser.add_argument("--seed", type=int, default=0, help="world, vehicle and noise seed (default: 0)")
     parser.add_argument("--no-landmarks", action="store_true", help="VO only: the baseline")
     parser.add_argument("--altitude-m", type=positive_float, default=None, help="flight height (default: 100)")
@@ -39,12 +42,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-time-s", type=positive_float, default=400.0, help="give up after this much sim time")
     parser.add_argument("--flyover", action="store_true",
                         help="scripted fly-over only: render and record, no navigator")
+    parser.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                        help="MAVLink 2 signing key file (mode 600): both ends sign and require signatures")
 
 
 def run(args: argparse.Namespace) -> int:
     from streetnavd.sim.scenarios import build_scenario
 
-    scenario = build_scenario(args.scenario, args.seed, altitude_m=args.altitude_m or 100.0)
+    args.signing_key_bytes = None
+    if getattr(args, "signing_key", None) is not None:  # a bad key file is refused before the slow start
+        from streetnavd.mavlink.signing import load_signing_key
+
+        args.signing_key_bytes = load_signing_key(args.signing_key)
+
+    if args.mission is not None:
+        scenario = _mission_scenario(args)
+    else:
+        scenario = build_scenario(args.scenario, args.seed, altitude_m=args.altitude_m or 100.0)
     w = scenario.world
     print(f"world seed {args.seed}: {len(w.streets)} streets, {len(w.intersections)} intersections, "
           f"{len(w.buildings)} buildings ({w.generation_s:.1f} s)")
@@ -54,16 +68,51 @@ def run(args: argparse.Namespace) -> int:
     return _closed_loop(args, scenario)
 
 
+def _mission_scenario(args: argparse.Namespace):
+    """A scenario from a mission file over the seeded world (what ``build_scenario`` carries, minus sites).
+
+    The world's NED frame is the paper scenario's (origin ``PAPER_ORIGIN``); a mission with another
+    origin is moved into it (waypoints and start shifted by the origins' NED offset).
+    """
+    from dataclasses import replace
+
+    from streetnavd.errors import InputError
+    from streetnavd.mission import geodetic_to_ned, load_mission
+    from streetnavd.sim.city import WorldConfig, load_or_generate
+    from streetnavd.sim.scenarios import PAPER_ORIGIN, Scenario
+
+    mission = load_mission(args.mission)
+    if args.altitude_m is not None:
+        mission = replace(mission, altitude_m=args.altitude_m)
+    world = load_or_generate(WorldConfig(seed=args.seed))
+    if mission.origin is not None:
+        dn, de = geodetic_to_ned(mission.origin.lat_deg, mission.origin.lon_deg, PAPER_ORIGIN)
+        if abs(dn) > 0.01 or abs(de) > 0.01:
+            print(f"mission origin is N {dn:.1f} m, E {de:.1f} m from the simulated world's origin: moving it there")
+            mission = replace(mission, waypoints=tuple(replace(w, north_m=w.north_m + dn, east_m=w.east_m + de)
+                                                       for w in mission.waypoints),
+                              start_north_m=mission.start_north_m + dn, start_east_m=mission.start_east_m + de)
+    mission = replace(mission, origin=PAPER_ORIGIN)
+    for w in ((None, mission.start_north_m, mission.start_east_m),
+              *((wp.name, wp.north_m, wp.east_m) for wp in mission.waypoints)):
+        if not world.raster.contains(w[1], w[2], margin_m=30.0):
+            raise InputError(f"{args.mission}: {w[0] or 'start'} (N {w[1]:.1f}, E {w[2]:.1f}) is outside the "
+                             f"simulated world (seed {args.seed}) with 30 m to spare")
+    return Scenario(name=mission.name, world=world, mission=mission, sites=[])
+
+
 def _closed_loop(args: argparse.Namespace, scenario) -> int:
     from streetnavd.progress import Progress
     from streetnavd.simulation import SimOptions, run_simulation
 
     opts = SimOptions(seed=args.seed, camera_size=args.camera, frame_rate_hz=args.frame_rate_hz,
                       use_landmarks=not args.no_landmarks, max_time_s=args.max_time_s, realtime=args.realtime,
-                      record_dir=args.record, log_dir=args.log_dir)
+                      record_dir=args.record, log_dir=args.log_dir, signing_key=args.signing_key_bytes)
     res = run_simulation(scenario, opts, progress=Progress("waypoints"))
     rep = res.report
     print("sim: " + ", ".join(f"{k}={rep.get(k)}" for k in REPORT_KEYS))
+    if rep.get("signing"):
+        print("signing: " + ", ".join(f"{k}={v}" for k, v in rep["signing"].items()))
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(rep, indent=2) + "\n")
