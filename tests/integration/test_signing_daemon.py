@@ -1,0 +1,201 @@
+"""MAVLink 2 signing between the daemon and the fake autopilot (issue 8 item 7), over real UDP.
+
+Both directions: a forger's unsigned or wrongly signed frames are dropped and counted by the
+daemon's link and by the fake autopilot; without signing the same forgery works (so the tests
+can fail). A signed closed loop completes a short mission; ``streetnavd sim --signing-key`` wires
+the key through and refuses a key file others can read.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+from dataclasses import replace
+
+import pytest
+
+from streetnavd.cli import main
+from streetnavd.daemon import PHASE_MISSION
+from streetnavd.mavlink.connection import dialect_module, local_port, open_link
+from streetnavd.mavlink.constants import CopterMode
+from streetnavd.mavlink.signing import key_from_passphrase, setup_link_signing, signing_timestamp
+from tests.integration.test_safety import fly, make_bench, received
+
+KEY = key_from_passphrase("daemon and autopilot share this")
+OTHER = key_from_passphrase("the forger guesses this")
+MAV = dialect_module()
+
+
+def _forger(key: bytes | None = None):
+    """A pymavlink endpoint that packs frames as the autopilot (sysid 1, compid 1) would."""
+    mav = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = signing_timestamp()
+        mav.signing.link_id = 7
+    return mav
+
+
+def _forged_loiter_heartbeat(mav) -> bytes:
+    msg = MAV.MAVLink_heartbeat_message(2, 3, 1 | 128, int(CopterMode.LOITER), 4, 3)
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(buf)
+
+
+def _daemon_port(bench) -> int:
+    port = local_port(bench.link.conn)
+    assert port is not None
+    return port
+
+
+@pytest.fixture
+def signed_bench():
+    made = []
+
+    def make(**kwargs):
+        b = make_bench()
+        b.close()
+        from streetnavd.daemon import CoreSettings
+        from streetnavd.simulation import DaemonBench
+        from tests.integration.test_safety import CAMERA_SIZE, MISSION, ScriptedNav
+
+        def camera(bench):
+            from streetnavd.camera.faulty import FaultyCameraSource
+            from streetnavd.simulation import TextureCamera
+
+            return FaultyCameraSource(TextureCamera(bench, size=CAMERA_SIZE))
+
+        b = DaemonBench(MISSION, ScriptedNav(), CoreSettings(auto_takeoff=True, takeoff_alt_m=MISSION.altitude_m),
+                        camera=camera, **kwargs)
+        made.append(b)
+        return b
+
+    yield make
+    for b in made:
+        b.close()
+
+
+@pytest.mark.parametrize("forgery", ["unsigned", "wrong key"])
+def test_daemon_rejects_and_counts_forged_autopilot_frames(signed_bench, forgery):
+    bench = signed_bench(ap_key=KEY, ap_require_signing=True, daemon_key=KEY, daemon_require_signing=True)
+    fly(bench)
+    port = _daemon_port(bench)
+    mav = _forger(None if forgery == "unsigned" else OTHER)
+    rejected = bench.link.signing.reject_count
+    t0 = bench.t_s
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _ in range(20):  # "the pilot switched to LOITER", 20 times over 2 s
+            s.sendto(_forged_loiter_heartbeat(mav), ("127.0.0.1", port))
+            bench.run(0.1)
+    assert bench.link.signing.reject_count - rejected == 20
+    assert bench.link.state.signature_rejections >= 20
+    if forgery == "wrong key":
+        assert bench.link.signing.badsig_count >= 20
+    # Not believed: still flying the mission, setpoints at 15 Hz, no takeover seen.
+    assert bench.link.state.mode_name == "GUIDED"
+    assert bench.core.counters.takeovers == 0
+    assert len(received(bench, t0)) >= 28
+    assert bench.link.signing.goodsig_count > 100  # the real autopilot's frames pass
+
+
+def test_without_signing_the_same_forgery_takes_the_daemon_over(signed_bench):
+    bench = signed_bench()
+    fly(bench)
+    port = _daemon_port(bench)
+    mav = _forger()
+    withheld = bench.core.counters.setpoints_withheld
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(_forged_loiter_heartbeat(mav), ("127.0.0.1", port))
+    bench.run(0.1)
+    # Believed (until the real autopilot's next heartbeat): this is what signing prevents.
+    assert bench.core.counters.takeovers == 1
+    assert bench.link.state.mode_name == "LOITER"
+    assert bench.core.counters.setpoints_withheld > withheld
+
+
+@pytest.mark.parametrize("forgery", ["unsigned", "wrong key"])
+def test_autopilot_rejects_and_counts_forged_commands(signed_bench, forgery):
+    bench = signed_bench(ap_key=KEY, ap_require_signing=True, daemon_key=KEY, daemon_require_signing=True)
+    fly(bench)
+    ap = bench.ap
+    before = ap.counters()
+    forger = open_link(f"udpout:127.0.0.1:{bench.port}", 255, 190)
+    try:
+        if forgery == "wrong key":
+            setup_link_signing(forger, OTHER, require_signing=False, link_id=5)
+        for _ in range(10):
+            forger.mav.command_long_send(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)  # force disarm
+            forger.mav.set_position_target_local_ned_send(0, 1, 1, 1, 2503, 0, 0, 0, 0, 9.0, 0, 0, 0, 0, 0.0, 0)
+            bench.run(0.1)
+    finally:
+        forger.close()
+    after = ap.counters()
+    assert after["link_signature_rejected"] - before["link_signature_rejected"] == 20
+    assert after["commands_received"] == before["commands_received"]
+    assert ap.armed and ap.mode == CopterMode.GUIDED
+    assert all(abs(r.velocity_ned_m_s[1]) < 1e-9 for r in ap.setpoint_log)  # no forged 9 m/s east
+    assert after["setpoints_received"] - before["setpoints_received"] >= 14  # the daemon's, signed
+
+
+def test_a_daemon_with_the_wrong_key_gets_nowhere_and_both_sides_count_it(signed_bench):
+    bench = signed_bench(ap_key=KEY, ap_require_signing=True, daemon_key=OTHER, daemon_require_signing=True)
+    bench.run(8.0)
+    # It never hears a valid heartbeat, so all it sends is its own 1 Hz heartbeat: every one refused.
+    assert bench.ap.counters()["link_signature_rejected"] >= bench.link.sent["HEARTBEAT"] >= 7
+    assert bench.ap.counters()["heartbeats_received"] == 0
+    assert bench.ap.counters()["ext_nav_received"] == 0 and not bench.ap.armed
+    assert bench.link.signing.reject_count > 100  # the autopilot's telemetry, refused by the daemon
+    assert bench.link.state.last_heartbeat_s is None and bench.core.phase != PHASE_MISSION
+
+
+def test_the_daemon_keeps_its_signing_timestamp_near_the_wall_clock(signed_bench):
+    bench = signed_bench(ap_key=KEY, ap_require_signing=True, daemon_key=KEY, daemon_require_signing=True)
+    bench.run(1.0)
+    sg = bench.link.signing
+    now = signing_timestamp()
+    assert abs(sg.timestamp - now) < 10 * 100_000
+    sg.timestamp -= 120 * 100_000  # two minutes behind, as an idle link drifts
+    bench.run(10.5)  # the daemon bumps it at most every 10 s, as MAVProxy does
+    assert sg.timestamp >= now
+    assert bench.ap.counters()["link_signature_rejected"] == 0  # and the autopilot still accepts it
+
+
+def test_a_signed_closed_loop_completes_a_short_mission(paper):
+    from streetnavd.simulation import SimOptions, run_simulation
+
+    wp = paper.mission.waypoints[0]
+    mission = replace(paper.mission, name="short", altitude_m=35.0, waypoints=(wp,),
+                      start_yaw_rad=math.atan2(wp.east_m, wp.north_m))
+    res = run_simulation(replace(paper, mission=mission), SimOptions(seed=0, signing_key=KEY, max_time_s=120.0,
+                                                                     max_hover_s=5.0))
+    assert res.mission_complete
+    sg = res.report["signing"]
+    assert sg["daemon_good"] > 1000 and sg["autopilot_good"] > 1000
+    assert sg["daemon_bad"] == sg["daemon_rejected"] == sg["autopilot_rejected"] == 0
+
+
+def test_sim_command_takes_a_signing_key_and_refuses_one_others_can_read(tmp_path, capsys, monkeypatch, paper):
+    key = tmp_path / "sim.key"
+    key.write_text("sim passphrase\n")
+    key.chmod(0o644)
+    assert main(["sim", "--signing-key", str(key)]) == 2
+    assert "chmod 600" in capsys.readouterr().err  # refused before anything is built or flown
+    key.chmod(0o600)
+    # The key reaches the closed loop (which the test above flies signed); skip the slow parts here.
+    import streetnavd.sim.scenarios
+    import streetnavd.simulation
+    from streetnavd.simulation import SimResult
+
+    seen = {}
+
+    def fake_run(scenario, opts, progress=None):
+        seen["key"] = opts.signing_key
+        return SimResult(report={"mission_complete": True, "signing": {"daemon_bad": 0}}, evaluator=None)
+
+    monkeypatch.setattr(streetnavd.sim.scenarios, "build_scenario", lambda *a, **k: paper)
+    monkeypatch.setattr(streetnavd.simulation, "run_simulation", fake_run)
+    assert main(["sim", "--signing-key", str(key)]) == 0
+    assert seen["key"] == key_from_passphrase("sim passphrase")
+    assert "signing: daemon_bad=0" in capsys.readouterr().out
