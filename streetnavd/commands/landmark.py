@@ -70,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--path", type=_path, default=None, metavar="N,E:N,E[:...]",
                    help="--auto: route in NED metres (default: start, then the --waypoints/--mission-in points)")
     p.add_argument("--streets", type=Path, default=None, metavar="FILE",
-                   help="--auto: street map (streets.json as 'streetnavd world' writes it): junctions and widths")
+                   help="--auto/--suggest: street map (streets.json as 'streetnavd world' writes it): junctions "
+                   "and their streets' widths")
     p.add_argument("--corridor-m", type=positive_float, default=20.0, help="--auto: distance from the path (20)")
     p.add_argument("--spacing-m", type=positive_float, default=40.0,
                    help="--auto: at least this far apart and from the start (40)")
@@ -89,8 +90,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--template-px must be at least 16")
     if args.auto and args.path is None and args.waypoints is None and args.mission_in is None:
         raise InputError("--auto needs --path N,E:N,E (or --waypoints / --mission-in as the route)")
-    if not args.auto and (args.path is not None or args.count is not None or args.streets is not None):
-        raise InputError("--path, --count and --streets only go with --auto")
+    if not args.auto and (args.path is not None or args.count is not None):
+        raise InputError("--path and --count only go with --auto")
+    if args.streets is not None and not (args.auto or args.suggest):
+        raise InputError("--streets goes with --auto or --suggest")
     if args.count is not None and args.count < 1:
         raise InputError("--count must be at least 1")
     opts = MakeOptions(ortho=args.ortho, out_dir=args.out, waypoints_csv=args.waypoints,

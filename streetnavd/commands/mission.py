@@ -13,7 +13,7 @@ NAME = "mission"
 HELP = "mission files: validate, import, upload, show"
 
 #: Action modules in the order ``--help`` lists them.
-ACTION_MODULES = ["validate", "upload", "show"]
+ACTION_MODULES = ["validate", "import", "upload", "show"]
 
 
 def _modules():

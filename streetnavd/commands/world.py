@@ -28,18 +28,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ortho-gsd-m-px", type=positive_float, default=0.2,
                         help="GSD of orthophoto.png/.tif for landmark make (default 0.2, a multiple of 0.1)")
     parser.add_argument("--no-ortho", action="store_true", help="do not write orthophoto.png/.json/.tif")
+    parser.add_argument("--no-scenario", action="store_true",
+                        help="skip the scenario's mission and templates (choosing its path takes ~10 s)")
 
 
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from streetnavd.sim.city import WorldConfig, load_or_generate
     from streetnavd.sim.preview import world_preview
-    from streetnavd.sim.scenarios import build_scenario
+    from streetnavd.sim.scenarios import PAPER_ORIGIN, build_scenario
 
     args.out.mkdir(parents=True, exist_ok=True)
-    scenario = build_scenario(args.scenario, args.seed, out_dir=args.out / "scenario")
-    world = scenario.world
-    cv2.imwrite(str(args.out / "preview.png"), world_preview(world, scenario.mission))
+    scenario = None if args.no_scenario else build_scenario(args.scenario, args.seed, out_dir=args.out / "scenario")
+    world = load_or_generate(WorldConfig(seed=args.seed)) if scenario is None else scenario.world
+    origin = PAPER_ORIGIN if scenario is None else scenario.mission.origin
+    cv2.imwrite(str(args.out / "preview.png"), world_preview(world, None if scenario is None else scenario.mission))
     (args.out / "streets.json").write_text(json.dumps(world.metadata(), indent=1) + "\n")
     if args.full_ortho:
         cv2.imwrite(str(args.out / "ortho.png"), world.ortho_bgr)
@@ -47,13 +51,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"world seed {args.seed} ({world.generation_s:.1f} s): {len(world.streets)} streets, "
           f"{len(world.intersections)} intersections, {len(world.buildings)} buildings; "
           f"{world.raster.width_px}x{world.raster.height_px} px at {world.raster.gsd_m_px} m/px")
-    print(f"wrote {args.out}/preview.png, streets.json, scenario/mission.yaml")
+    print(f"wrote {args.out}/preview.png, streets.json" + ("" if scenario is None else ", scenario/mission.yaml"))
     if not args.no_ortho:
         from streetnavd.errors import InputError
         from streetnavd.planning.ortho_export import write_world_orthophoto
 
         try:
-            written = write_world_orthophoto(world, scenario.mission.origin, args.out, args.ortho_gsd_m_px)
+            written = write_world_orthophoto(world, origin, args.out, args.ortho_gsd_m_px)
         except ValueError as exc:
             raise InputError(f"--ortho-gsd-m-px: {exc}") from None
         print("wrote " + ", ".join(str(p) for p in written.files))

@@ -42,7 +42,7 @@ class MakeOptions:
     suggest: bool = False
     auto: bool = False
     path_ne: list[tuple[float, float]] | None = None
-    streets: Path | None = None  # --auto: street map (junctions + widths), see planning.street_map
+    streets: Path | None = None  # --auto/--suggest: street map (junctions + widths), see planning.street_map
     corridor_m: float = 20.0
     spacing_m: float = 40.0
     count: int | None = None
@@ -134,6 +134,7 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
         made = [MadeWaypoint(f"lm{i}", s, s.total >= opts.min_score) for i, s in enumerate(picked, start=1)]
     else:
         points = _requested_points(opts, base)
+        mapped = read_street_map(opts.streets) if opts.streets is not None and opts.suggest else []
         for k, p in enumerate(points, start=1):
             n, e = p.ned(origin, str(opts.waypoints_csv or opts.base_mission))
             if not ortho.covers(n, e, margin):
@@ -146,12 +147,12 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
             mw = MadeWaypoint(p.name, s, s.total >= opts.min_score and s.model is not None)
             if opts.suggest and not mw.with_landmark:
                 say(f"      searching for better points near {p.name} ...")
-                mw.suggestions = suggest_nearby(ortho.gray, r, n, e, p.street_width_m, cfg)
+                mw.suggestions = suggest_nearby(ortho.gray, r, n, e, p.street_width_m, cfg, junctions=mapped)
                 for q in mw.suggestions:
                     away_m = math.hypot(q.north_m - n, q.east_m - e)
                     say(f"      suggestion: N {q.north_m:.1f} E {q.east_m:.1f} ({away_m:.0f} m away): {q.describe()}")
                 if not mw.suggestions:
-                    say("      no better point within 25 m")
+                    say("      no better point within 20 m")
             made.append(mw)
     for mw in made:
         if opts.auto:

@@ -26,7 +26,9 @@ class WrittenOrtho:
 
 
 def local_tmerc_proj(origin: Origin) -> str:
-    return (f"+proj=tmerc +lat_0={origin.lat_deg!r} +lon_0={origin.lon_deg!r} +k=1 +x_0=0 +y_0=0 "
+    # Scale k: NED is at the origin's height, the projection on the ellipsoid (1.9e-5 at 120 m).
+    k = 1.0 + origin.alt_m / 6378137.0
+    return (f"+proj=tmerc +lat_0={origin.lat_deg!r} +lon_0={origin.lon_deg!r} +k={k!r} +x_0=0 +y_0=0 "
             "+ellps=WGS84 +units=m +no_defs")
 
 

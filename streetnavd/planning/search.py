@@ -3,11 +3,12 @@
 With a street map (:func:`pick_mapped_junctions`) the junctions near the path are known and each is
 rated fully (:func:`score_point`, about a second each, most of it the template's border model)
 with its streets' known widths. From the imagery alone (:func:`pick_along_path`,
-:func:`suggest_nearby`) a grid of probes is filtered by the cheap part of the score
-(:func:`~streetnavd.planning.scoring.quick_score`), a street width measured on both sides
-(:func:`~streetnavd.planning.scoring.street_evidence`, snapped onto the centre lines) and
-Algorithm 1 on the template; the best survivors are rated fully. That imagery-only search is weak on
-the simulated city (it finds streets, seldom the junction centres): give a street map when there is one.
+:func:`suggest_nearby`) a grid of probes is filtered by street evidence
+(:func:`~streetnavd.planning.scoring.street_evidence`: a street width measured on both sides, the
+probe moved onto the centre lines) and the cheap part of the score at the moved point
+(:func:`~streetnavd.planning.scoring.quick_score`); the best survivors are rated fully. That
+imagery-only search is weak on the simulated city (it finds streets, seldom the junction centres):
+give a street map when there is one.
 """
 
 from __future__ import annotations
@@ -19,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from streetnavd.core.borders import BorderConfig, extract_borders
-from streetnavd.core.raster import GeoRaster, crop_north_up
+from streetnavd.core.raster import GeoRaster
 from streetnavd.planning.scoring import (
     GOOD_SCORE,
     LandmarkScore,
@@ -61,33 +61,26 @@ def street_candidates(gray: np.ndarray, raster: GeoRaster, probes: np.ndarray, c
                       limit: int = 12) -> list[tuple[float, float]]:
     """The most promising points near ``probes`` (N, 2), best first, ``min_apart_m`` apart.
 
-    A probe passes when its correlation is unique and sharp (:func:`quick_score`), a street's width
-    is measured on both sides of it (:func:`street_evidence`, which also moves it onto the centre
-    lines it found) and Algorithm 1 finds that street's two kerbs in the template there; candidates
-    rank by the shorter kerb's length.
+    Each probe is moved onto the centre lines of the streets whose width is measured on both sides
+    of it (:func:`street_evidence`: at a junction, onto its centre); the moved point must then pass
+    the cheap correlation score (:func:`quick_score`). Points on two measured streets rank first.
     """
-    g = config.template_gsd_m_px
     margin = required_margin_m(config)
     pts, rank = [], []
     for k, (n, e) in enumerate(probes):
         if k % 25 == 0 or k == len(probes) - 1:
             progress("probes", k + 1, len(probes))
-        if quick_score(gray, raster, float(n), float(e), config) < GOOD_SCORE:
-            continue
         ev = street_evidence(gray, raster, float(n), float(e), config)
         if not ev.confident_streets or not raster.contains(ev.north_m, ev.east_m, margin):
             continue
-        tpl = crop_north_up(gray, raster, ev.north_m, ev.east_m, config.template_px, g)
-        res = extract_borders(tpl, BorderConfig(), street_polarity=1)
-        if not res.ok or res.border1 is None or res.border2 is None:
+        q = quick_score(gray, raster, ev.north_m, ev.east_m, config)
+        if q < GOOD_SCORE:
             continue
-        kerb_m = min(res.border1.length_px, res.border2.length_px) * g
         pts.append((ev.north_m, ev.east_m))
-        rank.append(kerb_m + 0.01 * ev.confident_streets)
+        rank.append(ev.confident_streets + q)
     if not pts:
         return []
-    arr = np.array(pts)
-    return [pts[i] for i in _best_apart(arr, np.array(rank), min_apart_m, limit)]
+    return [pts[i] for i in _best_apart(np.array(pts), np.array(rank), min_apart_m, limit)]
 
 
 def _full_scores(gray: np.ndarray, raster: GeoRaster, points: list[tuple[float, float]], config: ScoreConfig,
@@ -101,21 +94,39 @@ def _full_scores(gray: np.ndarray, raster: GeoRaster, points: list[tuple[float, 
 
 def suggest_nearby(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float,
                    known_width_m: float | None = None, config: ScoreConfig = DEFAULT_CONFIG,
-                   radius_m: float = 25.0, step_m: float = 3.0, count: int = 3, full_limit: int = 8,
-                   progress: ProgressFn = _no_progress) -> list[LandmarkScore]:
-    """Good landmark points within ``radius_m`` of a requested one, best first (ties: nearer first)."""
+                   radius_m: float = 20.0, step_m: float = 4.0, count: int = 3, full_limit: int = 16,
+                   progress: ProgressFn = _no_progress,
+                   junctions: Sequence[MapJunction] = ()) -> list[LandmarkScore]:
+    """Good landmark points within ``radius_m`` of a requested one, best first (ties: nearer first).
+
+    A grid of points passing the cheap correlation score is rated fully (the best ``full_limit`` by
+    that score, ``step_m`` apart), and so are the street map's junctions within the radius (with
+    their streets' known widths) when ``junctions`` are given.
+    """
     margin = required_margin_m(config)
     offs = np.arange(-radius_m, radius_m + 1e-9, step_m)
-    probes = np.array([(north_m + dn, east_m + de) for dn in offs for de in offs
-                       if math.hypot(dn, de) <= radius_m and raster.contains(north_m + dn, east_m + de, margin)])
-    if probes.size == 0:
-        return []
-    near = [p for p in street_candidates(gray, raster, probes, config, progress, 2 * step_m, full_limit)
-            if math.hypot(p[0] - north_m, p[1] - east_m) <= radius_m]
-    scores = _full_scores(gray, raster, near, config, known_width_m, progress)
+    grid = np.array([(north_m + dn, east_m + de) for dn in offs for de in offs
+                     if 0 < math.hypot(dn, de) <= radius_m and raster.contains(north_m + dn, east_m + de, margin)])
+    scores: list[LandmarkScore] = []
+    if grid.size:
+        quick = np.array([quick_score(gray, raster, float(n), float(e), config) for n, e in grid])
+        progress("quick scores", len(grid), len(grid))
+        ok = np.flatnonzero(quick >= GOOD_SCORE)
+        picked = [tuple(grid[ok[i]]) for i in _best_apart(grid[ok], quick[ok], step_m, full_limit)]
+        scores = _full_scores(gray, raster, [(float(n), float(e)) for n, e in picked], config, known_width_m,
+                              progress)
+    for j in junctions:
+        if math.hypot(j.north_m - north_m, j.east_m - east_m) <= radius_m and raster.contains(j.north_m, j.east_m,
+                                                                                             margin):
+            scores.extend(score_point(gray, raster, j.north_m, j.east_m, w, config, width_source="map")
+                          for w in sorted(set(j.street_widths_m)))
     good = [s for s in scores if s.good]
     good.sort(key=lambda s: (-round(s.total, 2), math.hypot(s.north_m - north_m, s.east_m - east_m)))
-    return good[:count]
+    out: list[LandmarkScore] = []
+    for s in good:
+        if all(math.hypot(s.north_m - o.north_m, s.east_m - o.east_m) >= step_m for o in out):
+            out.append(s)
+    return out[:count]
 
 
 @dataclass(frozen=True)
