@@ -10,6 +10,7 @@ when its grid is rotated (UTM grid convergence) or not square (lat/lon rasters).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,7 +109,11 @@ def _load_geotiff(path: Path, origin: Origin | None) -> Orthophoto:
         raise InputError(f"{path}: reading GeoTIFFs needs rasterio: pip install 'streetnavd[geo]' "
                          "(or convert it to PNG and give --gsd-m-px)") from None
     try:
-        with rasterio.open(path) as ds:
+        # A file without georeference gets our own message below instead of rasterio's warning.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            ds = rasterio.open(path)
+        with ds:
             if ds.crs is None:
                 raise InputError(f"{path}: GeoTIFF has no CRS (no georeference); give a PNG with --gsd-m-px")
             if ds.transform.is_identity:
@@ -124,7 +129,7 @@ def _load_geotiff(path: Path, origin: Origin | None) -> Orthophoto:
     gray, notes = _to_gray_u8(img, str(path))
     # Pixel centres on a 9x9 lattice -> CRS -> WGS84.
     cs, rs = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 9))
-    xs, ys = transform * (cs.ravel() + 0.5, rs.ravel() + 0.5)
+    xs, ys = _apply(transform, cs.ravel() + 0.5, rs.ravel() + 0.5)
     lons, lats = crs_transform(crs, "EPSG:4326", list(np.ravel(xs)), list(np.ravel(ys)))
     lats, lons = np.asarray(lats), np.asarray(lons)
     if origin is None:
@@ -134,6 +139,11 @@ def _load_geotiff(path: Path, origin: Origin | None) -> Orthophoto:
     ne = np.array([geodetic_to_ned(float(la), float(lo), origin) for la, lo in zip(lats, lons, strict=True)])
     affine = fit_ned_affine(cs.ravel(), rs.ravel(), ne[:, 0], ne[:, 1])
     return _north_up(path, gray, (mask > 0).astype(np.uint8), affine, origin, notes)
+
+
+def _apply(t, col, row) -> tuple[np.ndarray, np.ndarray]:
+    """A geotransform (``affine.Affine``) on pixel coordinates, written out (its ``*`` is deprecated)."""
+    return t.a * col + t.b * row + t.c, t.d * col + t.e * row + t.f
 
 
 def _north_up(path: Path, gray: np.ndarray, valid: np.ndarray, affine: NedAffine, origin: Origin,
