@@ -493,7 +493,13 @@ async def run_daemon(core: DaemonCore, source: Any, tick_hz: float = 50.0, stop:
             if on_tick is not None:
                 on_tick(core, now)
             if not busy:
-                frame = source.latest()
+                try:
+                    frame = source.latest()
+                except Exception:  # a broken source is a camera failure (no frames), not a crash
+                    core.counters.extra["source_errors"] = core.counters.extra.get("source_errors", 0) + 1
+                    if core.counters.extra["source_errors"] <= 10:
+                        log.exception("camera_source_failed")
+                    frame = None
                 if frame is not None:
                     busy = True
                     task = asyncio.create_task(process(frame))

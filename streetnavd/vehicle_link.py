@@ -29,6 +29,7 @@ import numpy as np
 from streetnavd.attitude_history import AttitudeHistory, AttitudeSample
 from streetnavd.core.guidance import Setpoint
 from streetnavd.errors import InputError
+from streetnavd.log import get_logger
 from streetnavd.mavlink.connection import connect_tcp_once, dialect_module, open_link, parse_link_url
 from streetnavd.mavlink.constants import (
     MAV_AUTOPILOT_INVALID,
@@ -40,6 +41,7 @@ from streetnavd.mavlink.constants import (
 )
 from streetnavd.mavlink.signing import TIMESTAMP_BUMP_PERIOD_S, keep_timestamp_current
 
+_log = get_logger("streetnavd.vehicle_link")
 MAV_FRAME_LOCAL_NED = 1
 #: Float fields that must be finite for a message to be used.
 _FLOAT_FIELDS = {"ATTITUDE": ("roll", "pitch", "yaw"), "ALTITUDE": ("altitude_relative",),
@@ -70,6 +72,7 @@ class AutopilotState:
     bad_data: int = 0
     signature_rejections: int = 0
     bad_values: int = 0  # well-formed messages with NaN/inf where numbers belong: dropped
+    handler_errors: int = 0  # messages that made our handling (or a listener) raise: counted, skipped
     #: Largest time_boot_ms seen since the last boot (any message that carries it).
     boot_ms_high: int | None = None
 
@@ -106,6 +109,8 @@ class VehicleLink:
         self._require_signing = require_signing
         self._last_ts_bump_s: float | None = None
         self._tcp = url.startswith("tcp:")
+        self._udp = url.startswith(("udpin:", "udpout:"))
+        self._rx_queue: deque = deque()
         self._tcp_dead = False
         self._next_reconnect_s = -math.inf
         self._last_rx_s: float | None = None
@@ -186,23 +191,58 @@ class VehicleLink:
         out = []
         for _ in range(10_000):  # a flood cannot keep the loop here for ever
             try:
-                msg = self.conn.recv_msg()
+                msg = self._recv()
             except (OSError, ValueError):
                 self.state.bad_data += 1
                 break
             except Exception:  # a parser bug on garbage must not take the daemon down
                 self.state.bad_data += 1
+                self.state.handler_errors += 1
                 continue
             if msg is None:
                 break
             self._last_rx_s = now_s
             out.append(msg)
-            if self.tap is not None and msg.get_type() != "BAD_DATA":
-                self.tap("in", msg)
-            self._handle(msg, now_s)
-            for listener in self.listeners:
-                listener(msg, now_s)
+            try:
+                if self.tap is not None and msg.get_type() != "BAD_DATA":
+                    self.tap("in", msg)
+                self._handle(msg, now_s)
+                for listener in self.listeners:
+                    listener(msg, now_s)
+            except Exception as exc:  # a well-formed message we cannot digest: counted, never fatal
+                self.state.handler_errors += 1
+                if self.state.handler_errors <= 10:
+                    _log.warning("message_handling_failed", type=msg.get_type(), error=repr(exc))
         return out
+
+    def _recv(self):
+        """The next message. UDP is read a datagram at a time, each parsed on its own: pymavlink's
+        stream parser would let a datagram that ends inside a frame swallow the next datagrams
+        (a 3-byte header announcing 280 bytes blinds the link for 13 heartbeats), and its UDP
+        ``recv_msg`` returns at most one message per datagram."""
+        if self._rx_queue:
+            return self._rx_queue.popleft()
+        if not self._udp:
+            return self.conn.recv_msg()
+        data = self.conn.recv()
+        if not data:
+            return None
+        mav = self.mav
+        self._reset_parser()
+        msgs = mav.parse_buffer(data) or []
+        if mav.buf_len() > 0:  # the datagram ended inside a frame
+            msgs.append(self._d.MAVLink_bad_data(bytearray(data[-mav.buf_len():]), "Truncated frame"))
+            self._reset_parser()
+        for m in msgs:
+            self.conn.post_message(m)
+        self._rx_queue.extend(msgs[1:])
+        return msgs[0] if msgs else None
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = self._d.HEADER_LEN_V1 + 2
 
     def _handle(self, msg, now_s: float) -> None:
         kind = msg.get_type()
@@ -217,6 +257,10 @@ class VehicleLink:
             return
         if kind in _FLOAT_FIELDS and not all(math.isfinite(getattr(msg, f)) for f in _FLOAT_FIELDS[kind]):
             st.bad_values += 1
+            return
+        if kind == "ATTITUDE" and not (abs(msg.roll) <= math.pi and abs(msg.pitch) <= math.pi
+                                       and abs(msg.yaw) <= 2 * math.pi):
+            st.bad_values += 1  # not an angle: a corrupt or forged message
             return
         boot_ms = getattr(msg, "time_boot_ms", None) if kind in _BOOT_CLOCK_MESSAGES else None
         if boot_ms is not None and msg.get_srcComponent() == 1:

@@ -18,6 +18,9 @@ import cv2
 import numpy as np
 
 from streetnavd.errors import InputError
+from streetnavd.log import get_logger
+
+_log = get_logger("streetnavd.camera")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
 
@@ -152,6 +155,8 @@ class FolderSource:
         self._next = 0
         self._next_t = None
         self.errors = 0
+        #: (file name, reason) of every image skipped as truncated or corrupt.
+        self.skipped: list[tuple[str, str]] = []
 
     def latest(self) -> Frame | None:
         if self._next >= len(self.files):
@@ -165,11 +170,14 @@ class FolderSource:
             self._next_t += self.period_s
         path = self.files[self._next]
         self._next += 1
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        img, why = _read_image(path)
         if img is None:
             self.errors += 1  # a truncated or corrupt file is skipped, not fatal
+            self.skipped.append((path.name, why))
+            if self.errors <= 20:
+                _log.warning("image_skipped", file=str(path), reason=why)
             return None
-        return Frame(to_gray(img), now, self._next - 1)
+        return Frame(img, now, self._next - 1)
 
     @property
     def alive(self) -> bool:
@@ -177,6 +185,26 @@ class FolderSource:
 
     def close(self) -> None:
         pass
+
+
+def _read_image(path: Path) -> tuple[np.ndarray | None, str]:
+    """Decode an image file to grey, or (None, why). A JPEG without its end marker is truncated
+    (OpenCV would decode it with the missing part grey); unreadable files are corrupt."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return None, f"cannot read: {exc.strerror or exc}"
+    if path.suffix.lower() in (".jpg", ".jpeg") and not data.rstrip(b"\0").endswith(b"\xff\xd9"):
+        return None, "truncated JPEG (no end-of-image marker)"
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        return None, f"cannot decode: {str(exc).strip().splitlines()[-1]}"
+    if img is None or img.size == 0:
+        return None, "cannot decode (truncated or corrupt)"
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1.0, float(img.max())))
+    return to_gray(img), ""
 
 
 class _RenderedCamera:
@@ -279,9 +307,15 @@ class SimStateCameraSource(_RenderedCamera):
                         (float(msg.vn), float(msg.ve), float(msg.vd)))
 
     def _set_truth(self, now_s: float, lat_deg: float, lon_deg: float, down_m: float, att, vel) -> None:
+        import math
+
         from streetnavd.core.geometry import Pose
         from streetnavd.mission import geodetic_to_ned
 
+        values = (lat_deg, lon_deg, down_m, float(att.roll), float(att.pitch), float(att.yaw), *map(float, vel))
+        if not all(math.isfinite(v) for v in values) or abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
+            self.errors += 1  # a corrupt truth message: keep the last good one
+            return
         n, e = geodetic_to_ned(lat_deg, lon_deg, self.origin)
         pose = Pose(n, e, down_m, float(att.roll), float(att.pitch), float(att.yaw))
         self._truth = (now_s, pose, vel)

@@ -130,6 +130,42 @@ def setup_link_signing(conn, key: bytes, require_signing: bool, link_id: int = 0
         initial_timestamp=signing_timestamp(unix_s),
         link_id=link_id,
     )
+    harden_signature_check(conn.mav)
+
+
+def harden_signature_check(mav) -> None:
+    """Check a frame's signature *before* its timestamp is recorded (pymavlink 2.4.50 does it after).
+
+    pymavlink's ``check_signature`` stores the timestamp of a new or newer frame for its stream
+    (link_id, sysid, compid) and only then compares the hash. One forged frame with a bad
+    signature and a timestamp far in the future therefore makes every later genuine frame of
+    that stream "old" and rejected: a forger who cannot sign can still silence the autopilot.
+    The MAVLink C library compares the hash first; so does this replacement, which keeps
+    pymavlink's rules otherwise (a new stream at most a minute behind, strictly increasing
+    timestamps per stream, our own timestamp moved up to the newest one accepted).
+    """
+    signing = mav.signing
+    unpack = mav.mav_sign_unpacker.unpack
+
+    def check_signature(msgbuf, src_system: int, src_component: int) -> bool:
+        h = hashlib.sha256()
+        h.update(signing.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], src_system, src_component)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # a replay, or out of order
+        if last is None and timestamp + 60 * TICKS_PER_S < signing.timestamp:
+            return False  # a new stream more than a minute behind us
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    mav.check_signature = check_signature
 
 
 def keep_timestamp_current(conn, unix_s: float | None = None) -> None:

@@ -50,14 +50,14 @@ MISSION = Mission(name="safety", altitude_m=10.0, waypoints=(Waypoint("far", 500
                   origin=Origin(56.4690, 84.9480, 120.0))
 
 
-def make_bench(faults=(), transport="udp", **settings) -> DaemonBench:
+def make_bench(faults=(), transport="udp", bench_kwargs: dict | None = None, **settings) -> DaemonBench:
     settings.setdefault("auto_takeoff", True)
     s = CoreSettings(takeoff_alt_m=MISSION.altitude_m, **settings)
 
     def camera(bench):
         return FaultyCameraSource(TextureCamera(bench, size=CAMERA_SIZE), faults)
 
-    return DaemonBench(MISSION, ScriptedNav(), s, camera=camera, transport=transport)
+    return DaemonBench(MISSION, ScriptedNav(), s, camera=camera, transport=transport, **(bench_kwargs or {}))
 
 
 def fly(bench: DaemonBench, settle_s: float = 1.0) -> None:

@@ -199,3 +199,34 @@ def test_sim_command_takes_a_signing_key_and_refuses_one_others_can_read(tmp_pat
     assert main(["sim", "--signing-key", str(key)]) == 0
     assert seen["key"] == key_from_passphrase("sim passphrase")
     assert "signing: daemon_bad=0" in capsys.readouterr().out
+
+
+def test_a_forged_future_timestamp_cannot_silence_the_autopilot():
+    """pymavlink 2.4.50 records a frame's timestamp before checking its signature: one forged
+    frame stamped far in the future makes every later genuine frame of that stream "old". Our
+    links check the signature first (signing.harden_signature_check)."""
+    import struct
+
+    from streetnavd.mavlink.signing import harden_signature_check
+
+    def poisoned_then_genuine(harden: bool) -> int:
+        rx = MAV.MAVLink(None)
+        rx.robust_parsing = True
+        rx.signing.secret_key = KEY
+        rx.signing.timestamp = signing_timestamp()
+        rx.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+        if harden:
+            harden_signature_check(rx)
+        forger = _forger(OTHER)
+        forger.signing.link_id = 0
+        forger.signing.timestamp = 2**48 - 2  # the far future, signed with the wrong key
+        bad = bytearray(_forged_loiter_heartbeat(forger))
+        autopilot = _forger(KEY)
+        autopilot.signing.link_id = 0
+        good = [_forged_loiter_heartbeat(autopilot) for _ in range(5)]
+        out = rx.parse_buffer(bytes(bad) + b"".join(good)) or []
+        assert struct.unpack("<Q", bytes(bad[-12:-6]) + b"\0\0")[0] == 2**48 - 2
+        return sum(1 for m in out if m.get_type() == "HEARTBEAT")
+
+    assert poisoned_then_genuine(harden=False) == 0  # upstream behaviour: the autopilot is silenced
+    assert poisoned_then_genuine(harden=True) == 5
