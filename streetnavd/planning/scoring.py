@@ -228,6 +228,11 @@ def score_point(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: flo
     measured = [measure_width(patch, g, a, along_m=config.width_profile_m, across_m=0.66 * config.width_profile_m)
                 for a in directions]
     measured.sort(key=lambda m: (not m.confident, -m.strength_dn if m.ok else 0.0))
+    if known_width_m is not None:
+        nearest = min((m for m in measured if m.ok), key=lambda m: abs(m.width_m / known_width_m - 1.0), default=None)
+        if nearest is not None and abs(nearest.width_m / known_width_m - 1.0) > WIDTH_DISAGREE:
+            notes.append(f"known street width {known_width_m:g} m but measured {nearest.width_m:.1f} m "
+                         f"({100 * (nearest.width_m / known_width_m - 1):+.0f}%): check it")
     best: tuple[float, WidthMeasurement, TemplateModel, float, float] | None = None
     for m in measured:
         width = known_width_m if known_width_m is not None else m.width_m
@@ -260,9 +265,6 @@ def score_point(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: flo
         score.width_confident = m.confident
         if known_width_m is not None:
             score.street_width_m, score.width_source = known_width_m, width_source
-            if m.ok and abs(m.width_m / known_width_m - 1.0) > WIDTH_DISAGREE:
-                notes.append(f"known street width {known_width_m:g} m but measured {m.width_m:.1f} m "
-                             f"({100 * (m.width_m / known_width_m - 1):+.0f}%): check it")
         else:
             score.street_width_m, score.width_source = m.width_m, "measured"
             if not m.confident:

@@ -94,7 +94,7 @@ def _full_scores(gray: np.ndarray, raster: GeoRaster, points: list[tuple[float, 
 
 def suggest_nearby(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float,
                    known_width_m: float | None = None, config: ScoreConfig = DEFAULT_CONFIG,
-                   radius_m: float = 20.0, step_m: float = 4.0, count: int = 3, full_limit: int = 16,
+                   radius_m: float = 20.0, step_m: float = 4.0, count: int = 3, full_limit: int = 10,
                    progress: ProgressFn = _no_progress,
                    junctions: Sequence[MapJunction] = ()) -> list[LandmarkScore]:
     """Good landmark points within ``radius_m`` of a requested one, best first (ties: nearer first).

@@ -52,6 +52,23 @@ def street_scene(seed: int = 0, half_extent_m: float = 80.0,
         _band(img, raster, p, az, width / 2 + 0.3, 225.0)  # kerb stones
     for p, az, width in streets:
         _band(img, raster, p, az, width / 2, 70.0)  # carriageway
+    for p, az, _width in streets:  # dashed centre line: 3 m dashes every 9 m
+        d = np.array([math.cos(math.radians(az)), math.sin(math.radians(az))])
+        for k in range(-60, 61):
+            c = np.asarray(p, float) + (9.0 * k + rng.uniform(-0.2, 0.2)) * d
+            _band(img, raster, (float(c[0]), float(c[1])), az, 0.08, 235.0, length_m=1.5)
+    # Roof details (vents, skylights): small squares that make every block different.
+    for _ in range(int(4 * half_extent_m)):
+        c, r = rng.integers(0, size, 2)
+        s = int(rng.integers(6, 20))
+        img[r:r + s, c:c + s] = rng.uniform(40, 250)
+    for p, az, width in streets:  # the streets themselves stay clear of roof details
+        _band(img, raster, p, az, width / 2, 70.0)
+    for p, az, _width in streets:
+        d = np.array([math.cos(math.radians(az)), math.sin(math.radians(az))])
+        for k in range(-60, 61):
+            c = np.asarray(p, float) + 9.0 * k * d
+            _band(img, raster, (float(c[0]), float(c[1])), az, 0.08, 235.0, length_m=1.5)
     noise = cv2.GaussianBlur(rng.normal(0, 14, img.shape).astype(np.float32), (0, 0), 1.2)
     img = np.clip(img + noise, 0, 255).astype(np.uint8)
     return img, raster
