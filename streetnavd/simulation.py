@@ -191,6 +191,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         fixes_per_landmark={w.name: s.accepted for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         rejections={w.name: dict(s.rejected) for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         vo_failures=dict(nav.vo_failures),
+        navigation=nav.health_report(),
         daemon=dict(vars(core.counters)),
         autopilot={k: v for k, v in ap.counters().items() if v},
         signing=_signing_report(opts.signing_key, link, ap),

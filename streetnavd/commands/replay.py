@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         fixes_per_landmark={w.name: s.accepted for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         rejections={w.name: dict(s.rejected) for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         vo_failures=dict(nav.vo_failures),
+        navigation=nav.health_report(),
         sim_wall_s=round(time.perf_counter() - t_wall, 3),
     )
     if args.report is not None:

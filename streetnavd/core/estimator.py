@@ -85,10 +85,11 @@ class PositionEstimator:
         self.cov_m2 = self.cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)[:2, :2] + np.eye(2) * floor
         self._decay_display(dt)
 
-    def predict_dead_reckoning(self, t_s: float) -> None:
-        """No VO this frame: coast on the recent velocity, and admit that we know less."""
+    def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0) -> None:
+        """No VO this frame: coast on the recent velocity (times ``velocity_scale``: < 1 while the
+        vehicle brakes to a hold), and admit that we know less."""
         dt = self._dt(t_s)
-        d = self.velocity_ne_m_s * dt
+        d = self.velocity_ne_m_s * dt * velocity_scale
         self.north_m += float(d[0])
         self.east_m += float(d[1])
         self._vo_track = self._vo_track + d

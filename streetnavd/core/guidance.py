@@ -26,6 +26,8 @@ class GuidanceParams:
     #: Commanded horizontal velocity changes at most this fast (a step at a waypoint would tilt
     #: a copter by 20+ deg: the camera looks 40 m ahead and VO loses its features).
     max_accel_m_s2: float = 1.5
+    #: ... except when stopping because the navigation is lost (VO outage): brake harder.
+    stop_decel_m_s2: float = 3.0
     #: Holding over a point (mission complete, waiting for a fix): speed per metre, and its cap.
     hold_gain_1_s: float = 0.6
     hold_max_speed_m_s: float = 3.0
@@ -49,13 +51,15 @@ class Setpoint:
         return cls(0.0, 0.0, 0.0, yaw_rad)
 
 
-def slew_limited(sp: Setpoint, prev: Setpoint | None, dt_s: float, p: GuidanceParams) -> Setpoint:
-    """Limit the change of the horizontal velocity command to ``max_accel_m_s2`` (yaw unchanged)."""
+def slew_limited(sp: Setpoint, prev: Setpoint | None, dt_s: float, p: GuidanceParams,
+                 accel_m_s2: float | None = None) -> Setpoint:
+    """Limit the change of the horizontal velocity command to ``max_accel_m_s2`` (or
+    ``accel_m_s2``); the yaw and vertical commands pass unchanged."""
     if prev is None or not dt_s > 0:
         return sp
     dvn, dve = sp.vn_m_s - prev.vn_m_s, sp.ve_m_s - prev.ve_m_s
     dv = math.hypot(dvn, dve)
-    limit = p.max_accel_m_s2 * dt_s
+    limit = (p.max_accel_m_s2 if accel_m_s2 is None else accel_m_s2) * dt_s
     if dv <= limit:
         return sp
     k = limit / dv

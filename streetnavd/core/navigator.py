@@ -28,6 +28,9 @@ if TYPE_CHECKING:  # the mission types only; core never reads files
 
 MODE_VO = "vo"
 MODE_LANDMARK = "landmark"
+HEALTH_OK = "ok"
+HEALTH_VO_DEGRADED = "vo_degraded"
+HEALTH_VO_LOST = "vo_lost"
 #: Rejections that mean "not where the prediction says": the search widens after each.
 WIDEN_ON = frozenset({"outside_search_window", "innovation_gate"})
 
@@ -49,6 +52,13 @@ class NavConfig:
     landmark_wait_s: float = 4.0
     #: Approach every waypoint within the braking distance (see step), not only the last one.
     brake_at_waypoints: bool = True
+    #: VO failing on every frame for this long: "vo_lost", the vehicle is told to stop and hold
+    #: (zero velocity, yaw and altitude held) until VO or a landmark fix returns; the estimate
+    #: coasts to a stop with the vehicle and its covariance keeps growing.
+    vo_lost_after_s: float = 1.0
+    #: While VO is lost, the dead-reckoned velocity decays with this time constant (the vehicle
+    #: brakes on the hold command).
+    vo_lost_stop_tau_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -70,7 +80,31 @@ class NavResult:
     vo_reason: str | None
     fix_reason: str | None
     passed_waypoint: str | None = None  # name of a waypoint passed on this frame
+    #: "ok", "vo_degraded" (VO failed on this frame: dead reckoning) or "vo_lost" (failed for
+    #: longer than vo_lost_after_s: holding). See Navigator.health_report for the counts.
+    health: str = "ok"
     diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class HealthCounters:
+    """What went wrong during a flight, and what the navigator did about it (for the report)."""
+
+    vo_degraded_frames: int = 0  # frames without a VO increment (dead reckoning)
+    vo_lost_events: int = 0  # outages longer than vo_lost_after_s (the vehicle held)
+    vo_lost_s: float = 0.0  # time spent holding for lost VO
+    longest_vo_outage_s: float = 0.0
+    landmark_waits: int = 0  # waypoints where the vehicle hovered for a first fix
+    landmark_wait_s: float = 0.0
+    landmarks_passed_without_fix: list[str] = field(default_factory=list)
+    largest_fix_correction_m: float = 0.0  # biggest position change by one fix (reported smoothly)
+
+    def as_dict(self) -> dict:
+        return {"vo_degraded_frames": self.vo_degraded_frames, "vo_lost_events": self.vo_lost_events,
+                "vo_lost_s": round(self.vo_lost_s, 3), "longest_vo_outage_s": round(self.longest_vo_outage_s, 3),
+                "landmark_waits": self.landmark_waits, "landmark_wait_s": round(self.landmark_wait_s, 3),
+                "landmarks_passed_without_fix": list(self.landmarks_passed_without_fix),
+                "largest_fix_correction_m": round(self.largest_fix_correction_m, 3)}
 
 
 @dataclass
@@ -111,6 +145,10 @@ class Navigator:
         self._wait_since_s: float | None = None
         self._last_setpoint: Setpoint | None = None
         self._last_t_s: float | None = None
+        self.health = HealthCounters()
+        self._vo_fail_since_s: float | None = None
+        self._holding = False  # VO lost: the vehicle was told to stop
+        self._last_fix_t_s: float | None = None
 
     @property
     def complete(self) -> bool:
@@ -148,10 +186,14 @@ class Navigator:
 
         # Visual odometry runs on every frame, in both modes: it carries the estimate between fixes.
         vo = self.vo.step(image, roll_rad, pitch_rad, yaw_c, alt_c, t_s)
+        health = self._vo_health(vo, t_s)
         if vo.ok:
             est.predict_vo(vo.delta_ned_m, vo.cov_ned_m2, t_s)
         else:
-            est.predict_dead_reckoning(t_s)
+            decay = 1.0
+            if health == HEALTH_VO_LOST and self._last_t_s is not None:
+                decay = math.exp(-max(0.0, t_s - self._last_t_s) / self.config.vo_lost_stop_tau_s)
+            est.predict_dead_reckoning(t_s, velocity_scale=decay)
             if vo.reason != "first_frame":
                 self.vo_failures[vo.reason] = self.vo_failures.get(vo.reason, 0) + 1
         diag["vo_inliers"] = getattr(vo, "inliers", 0)
@@ -179,13 +221,30 @@ class Navigator:
                 waiting = True
             else:
                 passed = wp.name
+                if self._wait_since_s is not None:
+                    self.health.landmark_waits += 1
+                    self.health.landmark_wait_s += t_s - self._wait_since_s
+                if (self.config.use_landmarks and wp.landmark is not None and self._approach_fixes == 0
+                        and self.config.advance == "thr2"):
+                    self.health.landmarks_passed_without_fix.append(wp.name)
                 self.waypoint_index += 1
                 self._closest_m = math.inf
                 self._approach_fixes = 0
                 self._wait_since_s = None
         diag["waiting_for_fix"] = waiting
 
-        if self.complete or waiting:
+        if fix_applied:
+            self._last_fix_t_s = t_s
+        fixes_carry = self._last_fix_t_s is not None and t_s - self._last_fix_t_s < self.config.vo_lost_after_s
+        diag["vo_hold"] = hold = health == HEALTH_VO_LOST and not fixes_carry
+        if hold:
+            # Flying on a dead-reckoned estimate would be flying blind: stop and hold (altitude
+            # and yaw kept) until VO or a fix returns; the daemon may act on a long outage. Near a
+            # landmark the fixes alone carry the position, and the flight goes on.
+            sp = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, est.north_m, est.east_m,
+                           self._last_yaw, self.guidance)
+            setpoint = Setpoint(0.0, 0.0, sp.vd_m_s, sp.yaw_rad)
+        elif self.complete or waiting:
             wp = self.mission.waypoints[target]
             setpoint = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, wp.north_m, wp.east_m,
                                  self._last_yaw, self.guidance)
@@ -206,7 +265,8 @@ class Navigator:
             self._last_yaw = setpoint.yaw_rad
         diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
         setpoint = slew_limited(setpoint, self._last_setpoint,
-                                t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance)
+                                t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance,
+                                self.guidance.stop_decel_m_s2 if hold else None)
         self._last_setpoint, self._last_t_s = setpoint, t_s
         rep = est.reported_ne()
         return NavResult(
@@ -214,8 +274,38 @@ class Navigator:
             north_m=est.north_m, east_m=est.east_m, down_m=-alt_c, yaw_rad=yaw_c,
             cov_ne_m2=est.cov_m2.copy(), reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
             setpoint=setpoint, fix_applied=fix_applied, mission_complete=self.complete,
-            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, diagnostics=diag,
+            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, health=health,
+            diagnostics=diag,
         )
+
+    def _vo_health(self, vo: Any, t_s: float) -> str:
+        """Track VO outages: "ok", "vo_degraded" (this frame failed) or "vo_lost" (for too long)."""
+        h = self.health
+        if vo.ok or vo.reason == "first_frame":
+            if self._vo_fail_since_s is not None:
+                h.longest_vo_outage_s = max(h.longest_vo_outage_s, t_s - self._vo_fail_since_s)
+            self._vo_fail_since_s = None
+            self._holding = False
+            return HEALTH_OK
+        h.vo_degraded_frames += 1
+        if self._vo_fail_since_s is None:
+            self._vo_fail_since_s = t_s
+        outage = t_s - self._vo_fail_since_s
+        h.longest_vo_outage_s = max(h.longest_vo_outage_s, outage)
+        if outage < self.config.vo_lost_after_s:
+            return HEALTH_VO_DEGRADED
+        if not self._holding:
+            self._holding = True
+            h.vo_lost_events += 1
+        elif self._last_t_s is not None:
+            h.vo_lost_s += t_s - self._last_t_s
+        return HEALTH_VO_LOST
+
+    def health_report(self) -> dict:
+        """Counts of failures and fallbacks for the report (VO outages, landmark misses)."""
+        out = self.health.as_dict()
+        out["vo_failures"] = dict(self.vo_failures)
+        return out
 
     def calibrate_heading(self, ground_ahrs_yaws_rad: list[float]) -> float | None:
         """AHRS headings read while the vehicle sat at the start -> the heading offset.
@@ -259,7 +349,9 @@ class Navigator:
             if fix.reason in WIDEN_ON:
                 est.widen_search()
             return False, fix.reason
-        est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
+        correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
+        self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
+                                                   float(np.hypot(*correction)))
         stats.accepted += 1
         yaw_fix = getattr(fix, "yaw_rad", None)
         if self.config.learn_yaw and yaw_fix is not None and math.isfinite(yaw_fix):

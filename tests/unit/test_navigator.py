@@ -53,16 +53,20 @@ class World:
 class FakeVo:
     """Increments with a 3 % scale error and a heading error the AHRS does not know about."""
 
-    def __init__(self, world: World, heading_err_deg: float = 3.0, scale: float = 1.03):
+    def __init__(self, world: World, heading_err_deg: float = 3.0, scale: float = 1.03,
+                 outage_s: tuple[float, float] | None = None):
         self.w = world
         self.err = math.radians(heading_err_deg)
         self.scale = scale
         self.first = True
+        self.outage_s = outage_s
 
     def step(self, image, roll, pitch, yaw, alt, t):
         if self.first:
             self.first = False
             return _Vo(False, np.zeros(3), np.zeros((3, 3)), "first_frame")
+        if self.outage_s is not None and self.outage_s[0] <= t < self.outage_s[1]:
+            return _Vo(False, np.zeros(3), np.zeros((3, 3)), "too_little_texture", inliers=0)
         d = (self.w.pos - self.w.prev) * self.scale
         c, s = math.cos(self.err), math.sin(self.err)
         d = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], 0.0])
@@ -70,10 +74,12 @@ class FakeVo:
 
 
 class FakeMatcher:
-    def __init__(self, world: World, wp: Waypoint, rng: np.random.Generator):
-        self.w, self.wp, self.rng = world, wp, rng
+    def __init__(self, world: World, wp: Waypoint, rng: np.random.Generator, blind: bool = False):
+        self.w, self.wp, self.rng, self.blind = world, wp, rng, blind
 
     def match(self, image, roll, pitch, yaw, alt, pn, pe, cov):
+        if self.blind:
+            return _Fix(False, reason="no_borders")
         if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
             return _Fix(False, reason="outside_search_window")
         n, e = self.w.pos + self.rng.normal(0, 0.1, 2)
@@ -87,12 +93,14 @@ def _mission() -> Mission:
     return Mission(name="t", altitude_m=100.0, waypoints=wps, guidance=Guidance())
 
 
-def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0):
+def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
+         vo_outage_s: tuple[float, float] | None = None, blind_waypoint: str | None = None):
     world = World()
     rng = np.random.default_rng(seed)
     mission = _mission()
-    nav = Navigator(mission, CameraModel.default(), NavConfig(use_landmarks=use_landmarks), vo=FakeVo(world),
-                    matcher_factory=lambda wp: FakeMatcher(world, wp, rng))
+    nav = Navigator(mission, CameraModel.default(), NavConfig(use_landmarks=use_landmarks),
+                    vo=FakeVo(world, outage_s=vo_outage_s),
+                    matcher_factory=lambda wp: FakeMatcher(world, wp, rng, blind=wp.name == blind_waypoint))
     vel = np.zeros(2)
     dt = 0.05
     log = []
@@ -172,3 +180,48 @@ def test_speed_profile_follows_eq4():
     for (a, _), (b, _) in itertools.pairwise(log):
         dv = math.hypot(b.setpoint.vn_m_s - a.setpoint.vn_m_s, b.setpoint.ve_m_s - a.setpoint.ve_m_s)
         assert dv <= g.max_accel_m_s2 * (b.t_s - a.t_s) + 1e-9
+
+
+def test_sustained_vo_failure_holds_then_resumes():
+    """VO fails for 3 s mid-leg: dead reckoning for vo_lost_after_s, then a hold (zero velocity),
+    counted; the reported estimate never jumps; the flight resumes and completes."""
+    _, normal, mission = _fly(use_landmarks=True)
+    wp1, wp2 = mission.waypoints[0], mission.waypoints[1]
+    # Mid-leg between wp1 and wp2 (80 m apart): more than thr1 from both, far from any fix.
+    t0 = next(r.t_s for r, p in normal if r.waypoint_index == 1 and np.hypot(*(p - [wp1.north_m, wp1.east_m])) > 22)
+    outage = (t0, t0 + 3.0)
+    nav, log, mission = _fly(use_landmarks=True, vo_outage_s=outage)
+    assert nav.complete
+    during = [r for r, _ in log if outage[0] <= r.t_s < outage[1]]
+    assert {r.health for r in during} == {"vo_degraded", "vo_lost"}
+    lost = [r for r in during if r.health == "vo_lost"]
+    assert lost[0].t_s == pytest.approx(outage[0] + nav.config.vo_lost_after_s, abs=0.06)
+    # The target is a stop; the command ramps down to it at stop_decel_m_s2 (no step: no tilt spike).
+    held = [r for r in lost if r.diagnostics["vo_hold"]]  # no landmark fix to carry the position
+    assert len(held) > 0.5 * len(lost)
+    assert all(r.diagnostics["speed_target_m_s"] == 0.0 for r in held)
+    g = GuidanceParams()
+    for a, b in itertools.pairwise(held):
+        dt = b.t_s - a.t_s
+        assert b.setpoint.speed_m_s == pytest.approx(max(0.0, a.setpoint.speed_m_s - g.stop_decel_m_s2 * dt), abs=1e-6)
+    assert all(r.health == "ok" for r, _ in log if r.t_s >= outage[1])
+    h = nav.health_report()
+    assert h["vo_lost_events"] == 1
+    assert h["longest_vo_outage_s"] == pytest.approx(3.0, abs=0.06)
+    assert h["vo_lost_s"] == pytest.approx(2.0, abs=0.1)
+    assert h["vo_failures"] == {"too_little_texture": len(during)}
+    # No silent jump: the reported estimate moves at most what the vehicle can fly per frame.
+    rep = np.array([(r.reported_north_m, r.reported_east_m) for r, _ in log])
+    assert np.max(np.linalg.norm(np.diff(rep, axis=0), axis=1)) < 12.0 * 0.05
+
+
+def test_a_landmark_that_never_matches_is_passed_after_the_wait_and_counted():
+    nav, log, mission = _fly(use_landmarks=True, blind_waypoint="wp2")
+    assert nav.complete
+    h = nav.health_report()
+    assert h["landmarks_passed_without_fix"] == ["wp2"]
+    assert h["landmark_waits"] == 1
+    # Hovering over it for at least landmark_wait_s (then passed as soon as the estimate is inside thr2).
+    assert nav.config.landmark_wait_s <= h["landmark_wait_s"] < nav.config.landmark_wait_s + 5.0
+    assert nav.landmark_stats[1].accepted == 0 and nav.landmark_stats[1].rejected["no_borders"] > 0
+    assert all(s.accepted > 0 for i, s in enumerate(nav.landmark_stats) if i != 1)
