@@ -306,3 +306,23 @@ def test_malformed_and_oversized_requests_get_an_answer_not_a_crash(world):
     assert request(sock, req)["code"] == "too_large"
     assert request(sock, {"cmd": "mission.upload", "path": "relative.yaml"})["code"] == "bad_request"
     assert request(sock, {"cmd": "status"})["ok"] is True
+
+
+def test_after_the_mission_or_with_another_origin_an_upload_is_stored_for_the_next_start(world, capsys):
+    d, sock, state = world["daemon"], world["sock"], world["state"]
+    active = d.core.mission
+    d.set_phase("complete")  # hovering over the last waypoint: not "being flown", but the navigator has run
+    assert main(["mission", "upload", str(world["b"]), "--socket", str(sock)]) == 0
+    assert "not active yet: the daemon is in phase complete" in capsys.readouterr().out
+    assert d.core.mission is active
+    assert fingerprint(load_mission(state / "mission.yaml")) == fingerprint(load_mission(world["b"]))
+    d.set_phase("ready")
+    assert fingerprint(d.core.mission) == fingerprint(load_mission(world["b"]))  # pending, then switched
+    active = d.core.mission
+    moved = world["b"].parent / "moved.yaml"
+    moved.write_text(world["b"].read_text().replace("lat_deg: 56.469", "lat_deg: 56.47"))
+    assert main(["mission", "upload", str(moved), "--socket", str(sock)]) == 0
+    out = capsys.readouterr().out
+    assert "not active yet: its origin differs" in out
+    assert d.core.mission is active  # the autopilot's EKF origin cannot move under the running daemon
+    assert load_mission(state / "mission.yaml").origin.lat_deg == 56.47
