@@ -46,6 +46,9 @@ class ScoreConfig:
     # have 5.6 to 8.6 m; Algorithm 1's retry length is 5 m at 0.2 m/px)
     kerb_zero_m: float = 3.0
     kerb_full_m: float = 7.0
+    # borders: fraction of jittered placements in which Algorithm 1 finds them, scoring 0 and 1
+    found_zero: float = 0.1
+    found_full: float = 0.7
     # unique: second/main peak ratio scoring 1 and 0. The matcher rejects a second peak above 0.9 of
     # the main one in flight, where the main peak is lower (0.96 median) than the self-match here.
     ratio_full: float = 0.75
@@ -74,7 +77,7 @@ class LandmarkScore:
     width_measured_m: float = float("nan")
     width_confident: bool = False
     street_angle_rad: float = float("nan")  # template image angle of the landmark street
-    kerb_length_m: float = float("nan")
+    kerb_length_m: float = float("nan")  # median over the placements where the kerbs were found
     second_peak_ratio: float = float("nan")
     ring_ncc: float = float("nan")
     texture_dn: float = float("nan")
@@ -184,9 +187,18 @@ def street_evidence(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m:
     return StreetEvidence(len(confident), strength, n, e)
 
 
-def _kerb_length_m(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float, model: TemplateModel,
-                   config: ScoreConfig) -> float:
-    """Shorter kerb (m) that Algorithm 1 finds around the point with the template's hints, as in flight."""
+def _kerb_runs_m(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float, model: TemplateModel,
+                 config: ScoreConfig, jitter_m: float = 0.6) -> np.ndarray:
+    """Shorter kerb (m, 0 when not found) that Algorithm 1 finds with the template's hints, as in flight,
+    on a 3x3 grid of placements ``jitter_m`` apart: a kerb near Algorithm 1's length threshold is
+    found or not depending on sub-pixel placement, as from frame to frame in flight."""
+    offs = (-jitter_m, 0.0, jitter_m)
+    return np.array([_kerb_length_once(gray, raster, north_m + dn, east_m + de, model, config)
+                     for dn in offs for de in offs])
+
+
+def _kerb_length_once(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float, model: TemplateModel,
+                      config: ScoreConfig) -> float:
     g = config.template_gsd_m_px
     size = config.template_px + 2 * round((config.search_radius_m / 2 + config.border_margin_m) / g)
     patch = crop_north_up(gray, raster, north_m, east_m, size, g)
@@ -244,8 +256,12 @@ def score_point(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: flo
             continue
         if not model.ok or angle_diff_rad(model.borders.angle_rad, m.angle_rad) > math.radians(6.0):
             continue
-        kerb_m = _kerb_length_m(gray, raster, north_m, east_m, model, config)
-        borders = _ramp(kerb_m, config.kerb_zero_m, config.kerb_full_m)
+        runs = _kerb_runs_m(gray, raster, north_m, east_m, model, config)
+        found = runs > 0
+        kerb_m = float(np.median(runs[found])) if found.any() else 0.0
+        # How often the borders are found (frames in flight), and how long they are when found.
+        borders = min(_ramp(float(found.mean()), config.found_zero, config.found_full),
+                      _ramp(kerb_m, config.kerb_zero_m, config.kerb_full_m))
         key = borders + (0.1 if m.confident else 0.0)
         if known_width_m is not None and m.ok:
             key -= abs(m.width_m / known_width_m - 1.0)  # the street the known width belongs to

@@ -1,0 +1,73 @@
+"""End to end on the simulated city: ``world`` -> orthophoto -> ``landmark make --auto`` -> ``sim --mission``.
+
+The landmarks are picked by ``landmark make`` itself (junctions of the street map near the path,
+rated on the orthophoto); the closed-loop flight then has to use them: the mission completes and
+every landmark gives accepted fixes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from streetnavd.cli import main
+from streetnavd.mission import load_mission
+
+#: The route to pick landmarks along (NED metres of the seed-0 world): an input of the test, not a result.
+PATH = "0,0:-45,-2:-60,57:-62,96:-64,132"
+
+
+@pytest.mark.slow
+def test_auto_landmarks_fly_in_sim(tmp_path: Path, capsys):
+    world_dir, out = tmp_path / "world", tmp_path / "mission"
+    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario"]) == 0
+    meta = json.loads((world_dir / "orthophoto.json").read_text())
+    origin = "{lat_deg!r},{lon_deg!r},{alt_m!r}".format(**meta["origin"])
+    tif = world_dir / "orthophoto.tif"
+    ortho_args = [str(tif)] if tif.exists() else [str(world_dir / "orthophoto.png"), "--gsd-m-px",
+                                                    str(meta["gsd_m_px"]), "--origin-px",
+                                                    ",".join(str(v) for v in meta["origin_px"])]
+    capsys.readouterr()
+    assert main(["landmark", "make", *ortho_args, "--origin", origin, "--auto", "--streets",
+                 str(world_dir / "streets.json"), "--path", PATH, "--count", "3", "--spacing-m", "35",
+                 "--out", str(out)]) == 0
+    made = capsys.readouterr().out
+    mission = load_mission(out / "mission.yaml")
+    assert len(mission.waypoints) == 3 and mission.landmark_count == 3
+    assert (out / "preview.png").stat().st_size > 0
+
+    # Against the world's truth: each landmark is a junction of its street map, within the corridor,
+    # apart from the others, and its template's street width is one of that junction's streets.
+    streets = json.loads((world_dir / "streets.json").read_text())
+    widths = {s["name"]: s["width_m"] for s in streets["streets"]}
+    path = [tuple(float(v) for v in p.split(",")) for p in PATH.split(":")]
+    for w in mission.waypoints:
+        junction = min(streets["intersections"], key=lambda j: math.hypot(j["north_m"] - w.north_m,
+                                                                           j["east_m"] - w.east_m))
+        assert math.hypot(junction["north_m"] - w.north_m, junction["east_m"] - w.east_m) < 0.01
+        assert any(abs(widths[s] - w.landmark.street_width_m) < 1e-6 for s in junction["streets"])
+        assert min(_dist_to_segment(w.north_m, w.east_m, a, b) for a, b in itertools.pairwise(path)) <= 20
+    for a, b in itertools.pairwise(mission.waypoints):
+        assert math.hypot(a.north_m - b.north_m, a.east_m - b.east_m) >= 35
+
+    report = tmp_path / "report.json"
+    assert main(["sim", "--seed", "0", "--mission", str(out / "mission.yaml"), "--report", str(report)]) == 0
+    rep = json.loads(report.read_text())
+    assert rep["mission_complete"] is True
+    fixes = rep["fixes_per_landmark"]
+    print(made, "\nfixes per landmark:", fixes, "rejections:", rep["rejections"], "rms", rep["rms_error_m"],
+          "max", rep["max_error_m"], "final", rep["final_true_distance_to_last_waypoint_m"])
+    assert set(fixes) == {w.name for w in mission.waypoints}
+    assert all(n >= 5 for n in fixes.values()), fixes
+    assert rep["final_true_distance_to_last_waypoint_m"] < 2.0
+    assert rep["rms_error_m"] < 3.0
+
+
+def _dist_to_segment(n: float, e: float, a: tuple[float, float], b: tuple[float, float]) -> float:
+    dn, de = b[0] - a[0], b[1] - a[1]
+    t = max(0.0, min(1.0, ((n - a[0]) * dn + (e - a[1]) * de) / (dn * dn + de * de)))
+    return math.hypot(n - (a[0] + t * dn), e - (a[1] + t * de))
