@@ -266,7 +266,7 @@ def _parse_safety(chk: Checker, data: Any, legacy: dict[str, tuple[Any, str]]) -
         s = chk.mapping(data, "safety", set(), set(SAFETY_KEYS))
         if s is None:
             return SafetyConfig()
-        items.update({k: (v, f"safety.{k}") for k, v in s.items()})
+        items.update({k: (v, f"safety.{k}") for k, v in s.items() if k in SAFETY_KEYS})  # others: flagged
     vals: dict[str, Any] = {}
     numbers = {  # key: (minimum, maximum, whole)
         "camera_timeout_s": (0.05, 10.0, False), "camera_fail_timeout_s": (0.5, 120.0, False),
