@@ -244,7 +244,7 @@ class LinkFuzzResult:
         return {**self.stats.as_dict(), "link_bad_data": self.link_bad_data, "link_bad_values": self.link_bad_values,
                 "link_handler_errors": self.link_handler_errors,
                 "link_signature_rejections": self.link_signature_rejections,
-                "datagrams_read_by_link": self.datagrams_read, "heartbeat_after_storm": self.heartbeat_after_storm,
+                "messages_read_by_link": self.datagrams_read, "heartbeat_after_storm": self.heartbeat_after_storm,
                 "mode_after_storm": self.mode_after_storm}
 
 
