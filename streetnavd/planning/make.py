@@ -11,6 +11,7 @@ shows it all. A waypoint whose score is below ``min_score`` is flown on VO alone
 from __future__ import annotations
 
 import math
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -176,17 +177,29 @@ def _requested_points(opts: MakeOptions, base: Mission | None) -> list[PlannedPo
     raise InputError("landmark make: give --waypoints WPS.csv, --mission-in FILE, or --auto --path ...")
 
 
+def _file_stem(name: str, used: set[str]) -> str:
+    """A file name for a waypoint's template (its name, made safe and unique)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".") or "wp"
+    out, k = stem, 1
+    while out.lower() in used:
+        k += 1
+        out = f"{stem}_{k}"
+    used.add(out.lower())
+    return out
+
+
 def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start: tuple[float, float],
            ortho: Orthophoto, made: list[MadeWaypoint], candidates: int, say: Say) -> MakeResult:
     out = opts.out_dir
     lm_dir = out / "landmarks"
     lm_dir.mkdir(parents=True, exist_ok=True)
     waypoints = []
+    used: set[str] = set()
     for mw in made:
         s = mw.score
         landmark = None
         if mw.with_landmark and s.template is not None:
-            tpath = lm_dir / f"{mw.name}.png"
+            tpath = lm_dir / f"{_file_stem(mw.name, used)}.png"
             if not cv2.imwrite(str(tpath), s.template):
                 raise InputError(f"{tpath}: cannot write the template")
             landmark = Landmark(tpath.resolve(), opts.template_gsd_m_px, float(s.street_width_m), s.template)
