@@ -456,7 +456,17 @@ class DaemonCore:
         r = self.last_result
         fix = "fix" if r is not None and r.fix_applied else "nofix"
         wp = f"wp {r.waypoint_index}/{len(self.mission.waypoints)}" if r is not None else "wp -"
-        return f"{self.phase} {st.mode_name}{' armed' if st.armed else ''} {wp} {r.mode if r else '-'} {fix}"
+        alerts = "".join(f" {a}" for a in (f"CAMERA:{self.camera_fault}" if self.camera_fault else "",
+                                            "HELD-OFF" if self.held_off else "") if a)
+        return f"{self.phase} {st.mode_name}{' armed' if st.armed else ''} {wp} {r.mode if r else '-'} {fix}{alerts}"
+
+    def link_counters(self) -> dict[str, int]:
+        """The link's counts of bad input (malformed, non-finite, unsigned, handler errors) and reconnects."""
+        st = self.link.state
+        out = {k: int(getattr(st, k, 0)) for k in ("bad_data", "bad_values", "signature_rejections",
+                                                   "handler_errors")}
+        out["reconnects"] = int(getattr(self.link, "reconnects", 0))
+        return out
 
 
 # ------------------------------------------------------------------------------------------------
@@ -515,7 +525,8 @@ async def run_daemon(core: DaemonCore, source: Any, tick_hz: float = 50.0, stop:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await asyncio.wait_for(task, timeout=2.0)
         core.stop_commanding()
-        log.info("daemon_stopped", **{k: v for k, v in vars(core.counters).items() if k != "extra"})
+        log.info("daemon_stopped", **{k: v for k, v in vars(core.counters).items() if k != "extra"},
+                 **{f"link_{k}": v for k, v in core.link_counters().items()})
 
 
 __all__ = ["CoreSettings", "DaemonCore", "run_daemon", "safety_settings"]

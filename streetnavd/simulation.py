@@ -193,6 +193,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         vo_failures=dict(nav.vo_failures),
         navigation=nav.health_report(),
         daemon=dict(vars(core.counters)),
+        daemon_link=core.link_counters(),
         autopilot={k: v for k, v in ap.counters().items() if v},
         signing=_signing_report(opts.signing_key, link, ap),
         learnt_yaw_offset_deg=round(math.degrees(nav.estimator.yaw_offset_rad), 3),
