@@ -142,6 +142,11 @@ class PositionEstimator:
         lim = self.config.max_yaw_offset_rad
         self.yaw_offset_rad = max(-lim, min(lim, self.yaw_offset_rad + self.config.yaw_offset_gain * residual))
 
+    def track_yaw_offset(self, change_rad: float) -> None:
+        """VO measured a change of the AHRS heading error: follow it (within the offset limit)."""
+        lim = self.config.max_yaw_offset_rad
+        self.yaw_offset_rad = max(-lim, min(lim, wrap_angle_rad(self.yaw_offset_rad + change_rad)))
+
     def learn_altitude(self, alt_from_scale_m: float, baro_alt_m: float) -> None:
         """A fix's scale (street width in pixels) teaches the barometer offset."""
         residual = alt_from_scale_m - (baro_alt_m + self.baro_offset_m)

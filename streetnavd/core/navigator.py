@@ -189,6 +189,11 @@ class Navigator:
         health = self._vo_health(vo, t_s)
         if vo.ok:
             est.predict_vo(vo.delta_ned_m, vo.cov_ned_m2, t_s)
+            heading_corr = getattr(vo, "heading_correction_rad", 0.0)
+            if heading_corr and self.config.learn_yaw:
+                # VO saw the AHRS heading error change (magnetic disturbance): follow the image.
+                est.track_yaw_offset(heading_corr)
+                yaw_c = yaw_rad + est.yaw_offset_rad
         else:
             decay = 1.0
             if health == HEALTH_VO_LOST and self._last_t_s is not None:
@@ -355,7 +360,11 @@ class Navigator:
         stats.accepted += 1
         yaw_fix = getattr(fix, "yaw_rad", None)
         if self.config.learn_yaw and yaw_fix is not None and math.isfinite(yaw_fix):
+            before = est.yaw_offset_rad
             est.learn_yaw(yaw_fix, yaw_ahrs)
+            rotate = getattr(self.vo, "rotate_frame", None)
+            if rotate is not None:
+                rotate(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
         alt_fix = getattr(fix, "alt_from_scale_m", None)
         if self.config.learn_altitude and alt_fix is not None and math.isfinite(alt_fix):
             est.learn_altitude(alt_fix, alt_baro)

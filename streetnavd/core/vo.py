@@ -79,6 +79,11 @@ class VoConfig:
     #: which at 150 px from the centre is more than the RANSAC threshold.
     solve_yaw: bool = True
     max_yaw_correction_rad: float = math.radians(4.0)
+    #: Report the heading correction solved at each keyframe change (VoResult.heading_correction_rad)
+    #: and start the new keyframe in the corrected heading: the caller adds it to its AHRS heading
+    #: offset, so the VO heading follows the image (a visual gyro) instead of the compass, whose
+    #: error changes street by street in a city. Landmark fixes anchor it (see rotate_frame).
+    track_heading: bool = True
     keyframe_shift_px: float = 60.0  # median feature travel since the keyframe (longer: roofs stand out)
     keyframe_keep_ratio: float = 0.6  # new keyframe when fewer of its features remain inliers
     max_speed_m_s: float = 40.0
@@ -111,6 +116,9 @@ class VoResult:
     rms_px: float = float("nan")  # reprojection RMS of the inliers
     position_from_keyframe_ned_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     dt_s: float = float("nan")
+    #: With track_heading: the AHRS heading error change seen since the last keyframe, to be added
+    #: to the heading given on the next frames (0 otherwise, and on frames without a new keyframe).
+    heading_correction_rad: float = 0.0
 
 
 def _not_ok(reason: str, tracked: int = 0, inliers: int = 0, keyframe: int = 0, new_keyframe: bool = False,
@@ -379,10 +387,30 @@ class VisualOdometry:
                   or n_inl < 2 * cfg.min_inliers)
         position = c - self._c_kf
         kf_id = self._keyframe
+        heading_corr = 0.0
         if new_kf:
-            self._start_keyframe(image, self._pts, r_k, alt_m)
+            if cfg.solve_yaw and cfg.track_heading:
+                # The new keyframe in this frame's solved heading; the caller gives it from now on.
+                heading_corr = yaw_corr
+                self._start_keyframe(image, self._pts, _rz(yaw_corr) @ r_k, alt_m)
+            else:
+                self._start_keyframe(image, self._pts, r_k, alt_m)
         self._remember(image, t_s, True)
-        return VoResult(True, delta, cov, n_inl, tracked, None, kf_id, new_kf, rms_px, position, dt)
+        return VoResult(True, delta, cov, n_inl, tracked, None, kf_id, new_kf, rms_px, position, dt,
+                        heading_correction_rad=heading_corr)
+
+    def rotate_frame(self, d_rad: float) -> None:
+        """The caller's heading reference turns by ``d_rad`` (a landmark fix corrected it): turn
+        the keyframe's ground points, camera positions and velocity with it, about the current
+        camera, so that this keyframe stays consistent with the headings given from now on."""
+        if d_rad == 0.0 or len(self._ground) == 0:
+            return
+        r = _rz(d_rad)
+        pivot = self._c_prev.copy()
+        pivot[2] = 0.0
+        self._ground = (self._ground - pivot) @ r.T + pivot
+        self._c_kf = (self._c_kf - pivot) @ r.T + pivot
+        self._vel = r @ self._vel
 
     # ---- helpers --------------------------------------------------------------------------------
 

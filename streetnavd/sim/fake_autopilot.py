@@ -454,7 +454,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
 
     def _ahrs_rpy(self) -> tuple[float, float, float]:
         p = self.vehicle.pose()
-        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad)
+        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m)
 
     def _baro_alt_m(self) -> float:
         return self._baro.measure(-self.vehicle.state.down_m)

@@ -47,7 +47,7 @@ class _TelemetryModel:
         self.ahrs.step(dt_s)
         self.baro.step(dt_s)
         p = s.pose
-        roll, pitch, yaw = self.ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad)
+        roll, pitch, yaw = self.ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m)
         return TelemetrySample(s.t_s, roll, pitch, yaw, self.baro.measure(p.alt_m))
 
 

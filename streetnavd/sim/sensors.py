@@ -7,7 +7,9 @@ Errors are mostly slow, because that is what real ones are (DESIGN.md):
 - AHRS roll/pitch: a bias wandering by a few tenths of a degree over tens of seconds (accelerometer
   misalignment, vibration rectification) plus a little white noise;
 - AHRS heading: a fixed offset of several degrees (magnetic disturbance in a city, drawn once per
-  seed) plus a slow wander, plus noise;
+  seed), a **field that depends on where the vehicle is** (steel, cables and cars bend the
+  magnetic field street by street: a smooth random field of a few degrees, tens of metres in
+  correlation length, :class:`MagneticHeadingField`), a slow wander in time, plus noise;
 - barometer: calibrated to zero on the ground at boot, then a linear drift (weather, temperature),
   a correlated wander (propwash, gusts) and white noise;
 - GPS: a slowly wandering position error of the order of a metre.
@@ -87,10 +89,36 @@ class AhrsErrorConfig:
     yaw_wander_std_rad: float = math.radians(1.0)
     yaw_wander_tau_s: float = 60.0
     yaw_noise_std_rad: float = math.radians(0.1)
+    #: Position-dependent heading disturbance (magnetic anomalies along the streets).
+    yaw_field_std_rad: float = math.radians(2.5)
+    yaw_field_length_m: float = 60.0
 
     @classmethod
     def perfect(cls) -> AhrsErrorConfig:
-        return cls(0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 60.0, 0.0)
+        return cls(0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 60.0, 0.0, 0.0)
+
+
+class MagneticHeadingField:
+    """A smooth, zero-mean random field of heading error over the ground (radians).
+
+    A sum of plane waves with random directions, phases and wavelengths around
+    ``2 pi * length_m`` (random Fourier features of a Gaussian-like covariance), scaled to the
+    stationary ``std_rad``: the error a compass-aided AHRS shows when it flies through the
+    magnetic anomalies of a city, changing over tens of metres. Drawn once per seed.
+    """
+
+    def __init__(self, std_rad: float, length_m: float, rng: np.random.Generator, waves: int = 24):
+        self.std_rad = std_rad
+        k = rng.normal(0.0, 1.0 / length_m, (waves, 2))  # wave vectors (rad/m)
+        self._k = k
+        self._phase = rng.uniform(0.0, 2.0 * math.pi, waves)
+        self._amp = std_rad * math.sqrt(2.0 / waves)
+
+    def at(self, north_m: float, east_m: float) -> float:
+        if self.std_rad == 0.0:
+            return 0.0
+        arg = self._k[:, 0] * north_m + self._k[:, 1] * east_m + self._phase
+        return float(self._amp * np.cos(arg).sum())
 
 
 class AhrsModel:
@@ -105,6 +133,9 @@ class AhrsModel:
             self.yaw_offset_rad = config.yaw_offset_rad
         else:
             self.yaw_offset_rad = float(rng.normal(0.0, config.yaw_offset_std_rad))
+        # Its own generator: adding the field does not change the other error sequences of a seed.
+        field_rng = np.random.default_rng(rng.integers(0, 2**63 - 1) if config.yaw_field_std_rad else 0)
+        self.field = MagneticHeadingField(config.yaw_field_std_rad, config.yaw_field_length_m, field_rng)
         self._noise = np.zeros(3)
         self._normals = NormalStream(rng, 3)
         self._noise_std = np.array(
@@ -116,17 +147,19 @@ class AhrsModel:
         self._yaw_wander.step(dt_s)
         self._noise = self._normals.next() * self._noise_std
 
-    def error_rad(self) -> tuple[float, float, float]:
-        """Current (roll, pitch, yaw) error: estimate minus truth."""
+    def error_rad(self, north_m: float = 0.0, east_m: float = 0.0) -> tuple[float, float, float]:
+        """Current (roll, pitch, yaw) error at that position: estimate minus truth."""
         b = self._rp_bias.value
         return (
             float(b[0] + self._noise[0]),
             float(b[1] + self._noise[1]),
-            float(self.yaw_offset_rad + self._yaw_wander.value[0] + self._noise[2]),
+            float(self.yaw_offset_rad + self.field.at(north_m, east_m) + self._yaw_wander.value[0]
+                  + self._noise[2]),
         )
 
-    def measure(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float]:
-        er, ep, ey = self.error_rad()
+    def measure(self, roll_rad: float, pitch_rad: float, yaw_rad: float, north_m: float = 0.0,
+                east_m: float = 0.0) -> tuple[float, float, float]:
+        er, ep, ey = self.error_rad(north_m, east_m)
         return (roll_rad + er, pitch_rad + ep, wrap_angle_rad(yaw_rad + ey))
 
 

@@ -186,7 +186,7 @@ def test_sustained_vo_failure_holds_then_resumes():
     """VO fails for 3 s mid-leg: dead reckoning for vo_lost_after_s, then a hold (zero velocity),
     counted; the reported estimate never jumps; the flight resumes and completes."""
     _, normal, mission = _fly(use_landmarks=True)
-    wp1, wp2 = mission.waypoints[0], mission.waypoints[1]
+    wp1 = mission.waypoints[0]
     # Mid-leg between wp1 and wp2 (80 m apart): more than thr1 from both, far from any fix.
     t0 = next(r.t_s for r, p in normal if r.waypoint_index == 1 and np.hypot(*(p - [wp1.north_m, wp1.east_m])) > 22)
     outage = (t0, t0 + 3.0)
@@ -216,7 +216,7 @@ def test_sustained_vo_failure_holds_then_resumes():
 
 
 def test_a_landmark_that_never_matches_is_passed_after_the_wait_and_counted():
-    nav, log, mission = _fly(use_landmarks=True, blind_waypoint="wp2")
+    nav, _, _ = _fly(use_landmarks=True, blind_waypoint="wp2")
     assert nav.complete
     h = nav.health_report()
     assert h["landmarks_passed_without_fix"] == ["wp2"]

@@ -55,7 +55,7 @@ def test_ahrs_heading_is_off_by_a_seeded_offset_of_degrees():
     b = _ahrs_errors(AhrsErrorConfig(), seed=3, seconds=5.0)
     np.testing.assert_array_equal(a, b)
     fixed = AhrsModel(AhrsErrorConfig(yaw_offset_rad=math.radians(5.0), yaw_wander_std_rad=0.0,
-                                      yaw_noise_std_rad=0.0), np.random.default_rng(0))
+                                      yaw_noise_std_rad=0.0, yaw_field_std_rad=0.0), np.random.default_rng(0))
     assert fixed.measure(0.0, 0.0, math.radians(178.0))[2] == pytest.approx(math.radians(-177.0))
 
 
@@ -102,3 +102,26 @@ def test_gps_error_is_about_a_metre():
     errs = np.array(errs)
     assert errs[:, 0].std() == pytest.approx(0.8, rel=0.3)
     assert errs[:, 2].std() == pytest.approx(1.5, rel=0.3)
+
+
+def test_magnetic_heading_field_is_smooth_zero_mean_and_position_dependent():
+    import math
+
+    import numpy as np
+
+    from streetnavd.sim.sensors import AhrsErrorConfig, AhrsModel, MagneticHeadingField
+
+    stds, near, far = [], [], []
+    for seed in range(30):
+        f = MagneticHeadingField(math.radians(2.5), 60.0, np.random.default_rng(seed))
+        grid = np.array([f.at(n, e) for n in range(-300, 300, 15) for e in range(-300, 300, 15)])
+        stds.append(grid.std())
+        near.append(abs(f.at(10.0, 20.0) - f.at(10.0, 25.0)))
+        far.append(abs(f.at(10.0, 20.0) - f.at(10.0, 320.0)))
+    assert math.degrees(float(np.mean(stds))) == pytest.approx(2.5, rel=0.3)
+    assert np.mean(near) < 0.2 * np.mean(far)  # metres apart: nearly the same; streets apart: not
+    ahrs = AhrsModel(AhrsErrorConfig(), np.random.default_rng(1))
+    ahrs.step(0.02)
+    here, there = ahrs.measure(0.0, 0.0, 1.0, 0.0, 0.0)[2], ahrs.measure(0.0, 0.0, 1.0, 0.0, 150.0)[2]
+    assert here != there
+    assert AhrsModel(AhrsErrorConfig.perfect(), np.random.default_rng(1)).measure(0.0, 0.0, 1.0, 50.0, 50.0)[2] == 1.0

@@ -75,9 +75,10 @@ def test_truth_and_knowledge_differ_by_the_sensor_errors():
     _airborne(ap)
     truth, knows = ap.truth(), ap.knowledge()
     assert knows.position_valid and knows.armed and knows.mode == CopterMode.GUIDED
-    # Heading: the AHRS is off by the seeded magnetic offset.
+    # Heading: the AHRS is off by the seeded magnetic offset plus the disturbance where it is.
     yaw_err = math.degrees(math.remainder(knows.yaw_rad - truth.pose.yaw_rad, 2 * math.pi))
-    assert yaw_err == pytest.approx(math.degrees(ap._ahrs.yaw_offset_rad), abs=1.5)
+    here = ap._ahrs.yaw_offset_rad + ap._ahrs.field.at(truth.pose.north_m, truth.pose.east_m)
+    assert yaw_err == pytest.approx(math.degrees(here), abs=1.5)
     assert abs(knows.baro_alt_m - truth.pose.alt_m) < 1.5
     assert knows.baro_alt_m != truth.pose.alt_m
     # The attitude includes the wobble (the camera sees it) and the AHRS follows it closely.

@@ -81,7 +81,9 @@ def camera():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(SEGMENTS))
 def test_vo_drift_over_100_frames_with_autopilot_errors(world0, camera, name):
-    traj, results = _fly(world0, camera, SEGMENTS[name], biased=True)
+    # The increments as the given attitude makes them (the heading kept as given: heading tracking
+    # is tested below, against a compass whose error changes).
+    traj, results = _fly(world0, camera, SEGMENTS[name], biased=True, config=VoConfig(track_heading=False))
     reasons = Counter(r.reason for r in results)
     assert results[0].reason == FIRST_FRAME
     assert reasons[None] >= 97, dict(reasons)
@@ -115,6 +117,64 @@ def test_vo_drift_with_exact_attitude(world0, camera, name):
         assert r.ok and r.cov_ned_m2.shape == (3, 3)
         assert np.all(np.linalg.eigvalsh(r.cov_ned_m2) > 0)
         assert r.inliers >= VoConfig().min_inliers and r.tracked >= r.inliers
+
+
+def _fly_through_anomaly(world, camera, segment, track: bool, ramp_rad: float):
+    """The AHRS heading error ramps by ``ramp_rad`` over the segment (a magnetic anomaly); the
+    caller adds each reported heading correction to the heading it gives, as the navigator does."""
+    traj = straight_segment(segment["start_ne"], segment["heading_rad"], SPEED_M_S, 100, RATE_HZ, 100.0, 7.0,
+                            segment["yaw_rate_rad_s"], seed=segment["seed"])
+    rend = Renderer(world, camera, seed=segment["seed"])
+    vo = VisualOdometry(camera, VoConfig(track_heading=track))
+    offset, results = 0.0, []
+    for k, smp in enumerate(traj):
+        p = smp.pose
+        img = rend.render(p, t_s=smp.t_s, velocity_ned_m_s=smp.velocity_ned_m_s)
+        ahrs_yaw = p.yaw_rad + ramp_rad * k / (len(traj) - 1)
+        r = vo.step(img, p.roll_rad, p.pitch_rad, ahrs_yaw + offset, p.alt_m, smp.t_s)
+        offset += r.heading_correction_rad
+        results.append(r)
+    return traj, results, offset
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["straight NE", "turning left"])
+def test_heading_tracking_follows_the_image_not_the_compass(world0, camera, name):
+    ramp = math.radians(4.0)
+    traj, plain, off_plain = _fly_through_anomaly(world0, camera, SEGMENTS[name], False, ramp)
+    _, tracked, off_tracked = _fly_through_anomaly(world0, camera, SEGMENTS[name], True, ramp)
+    e_plain = np.linalg.norm(np.subtract(*_summed_error(traj, plain)[:2])[:2])
+    e_tracked = np.linalg.norm(np.subtract(*_summed_error(traj, tracked)[:2])[:2])
+    print(f"\n{name}: compass error ramping 4 deg: summed error {e_plain:.2f} m as given, {e_tracked:.2f} m "
+          f"tracking the heading (correction {math.degrees(off_tracked):+.2f} deg)")
+    assert off_plain == 0.0
+    assert math.degrees(off_tracked) == pytest.approx(-4.0, abs=0.8)  # it saw the compass turn away
+    assert e_tracked < 0.5 * e_plain
+
+
+def test_rotate_frame_keeps_the_keyframe_consistent(world0, camera):
+    """Turning the heading reference mid-keyframe (a landmark fix): the next increments are in the
+    new reference and as small as before, with no jump."""
+    seg = SEGMENTS["straight NE"]
+    traj = straight_segment(seg["start_ne"], seg["heading_rad"], SPEED_M_S, 12, RATE_HZ, 100.0, 7.0, 0.0,
+                            seed=seg["seed"])
+    rend = Renderer(world0, camera, seed=seg["seed"])
+    vo = VisualOdometry(camera, VoConfig(track_heading=True))
+    d = math.radians(3.0)
+    errs = []
+    for k, smp in enumerate(traj):
+        p = smp.pose
+        extra = d if k >= 6 else 0.0  # the caller's reference turns by 3 deg at frame 6
+        if k == 6:
+            vo.rotate_frame(d)
+        r = vo.step(rend.render(p, t_s=smp.t_s), p.roll_rad, p.pitch_rad, p.yaw_rad + extra, p.alt_m, smp.t_s)
+        if k > 0:
+            assert r.ok, r.reason
+            truth = p.position_ned()[:2] - traj[k - 1].pose.position_ned()[:2]
+            c, sn = math.cos(extra), math.sin(extra)
+            want = np.array([c * truth[0] - sn * truth[1], sn * truth[0] + c * truth[1]])  # in the turned frame
+            errs.append(float(np.linalg.norm(r.delta_ned_m[:2] - want)))
+    assert max(errs) < 0.15
 
 
 def test_reasons_and_recovery(world0, camera):
