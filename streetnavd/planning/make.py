@@ -129,7 +129,7 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
             picked, candidates = pick_along_path(ortho.gray, r, path, cfg, corridor_m=opts.corridor_m,
                                                  spacing_m=opts.spacing_m, count=opts.count,
                                                  progress=_progress(say))
-            say(f"  {candidates} points probed, {len(picked)} landmarks picked")
+            say(f"  {candidates} junction candidates rated, {len(picked)} landmarks picked")
         if not picked:
             raise InputError(f"{opts.ortho}: no point along the path scores {GOOD_SCORE} or more as a landmark")
         made = [MadeWaypoint(f"lm{i}", s, s.total >= opts.min_score) for i, s in enumerate(picked, start=1)]

@@ -2,13 +2,12 @@
 
 With a street map (:func:`pick_mapped_junctions`) the junctions near the path are known and each is
 rated fully (:func:`score_point`, about a second each, most of it the template's border model)
-with its streets' known widths. From the imagery alone (:func:`pick_along_path`,
-:func:`suggest_nearby`) a grid of probes is filtered by street evidence
-(:func:`~streetnavd.planning.scoring.street_evidence`: a street width measured on both sides, the
-probe moved onto the centre lines) and the cheap part of the score at the moved point
-(:func:`~streetnavd.planning.scoring.quick_score`); the best survivors are rated fully. That
-imagery-only search is weak on the simulated city (it finds streets, seldom the junction centres):
-give a street map when there is one.
+with its streets' known widths. From the imagery alone, :func:`pick_along_path` takes the maxima of
+a junction map (:mod:`.junction_map`: two street directions' kerb-pair responses both high), moves
+each onto the centre lines of the streets measured there
+(:func:`~streetnavd.planning.scoring.street_evidence`) and rates the best fully; it finds fewer
+junctions than a street map gives (on the simulated city's test route one good one of three), so
+give a street map when there is one. :func:`suggest_nearby` rates a grid around the point.
 """
 
 from __future__ import annotations
@@ -20,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from streetnavd.core.raster import GeoRaster
+from streetnavd.core.raster import GeoRaster, crop_north_up
+from streetnavd.planning.junction_map import EDGE_M, junction_map, junction_peaks
 from streetnavd.planning.scoring import (
     GOOD_SCORE,
     LandmarkScore,
@@ -56,31 +56,35 @@ def _best_apart(points: np.ndarray, values: np.ndarray, min_apart_m: float, limi
     return chosen
 
 
-def street_candidates(gray: np.ndarray, raster: GeoRaster, probes: np.ndarray, config: ScoreConfig,
-                      progress: ProgressFn = _no_progress, min_apart_m: float = 8.0,
-                      limit: int = 12) -> list[tuple[float, float]]:
-    """The most promising points near ``probes`` (N, 2), best first, ``min_apart_m`` apart.
+def junction_candidates(gray: np.ndarray, raster: GeoRaster, centre_ne: tuple[float, float], size_m: float,
+                        config: ScoreConfig, progress: ProgressFn = _no_progress, gsd_m_px: float = 0.4,
+                        min_apart_m: float = 6.0, limit: int = 150,
+                        keep: Callable[[float, float], bool] = lambda _n, _e: True) -> list[tuple[float, float]]:
+    """Junction candidates in a square of ``size_m`` around ``centre_ne``, strongest first.
 
-    Each probe is moved onto the centre lines of the streets whose width is measured on both sides
-    of it (:func:`street_evidence`: at a junction, onto its centre); the moved point must then pass
-    the cheap correlation score (:func:`quick_score`). Points on two measured streets rank first.
+    Local maxima of the junction map (:mod:`.junction_map`, at ``gsd_m_px``), each moved onto the
+    centre lines of the streets measured there (:func:`street_evidence`).
     """
+    size_px = max(16, round((size_m + 2 * EDGE_M) / gsd_m_px))
+    patch = crop_north_up(gray, raster, centre_ne[0], centre_ne[1], size_px, gsd_m_px)
+    progress("junction map", 0, 1)
+    peaks = junction_peaks(junction_map(patch, gsd_m_px), gsd_m_px, min_apart_m, limit)
+    progress("junction map", 1, 1)
+    c0 = (size_px - 1) / 2.0
     margin = required_margin_m(config)
-    pts, rank = [], []
-    for k, (n, e) in enumerate(probes):
-        if k % 25 == 0 or k == len(probes) - 1:
-            progress("probes", k + 1, len(probes))
-        ev = street_evidence(gray, raster, float(n), float(e), config)
-        if not ev.confident_streets or not raster.contains(ev.north_m, ev.east_m, margin):
+    out: list[tuple[float, float]] = []
+    for k, (col, row, _v) in enumerate(peaks):
+        n, e = centre_ne[0] - (row - c0) * gsd_m_px, centre_ne[1] + (col - c0) * gsd_m_px
+        if not raster.contains(n, e, margin) or not keep(n, e):
             continue
-        q = quick_score(gray, raster, ev.north_m, ev.east_m, config)
-        if q < GOOD_SCORE:
-            continue
-        pts.append((ev.north_m, ev.east_m))
-        rank.append(ev.confident_streets + q)
-    if not pts:
-        return []
-    return [pts[i] for i in _best_apart(np.array(pts), np.array(rank), min_apart_m, limit)]
+        ev = street_evidence(gray, raster, n, e, config)
+        if ev.confident_streets and raster.contains(ev.north_m, ev.east_m, margin) and \
+                math.hypot(ev.north_m - n, ev.east_m - e) <= 6.0:
+            n, e = ev.north_m, ev.east_m
+        if all(math.hypot(n - a, e - b) >= min_apart_m / 2 for a, b in out):
+            out.append((n, e))
+        progress("junction candidates", k + 1, len(peaks))
+    return out
 
 
 def _full_scores(gray: np.ndarray, raster: GeoRaster, points: list[tuple[float, float]], config: ScoreConfig,
@@ -153,30 +157,29 @@ def locate_on_path(path_ne: Sequence[tuple[float, float]], north_m: float, east_
 
 
 def pick_along_path(gray: np.ndarray, raster: GeoRaster, path_ne: Sequence[tuple[float, float]],
-                    config: ScoreConfig = DEFAULT_CONFIG, corridor_m: float = 20.0, step_m: float = 4.0,
+                    config: ScoreConfig = DEFAULT_CONFIG, corridor_m: float = 20.0,
                     spacing_m: float = 40.0, count: int | None = None, full_limit: int | None = None,
                     progress: ProgressFn = _no_progress) -> tuple[list[LandmarkScore], int]:
     """Good landmark points within ``corridor_m`` of a path, ``spacing_m`` apart (from each other and
-    from the path's start), in path order; at most ``count``. Returns them and the number of probes."""
+    from the path's start), in path order; at most ``count``. Returns them and the number of candidates rated."""
     if len(path_ne) < 2:
         raise ValueError("a path needs at least two points")
     pts = np.asarray(path_ne, float)
-    margin = required_margin_m(config)
     lo, hi = pts.min(axis=0) - corridor_m, pts.max(axis=0) + corridor_m
-    grid = [(n, e) for n in np.arange(lo[0], hi[0] + 1e-9, step_m) for e in np.arange(lo[1], hi[1] + 1e-9, step_m)]
-    probes = np.array([c for c in grid if locate_on_path(path_ne, *c).offset_m <= corridor_m
-                       and raster.contains(c[0], c[1], margin)])
-    if probes.size == 0:
-        return [], 0
     if full_limit is None:
         full_limit = 24 if count is None else max(8, 4 * count)
-    cands = [p for p in street_candidates(gray, raster, probes, config, progress, 2 * step_m, 3 * full_limit)
-             if locate_on_path(path_ne, *p).offset_m <= corridor_m
-             and math.hypot(p[0] - pts[0][0], p[1] - pts[0][1]) >= spacing_m][:full_limit]
+    centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2)
+
+    def in_corridor(n: float, e: float) -> bool:
+        return locate_on_path(path_ne, n, e).offset_m <= corridor_m and \
+            math.hypot(n - pts[0][0], e - pts[0][1]) >= spacing_m
+
+    found = junction_candidates(gray, raster, centre, float(max(hi - lo)), config, progress, keep=in_corridor)
+    cands = [p for p in found if in_corridor(*p)][:full_limit]
     scores = [s for s in _full_scores(gray, raster, cands, config, None, progress) if s.good]
     chosen = _choose_spaced(scores, pts[0], spacing_m, count)
     chosen.sort(key=lambda s: locate_on_path(path_ne, s.north_m, s.east_m).along_m)
-    return chosen, len(probes)
+    return chosen, len(cands)
 
 
 def _choose_spaced(scores: list[LandmarkScore], start_ne: np.ndarray, spacing_m: float,

@@ -122,3 +122,26 @@ def test_widths_measured_on_the_simulated_city_match_its_streets(world0):
     assert len(err) >= 0.4 * total, (len(err), total)
     assert float(np.median(err)) < 0.02
     assert float(np.mean(err < 0.05)) >= 0.85
+
+
+def test_junction_map_peaks_at_the_crossing(scene):
+    from streetnavd.planning.junction_map import junction_map, junction_peaks
+
+    img, raster = scene
+    g = 0.4
+    patch = crop_north_up(img, raster, 0.0, 0.0, 300, g)  # 120 m around the junction (edges: mirrored streets)
+    col, row, _v = junction_peaks(junction_map(patch, g), g, limit=1)[0]
+    n, e = -(row - 149.5) * g, (col - 149.5) * g
+    assert math.hypot(n, e) < 2.0, (n, e)
+
+
+def test_auto_from_imagery_picks_the_junction_on_the_route(scene):
+    from streetnavd.planning.search import pick_along_path
+
+    img, raster = scene
+    start, end = _along(AZ_A, -35.0), _along(AZ_A, 35.0)  # along street A, across street B at (0, 0)
+    picked, _n = pick_along_path(img, raster, [start, end], corridor_m=10.0, spacing_m=20.0, count=2)
+    assert picked, "nothing picked"
+    best = max(picked, key=lambda s: s.total)
+    assert math.hypot(best.north_m, best.east_m) < 2.0
+    assert best.good
