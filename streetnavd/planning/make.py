@@ -132,6 +132,8 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
             say(f"  {candidates} junction candidates rated, {len(picked)} landmarks picked")
         if not picked:
             raise InputError(f"{opts.ortho}: no point along the path scores {GOOD_SCORE} or more as a landmark")
+        if opts.count is not None and len(picked) < opts.count:
+            say(f"  note: only {len(picked)} of the {opts.count} landmarks asked for score well enough this far apart")
         made = [MadeWaypoint(f"lm{i}", s, s.total >= opts.min_score) for i, s in enumerate(picked, start=1)]
     else:
         points = _requested_points(opts, base)
