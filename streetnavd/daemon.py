@@ -65,6 +65,9 @@ class CoreSettings:
     on_complete: str = "hover"
     #: The navigator starts (VO needs the camera well above the ground) above this height.
     nav_start_alt_fraction: float = 0.95
+    #: ... but the navigator (VO only, no guidance) already runs from this height of the climb:
+    #: the wind's drift during the climb is then measured, not found at the first landmark.
+    vo_start_alt_m: float = 20.0
     origin_resend_s: float = 1.0
     static_estimate_hz: float = 20.0
     command_retry_s: float = 1.5
@@ -391,8 +394,11 @@ class DaemonCore:
         if att is None or alt is None:
             self.counters.frames_without_telemetry += 1
             return None
+        flying_mission = self.phase in (PHASE_MISSION, PHASE_COMPLETE)
         if not self._nav_started:
-            if self.phase not in (PHASE_MISSION, PHASE_COMPLETE):
+            climbing = (self.phase in (PHASE_READY, PHASE_TAKEOFF) and self.link.state.armed
+                        and alt >= self.s.vo_start_alt_m)
+            if not (flying_mission or climbing):
                 return None
             self._nav_started = True
             self._calibrate_heading()
@@ -401,7 +407,8 @@ class DaemonCore:
         if not verdict.usable:
             return None  # never navigate on a broken or repeated frame
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
-        return self.navigator.step(frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, frame.t_s)
+        args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, frame.t_s)
+        return self.navigator.step(*args) if flying_mission else self.navigator.step(*args, fly=False)
 
     def publish(self, frame: Frame, result: NavResult | None, now_s: float, frame_ms: float | None = None,
                 truth_ned: tuple[float, float, float] | None = None) -> None:

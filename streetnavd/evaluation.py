@@ -3,6 +3,10 @@
 Errors are horizontal, in metres, of the navigator's estimate against the true position at the
 frame time. "Near landmarks" means frames whose true position lies within thr1 of a waypoint that
 has a landmark (the paper's figure of 1.4 m RMS is "near landmarks").
+
+The navigator also runs during the climb to the mission height (VO only, no guidance): those
+frames are reported apart (``climb``) and are not in ``rms_error_m`` and its siblings, which are
+the mission's, from the first guided frame on.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ class FrameRecord:
     mode: str
     fix: bool
     frame_ms: float
+    climb: bool = False  # before the mission started (climbing, estimate only)
 
 
 @dataclass
@@ -32,15 +37,18 @@ class Evaluator:
     def add(self, rec: FrameRecord) -> None:
         self.records.append(rec)
 
-    def errors_m(self) -> np.ndarray:
+    def _mission(self) -> list[FrameRecord]:
+        return [r for r in self.records if not r.climb]
+
+    def errors_m(self, climb: bool = False) -> np.ndarray:
         return np.array([math.hypot(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1])
-                         for r in self.records if r.truth_ne is not None])
+                         for r in self.records if r.truth_ne is not None and r.climb == climb])
 
     def near_landmark_mask(self) -> np.ndarray:
         if not self.landmark_points_ne:
             return np.zeros(0, bool)
         pts = np.array(self.landmark_points_ne)
-        truth = np.array([r.truth_ne for r in self.records if r.truth_ne is not None])
+        truth = np.array([r.truth_ne for r in self._mission() if r.truth_ne is not None])
         if truth.size == 0:
             return np.zeros(0, bool)
         d = np.linalg.norm(truth[:, None, :] - pts[None, :, :], axis=2).min(axis=1)
@@ -49,9 +57,10 @@ class Evaluator:
     def report(self, **extra) -> dict:
         err = self.errors_m()
         ms = np.array([r.frame_ms for r in self.records]) if self.records else np.zeros(0)
+        mission = self._mission()
         out: dict = {"frames": len(self.records)}
-        if self.records:
-            out["flight_time_s"] = round(self.records[-1].t_s - self.records[0].t_s, 3)
+        if mission:
+            out["flight_time_s"] = round(mission[-1].t_s - mission[0].t_s, 3)
         if err.size:
             near = self.near_landmark_mask()
             out["rms_error_m"] = _r(float(np.sqrt(np.mean(err**2))))
@@ -63,6 +72,11 @@ class Evaluator:
         if ms.size:
             out["frame_ms_p50"] = _r(float(np.percentile(ms, 50)))
             out["frame_ms_p99"] = _r(float(np.percentile(ms, 99)))
+        climb = self.errors_m(climb=True)
+        n_climb = sum(r.climb for r in self.records)
+        out["climb"] = {"frames": n_climb,
+                        "rms_error_m": _r(float(np.sqrt(np.mean(climb**2)))) if climb.size else None,
+                        "max_error_m": _r(float(climb.max())) if climb.size else None}
         out.update(extra)
         return plain(out)
 

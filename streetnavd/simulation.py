@@ -136,10 +136,10 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                     writer.add_truth(frame.t_s, tr.pose)
                     writer.add_telemetry(TelemetrySample(frame.t_s, *core.last_inputs))
                 if r is not None:
-                    if mission_start_t is None:
+                    if mission_start_t is None and r.flying:
                         mission_start_t = t
                     ev.add(FrameRecord(t, (r.north_m, r.east_m), (tr.pose.north_m, tr.pose.east_m), r.mode,
-                                       r.fix_applied, ms))
+                                       r.fix_applied, ms, climb=not r.flying))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)

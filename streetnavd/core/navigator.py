@@ -83,6 +83,7 @@ class NavResult:
     #: "ok", "vo_degraded" (VO failed on this frame: dead reckoning) or "vo_lost" (failed for
     #: longer than vo_lost_after_s: holding). See Navigator.health_report for the counts.
     health: str = "ok"
+    flying: bool = True  # False while climbing to the mission height (estimate only, no guidance)
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
@@ -174,7 +175,10 @@ class Navigator:
         return wp.north_m, wp.east_m
 
     def step(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad: float, alt_m: float,
-             t_s: float) -> NavResult:
+             t_s: float, fly: bool = True) -> NavResult:
+        """One frame. ``fly=False`` (climbing to the mission height): estimate only, the setpoint
+        is a hold and no waypoint is matched or passed; VO already carries the position, so the
+        drift of the climb is known when the mission starts."""
         est = self.estimator
         self.frames += 1
         # OpenCV's RANSAC draws from a per-thread generator whose state depends on everything run
@@ -212,7 +216,7 @@ class Navigator:
         target = min(self.waypoint_index, len(self.mission.waypoints) - 1)
         wp = self.mission.waypoints[target]
         d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        if self.config.use_landmarks and wp.landmark is not None and d < self.guidance.thr1_m:
+        if fly and self.config.use_landmarks and wp.landmark is not None and d < self.guidance.thr1_m:
             mode = MODE_LANDMARK
             fix_applied, fix_reason = self._try_fix(image, roll_rad, pitch_rad, yaw_rad, yaw_c, alt_m, alt_c,
                                                     diag, target)
@@ -221,7 +225,7 @@ class Navigator:
                 alt_c = alt_m + est.baro_offset_m
                 self._approach_fixes += 1
             d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        if not self.complete and self._passed(d):
+        if fly and not self.complete and self._passed(d):
             if self._should_wait_for_fix(wp, t_s):
                 waiting = True
             else:
@@ -242,7 +246,9 @@ class Navigator:
             self._last_fix_t_s = t_s
         fixes_carry = self._last_fix_t_s is not None and t_s - self._last_fix_t_s < self.config.vo_lost_after_s
         diag["vo_hold"] = hold = health == HEALTH_VO_LOST and not fixes_carry
-        if hold:
+        if not fly:
+            setpoint = Setpoint.hold(self._last_yaw)
+        elif hold:
             # Flying on a dead-reckoned estimate would be flying blind: stop and hold (altitude
             # and yaw kept) until VO or a fix returns; the daemon may act on a long outage. Near a
             # landmark the fixes alone carry the position, and the flight goes on.
@@ -279,7 +285,7 @@ class Navigator:
             north_m=est.north_m, east_m=est.east_m, down_m=-alt_c, yaw_rad=yaw_c,
             cov_ne_m2=est.cov_m2.copy(), reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
             setpoint=setpoint, fix_applied=fix_applied, mission_complete=self.complete,
-            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, health=health,
+            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, health=health, flying=fly,
             diagnostics=diag,
         )
 

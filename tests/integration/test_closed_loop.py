@@ -36,11 +36,17 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["final_true_distance_to_last_waypoint_m"] < 2.0
     assert rep["landmark_fixes_accepted"] >= 7
     assert all(n > 0 for n in rep["fixes_per_landmark"].values()), rep["fixes_per_landmark"]
-    # Errors are measured against simulator truth on every processed frame.
-    errs = np.array([np.hypot(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1])
-                     for r in res.evaluator.records])
-    assert rep["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(errs**2))), abs=1e-3)
-    assert rep["max_error_m"] == pytest.approx(float(errs.max()), abs=1e-3)
+    # Errors are measured against simulator truth on every processed frame of the mission; the
+    # climb (VO from 20 m up, no guidance) is reported apart.
+    def errs(climb):
+        return np.array([np.hypot(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1])
+                         for r in res.evaluator.records if r.climb == climb])
+
+    assert rep["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(errs(False)**2))), abs=1e-3)
+    assert rep["max_error_m"] == pytest.approx(float(errs(False).max()), abs=1e-3)
+    assert rep["climb"]["frames"] == len(errs(True)) > 100
+    assert rep["climb"]["max_error_m"] == pytest.approx(float(errs(True).max()), abs=1e-3)
+    assert rep["frames"] == len(res.evaluator.records)
 
 
 def test_track_csv_is_the_documented_format(flight):
