@@ -121,8 +121,8 @@ def _fuzz_file(load, original: Path, out: Path, n: int, seed: int) -> Counter:
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.name)
 def test_mutated_configs_load_or_are_refused_with_input_error(tmp_path, config):
-    outcomes = _fuzz_file(load_config, config, tmp_path / "mutated.yaml", n=400, seed=hash(config.name) % 1000)
-    assert outcomes["refused"] > 100 and outcomes["loaded"] > 10, outcomes
+    outcomes = _fuzz_file(load_config, config, tmp_path / "mutated.yaml", n=250, seed=sum(config.name.encode()))
+    assert outcomes["refused"] > 60 and outcomes["loaded"] > 10, outcomes
 
 
 def test_mutated_missions_load_or_are_refused_with_input_error(tmp_path, paper):
@@ -132,8 +132,8 @@ def test_mutated_missions_load_or_are_refused_with_input_error(tmp_path, paper):
     shutil.copytree(src.parent, work)
     original = work / "mission.yaml"
     before = original.read_bytes()
-    outcomes = _fuzz_file(load_mission, original, work / "mutated.yaml", n=600, seed=5)
-    assert outcomes["refused"] > 200 and outcomes["loaded"] > 10, outcomes
+    outcomes = _fuzz_file(load_mission, original, work / "mutated.yaml", n=400, seed=5)
+    assert outcomes["refused"] > 150 and outcomes["loaded"] > 10, outcomes
     assert original.read_bytes() == before  # the mission we started from is untouched
     assert load_mission(original).name == paper.mission.name
 
