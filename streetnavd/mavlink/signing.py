@@ -13,7 +13,9 @@ SETUP_SIGNING never go into logs.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+import struct
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,20 +49,66 @@ FORBIDDEN_KEY_MODE_BITS = 0o066
 def check_key_file_private(path: str | Path) -> None:
     """Refuse a key file that anyone but its owner (the service user) can read or change.
 
-    Whoever can read the key can sign commands the autopilot will obey. systemd's
-    ``LoadCredential=`` hands the service a 0400 copy (docs/deployment.md); by hand,
-    ``chmod 600 FILE``.
+    Whoever can read the key can sign commands the autopilot will obey. By hand: ``chmod 600
+    FILE``. systemd's ``LoadCredential=`` (docs/deployment.md) hands the service a copy that only
+    its user can read, often through a POSIX ACL (root-owned 0400 plus ``user:SERVICE:r``, which
+    shows as mode 0440): an ACL is judged by its entries, and a file in the service's own
+    ``$CREDENTIALS_DIRECTORY`` is trusted as systemd made it.
     """
     p = Path(path)
     try:
         mode = p.stat().st_mode
     except OSError as exc:
         raise InputError(f"signing key {p}: cannot read: {exc.strerror or exc}") from exc
+    creds = os.environ.get("CREDENTIALS_DIRECTORY")
+    if creds and p.resolve().parent == Path(creds).resolve():
+        return
+    acl = _posix_acl(p)
+    if acl is not None:
+        who = _acl_readers_besides_us(acl)
+        if who:
+            raise InputError(f"signing key {p}: its ACL lets {', '.join(who)} read or change it; it must be "
+                             f"readable by the service user only (setfacl -b {p}; chmod 600 {p})")
+        return
     bad = mode & FORBIDDEN_KEY_MODE_BITS
     if bad:
-        who = " and ".join(w for w, bits in (("its group", 0o060), ("others", 0o006)) if bad & bits)
-        raise InputError(f"signing key {p}: mode {mode & 0o777:04o} lets {who} read or change it; "
+        who_ = " and ".join(w for w, bits in (("its group", 0o060), ("others", 0o006)) if bad & bits)
+        raise InputError(f"signing key {p}: mode {mode & 0o777:04o} lets {who_} read or change it; "
                          f"it must be readable by the service user only (chmod 600 {p})")
+
+
+# POSIX ACL xattr (linux/posix_acl_xattr.h): version 2, then (tag u16, perm u16, id u32) entries.
+_ACL_USER, _ACL_GROUP_OBJ, _ACL_GROUP, _ACL_MASK, _ACL_OTHER = 0x02, 0x04, 0x08, 0x10, 0x20
+_ACL_READ, _ACL_WRITE = 4, 2
+
+
+def _posix_acl(path: Path) -> list[tuple[int, int, int]] | None:
+    try:
+        raw = os.getxattr(path, "system.posix_acl_access")
+    except (OSError, AttributeError):
+        return None  # no ACL (or no ACL support): the mode bits say it all
+    if len(raw) < 4 or struct.unpack_from("<I", raw)[0] != 2:
+        return None
+    return [struct.unpack_from("<HHI", raw, off) for off in range(4, len(raw) - 7, 8)]
+
+
+def _acl_readers_besides_us(entries: list[tuple[int, int, int]]) -> list[str]:
+    mask = next((perm for tag, perm, _ in entries if tag == _ACL_MASK), 7)
+    me = os.geteuid()
+    who = []
+    for tag, perm, ident in entries:
+        rw = perm & (_ACL_READ | _ACL_WRITE)
+        if tag in (_ACL_USER, _ACL_GROUP_OBJ, _ACL_GROUP):
+            rw &= mask
+        if not rw:
+            continue
+        if tag == _ACL_USER and ident != me:
+            who.append(f"user {ident}")
+        elif tag in (_ACL_GROUP_OBJ, _ACL_GROUP):
+            who.append("its group" if tag == _ACL_GROUP_OBJ else f"group {ident}")
+        elif tag == _ACL_OTHER:
+            who.append("others")
+    return who
 
 
 def load_signing_key(path: str | Path, require_private: bool = True) -> bytes:

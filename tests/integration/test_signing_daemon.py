@@ -230,3 +230,29 @@ def test_a_forged_future_timestamp_cannot_silence_the_autopilot():
 
     assert poisoned_then_genuine(harden=False) == 0  # upstream behaviour: the autopilot is silenced
     assert poisoned_then_genuine(harden=True) == 5
+
+
+def test_key_files_from_systemd_credentials_and_acls(tmp_path, monkeypatch):
+    """systemd's LoadCredential= copy may be root-owned 0400 with a user ACL (shows as 0440)."""
+    import os
+
+    from streetnavd.errors import InputError
+    from streetnavd.mavlink.signing import _acl_readers_besides_us, load_signing_key
+
+    creds = tmp_path / "credentials"
+    creds.mkdir()
+    key = creds / "mavlink.key"
+    key.write_text("credential passphrase\n")
+    key.chmod(0o440)
+    with pytest.raises(InputError, match="its group"):
+        load_signing_key(key)
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(creds))
+    assert load_signing_key(key) == key_from_passphrase("credential passphrase")
+    me, nobody = os.geteuid(), 65534
+    user_obj, user, group_obj, mask, other = (0x01, 0x02, 0x04, 0x10, 0x20)
+    systemd_like = [(user_obj, 4, 0), (user, 4, me), (group_obj, 0, 0), (mask, 4, 0), (other, 0, 0)]
+    assert _acl_readers_besides_us(systemd_like) == []
+    assert _acl_readers_besides_us([*systemd_like[:1], (user, 4, nobody), *systemd_like[2:]]) == [f"user {nobody}"]
+    assert _acl_readers_besides_us([*systemd_like[:4], (other, 4, 0)]) == ["others"]
+    assert _acl_readers_besides_us([(group_obj, 4, 0), (mask, 0, 0)]) == []  # masked out
+    assert _acl_readers_besides_us([(group_obj, 6, 0), (mask, 7, 0)]) == ["its group"]
