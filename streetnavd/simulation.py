@@ -29,6 +29,7 @@ from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
 from streetnavd.sim.fake_clock import ManualClock
 from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
+from streetnavd.sim.terrain import terrain_for
 from streetnavd.vehicle_link import VehicleLink
 
 log = get_logger("streetnavd.sim")
@@ -48,6 +49,9 @@ class SimOptions:
     record_dir: Path | None = None
     log_dir: Path | None = None
     signing_key: bytes | None = None
+    #: Ground relief under the city (streetnavd.sim.terrain): the baro height is not the height
+    #: above the ground. False: flat ground.
+    terrain: bool = True
     motion_blur: bool = True
     start_align_sigma_deg: float = 1.5
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
@@ -87,7 +91,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                        require_signing=opts.signing_key is not None)
     nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks))
     effects = SensorEffects(motion_blur=opts.motion_blur)
-    renderer = Renderer(scenario.world, camera, effects=effects, seed=opts.seed + 101)
+    m = scenario.mission
+    terrain = terrain_for(scenario.world.config.seed, (m.start_north_m, m.start_east_m)) if opts.terrain else None
+    renderer = Renderer(scenario.world, camera, effects=effects, seed=opts.seed + 101, terrain=terrain)
 
     def truth():
         tr = ap.truth()

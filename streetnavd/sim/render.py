@@ -12,6 +12,7 @@ shot and read noise, optional motion blur; lens distortion comes from the camera
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -51,9 +52,13 @@ class Renderer:
     COARSE_MARCH = True
     WALL_TOLERANCE_M = 0.35
 
-    def __init__(self, world: World, camera: CameraModel, effects: SensorEffects | None = None, seed: int = 0):
+    def __init__(self, world: World, camera: CameraModel, effects: SensorEffects | None = None, seed: int = 0,
+                 terrain=None):
         self.world = world
         self.camera = camera
+        #: Ground relief (streetnavd.sim.terrain.TerrainField) or None for flat ground: the camera
+        #: is put at its height above the ground under the nadir.
+        self.terrain = terrain
         self.effects = SensorEffects() if effects is None else effects
         self.rng = np.random.default_rng(seed)
         self._rays = np.ascontiguousarray(camera.pixel_rays_cam(), dtype=np.float32)
@@ -207,6 +212,8 @@ class Renderer:
         clean: bool = False,
     ) -> np.ndarray:
         """A uint8 grey frame (H, W) seen from the true ``pose`` at time ``t_s``."""
+        if self.terrain is not None:
+            pose = dataclasses.replace(pose, down_m=pose.down_m + self.terrain.height_m(pose.north_m, pose.east_m))
         cam = self.camera
         cols0, rows0, _z, is_wall = self.surface_points(pose)
         gsd_cam = max(1e-3, (-pose.down_m) / cam.fx_px)
