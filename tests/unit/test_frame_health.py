@@ -29,7 +29,7 @@ def test_a_static_scene_with_sensor_noise_is_not_frozen():
     verdicts = [health.check(exposure(base, rng, noise_dn=1.0)) for _ in range(200)]
     assert all(v.usable for v in verdicts)
     mads = [v.mad_dn for v in verdicts[1:]]
-    assert 0.9 < min(mads) and max(mads) < 1.5  # E|N(0, 2 sigma^2)| = 1.13 sigma with sigma = 1
+    assert min(mads) > 0.9 and max(mads) < 1.5  # E|N(0, 2 sigma^2)| = 1.13 sigma with sigma = 1
 
 
 def test_a_static_rendered_city_frame_is_not_frozen(world0):
