@@ -17,7 +17,7 @@ class GuidanceParams:
     thr2_m: float = 1.0
     #: Within this distance of the waypoint the yaw is held at the leg heading: the bearing to a
     #: point a metre away swings wildly with every centimetre of estimate, and so would the camera.
-    yaw_hold_radius_m: float = 3.0
+    yaw_hold_radius_m: float = 8.0  # and a fix that moves the estimate past it must not spin the vehicle
     #: Altitude hold from the barometer: vertical speed per metre of error, and its limit.
     alt_gain_1_s: float = 0.6
     max_climb_m_s: float = 2.0

@@ -21,12 +21,15 @@ few frames and after any rejection (``LandmarkConfig.reuse_alignment``, :meth:`L
 Every rejection is named (``LandmarkFix.reason``): ``no_borders``, ``scale_implausible`` (Eq. 3
 scale, or the refined one, against the barometric altitude), ``peak_weak``, ``peak_not_unique`` (a
 separate second peak too close to the first), ``innovation_gate`` (too far from the prediction for
-the combined covariance), ``outside_search_window`` (template not in view where predicted, or the
-peak on the window's edge), ``template_has_no_borders`` and ``bad_input``.
+the combined covariance), ``outside_search_window`` (the peak on the window's edge: the landmark
+may lie beyond the window, so the navigator widens the search), ``not_in_view`` (the predicted
+template footprint is not (enough) in the frame: nothing to search, nothing to widen),
+``template_has_no_borders`` and ``bad_input``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -56,11 +59,12 @@ PEAK_WEAK = "peak_weak"
 PEAK_NOT_UNIQUE = "peak_not_unique"
 INNOVATION_GATE = "innovation_gate"
 OUTSIDE_SEARCH_WINDOW = "outside_search_window"
+NOT_IN_VIEW = "not_in_view"
 TEMPLATE_HAS_NO_BORDERS = "template_has_no_borders"
 BAD_INPUT = "bad_input"
 
 REASONS = (NO_BORDERS, SCALE_IMPLAUSIBLE, PEAK_WEAK, PEAK_NOT_UNIQUE, INNOVATION_GATE, OUTSIDE_SEARCH_WINDOW,
-           TEMPLATE_HAS_NO_BORDERS, BAD_INPUT)
+           NOT_IN_VIEW, TEMPLATE_HAS_NO_BORDERS, BAD_INPUT)
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,10 @@ class LandmarkConfig:
     # After an accepted fix, align the next frames with the AHRS yaw and baro scale corrected by it
     # (see LandmarkMatcher.match); Algorithm 1 still runs on every borders_every-th frame.
     reuse_alignment: bool = True
+    #: No borders found: align with the predicted heading and the baro scale (refined by the
+    #: correlation) instead of giving up. The paper needs the kerbs for the alignment; the
+    #: autopilot's heading, corrected by the fixes, is good to a degree or so.
+    align_by_prediction: bool = True
     borders_every: int = 5
     reuse_max_frames: int = 10
     reuse_second_yaw_above_rad: float = math.radians(0.3)  # see LandmarkMatcher._match
@@ -286,7 +294,7 @@ class LandmarkMatcher:
 
         # The template footprint (rotated by the predicted yaw) must be in view.
         if self._visible_fraction(u_wp, v_wp, yaw_rad_predicted, gsd_baro, valid_poly) < cfg.min_visible_fraction:
-            fa.reason = OUTSIDE_SEARCH_WINDOW
+            fa.reason = NOT_IN_VIEW
         fa.wp_level_px = (u_wp, v_wp)
         fa.valid_poly = valid_poly
         return fa
@@ -322,7 +330,7 @@ class LandmarkMatcher:
         x1 = min(math.ceil(u_wp + half_roi_px), math.ceil(valid_poly[:, 0].max()), math.ceil(band[:, 0].max()))
         y1 = min(math.ceil(v_wp + half_roi_px), math.ceil(valid_poly[:, 1].max()), math.ceil(band[:, 1].max()))
         if x1 - x0 < 32 or y1 - y0 < 32:
-            fa.reason = OUTSIDE_SEARCH_WINDOW
+            fa.reason = NOT_IN_VIEW
             return
         shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
         roi = cv2.warpPerspective(fa.image, shift @ h_lvl, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
@@ -379,8 +387,17 @@ class LandmarkMatcher:
         """
         fix = self._match(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
                           predicted_east_m, predicted_cov_ne_m2)
+        yaw_aligned = fix.yaw_rad
+        if fix.aligned_by == "prediction":
+            if not fix.accepted and fix.reason in (OUTSIDE_SEARCH_WINDOW, PEAK_WEAK):
+                # Nothing matched without kerbs to align on: the kerbs were the problem, not the
+                # prediction (no widening of the search for this).
+                fix = dataclasses.replace(fix, reason=NO_BORDERS)
+            elif fix.accepted:
+                # A heading started from the prediction is not a measurement of it: not for learning.
+                fix = dataclasses.replace(fix, yaw_rad=float("nan"))
         if fix.accepted:
-            self._calibration = (math.remainder(fix.yaw_rad - yaw_rad_predicted, 2 * math.pi),
+            self._calibration = (math.remainder(yaw_aligned - yaw_rad_predicted, 2 * math.pi),
                                  fix.alt_from_scale_m / alt_m)
             self._since_fix = 0
         else:
@@ -411,8 +428,14 @@ class LandmarkMatcher:
             self._since_borders = 0
             self._offset_confirmed = False
             self._find_borders(fa, yaw_rad_predicted)
-            if fa.alignment is None:
+            if fa.alignment is None and not (cfg.align_by_prediction and fa.reason == NO_BORDERS):
                 return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m, borders=fa.borders)
+        if not reuse and fa.alignment is None:
+            # No kerbs in this frame (trees, cars, shadow, a wide junction): align with the predicted
+            # heading and the baro scale, let the correlation refine both; every check still applies.
+            psi, s_est = yaw_rad_predicted, gsd_baro
+            common = {"search_radius_m": radius_m, "aligned_by": "prediction", "borders": fa.borders}
+        elif not reuse:
             psi, s_est = fa.alignment.psi_rad, fa.alignment.scale_m_px
             common = {"psi_borders_rad": psi, "scale_m_px": s_est, "width_px": fa.alignment.width_px,
                       "alt_from_borders_m": s_est * f, "alt_from_scale_m": s_est * f, "search_radius_m": radius_m,
@@ -462,7 +485,8 @@ class LandmarkMatcher:
         centre_nu = origin + np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
 
         if cfg.refine:
-            psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score)
+            psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score,
+                                                        rotate=common["aligned_by"] == "prediction")
         scores["score"] = score
         if score < cfg.min_score:
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
@@ -547,7 +571,7 @@ class LandmarkMatcher:
             val = max(val, vy)
         return val, origin + step * np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
 
-    def _refine(self, image, h_lvl, psi, s, centre_nu, fill, score):
+    def _refine(self, image, h_lvl, psi, s, centre_nu, fill, score, rotate: bool = False):
         """Scale and rotation from the correlation itself: coordinate steps with 3-point parabolas.
 
         Each trial warps a patch a few pixels larger than the template at the trial rotation and
@@ -568,7 +592,7 @@ class LandmarkMatcher:
             return self._score_at(smooth, h_lvl, p, sc, c_pred, fill, m, half=True)
 
         stages = [("scale", cfg.refine_scale_step * 2.0)]
-        if cfg.refine_rotation:
+        if cfg.refine_rotation or rotate:
             stages.append(("rot", cfg.refine_rotation_step_rad))
         if cfg.refine_fine_scale:
             stages.append(("scale", cfg.refine_scale_step * 0.6))

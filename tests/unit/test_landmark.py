@@ -19,6 +19,7 @@ from streetnavd.core.landmark import (
     BAD_INPUT,
     INNOVATION_GATE,
     NO_BORDERS,
+    NOT_IN_VIEW,
     OUTSIDE_SEARCH_WINDOW,
     SCALE_IMPLAUSIBLE,
     LandmarkConfig,
@@ -82,17 +83,23 @@ def test_fixes_within_20_m_at_any_yaw_are_within_0_3_m(paper, setup):
     _cam, matchers, rend = setup
     rng = np.random.default_rng(41)
     errors, reasons, yaw_err, alt_err = [], Counter(), [], []
+    by_prediction = 0
     for k, (i, pose) in enumerate(_near_poses(paper, rng, 10)):
         fix = _match(matchers[i], rend.render(pose, t_s=0.1 * k), pose, rng)
         reasons[fix.reason] += 1
         if fix.accepted:
             errors.append(_error_m(fix, pose))
-            yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - pose.yaw_rad, 2 * math.pi))))
+            by_prediction += fix.aligned_by == "prediction"
+            if fix.aligned_by == "prediction":  # no kerbs: the heading is the prediction's, not measured
+                assert math.isnan(fix.yaw_rad)
+            else:
+                yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - pose.yaw_rad, 2 * math.pi))))
             alt_err.append(abs(fix.alt_from_scale_m / pose.alt_m - 1.0))
             assert fix.cov_ne_m2.shape == (2, 2) and np.all(np.linalg.eigvalsh(fix.cov_ne_m2) > 0)
     errors = np.array(errors)
     n = sum(reasons.values())
-    print(f"\nfixes within 20 m: {len(errors)} of {n} accepted, error p50 {np.median(errors):.3f} m "
+    print(f"\nfixes within 20 m: {len(errors)} of {n} accepted ({by_prediction} aligned by the prediction: no "
+          f"kerbs found), error p50 {np.median(errors):.3f} m "
           f"max {errors.max():.3f} m; yaw error p50 {np.median(yaw_err):.3f} max {max(yaw_err):.3f} deg; "
           f"alt from scale error max {100 * max(alt_err):.2f} %; rejections {dict(reasons)}")
     assert len(errors) >= 0.6 * n, f"only {len(errors)} of {n} frames gave a fix: {dict(reasons)}"
@@ -221,7 +228,7 @@ def test_template_region_retextured_is_rejected(paper, setup):
         fix = _match(m, rend.render(pose, t_s=0.0), pose, rng)
         reasons[fix.reason] += 1
         accepted += fix.accepted
-        with_borders += fix.reason not in (NO_BORDERS, OUTSIDE_SEARCH_WINDOW, "template_has_no_borders")
+        with_borders += fix.reason not in (NO_BORDERS, OUTSIDE_SEARCH_WINDOW, NOT_IN_VIEW, "template_has_no_borders")
     print(f"\nre-textured templates: {accepted} accepted of {sum(reasons.values())} ({with_borders} got past the "
           f"borders); {dict(reasons)}")
     assert with_borders >= 8  # the geometry does look alike: the correlation has to tell them apart
@@ -269,7 +276,7 @@ def test_named_rejections(paper, setup):
     assert implausible.reason == SCALE_IMPLAUSIBLE
     # Prediction 60 m away: the template is not in the frame where the prediction puts it.
     assert m.match(img, pose.roll_rad, pose.pitch_rad, pose.yaw_rad, ALT_M, pose.north_m + 60, pose.east_m,
-                   COV).reason == OUTSIDE_SEARCH_WINDOW
+                   COV).reason == NOT_IN_VIEW
     # A featureless frame.
     flat = np.full_like(img, 120)
     assert m.match(flat, 0.0, 0.0, pose.yaw_rad, ALT_M, pose.north_m, pose.east_m, COV).reason == NO_BORDERS
