@@ -79,6 +79,9 @@ class Mission:
     #: True when the file gives start.yaw_deg: the vehicle is set down facing that heading, which
     #: then calibrates the AHRS heading before take-off (a city's magnetic field bends compasses).
     start_yaw_known: bool = False
+    #: A template of the take-off point (optional): matched while the vehicle climbs over it, it
+    #: fixes the position and, above all, measures the heading before the first leg.
+    start_landmark: Landmark | None = None
     source: Path | None = None
 
     @property
@@ -95,7 +98,9 @@ class Mission:
             f"mission {self.name!r}: {len(self.waypoints)} waypoints, path {self.path_length_m:.1f} m, "
             f"{self.landmark_count} landmarks, altitude {self.altitude_m:g} m",
             f"  start  N {self.start_north_m:8.1f}  E {self.start_east_m:8.1f}  "
-            f"yaw {math.degrees(self.start_yaw_rad):.0f} deg",
+            f"yaw {math.degrees(self.start_yaw_rad):.0f} deg"
+            + (f"  landmark {self.start_landmark.template.shape[1]}x{self.start_landmark.template.shape[0]} px"
+               if self.start_landmark is not None else ""),
         ]
         for w in self.waypoints:
             lm = w.landmark
@@ -143,14 +148,17 @@ def parse_mission(data: Any, source: Path) -> Mission:
 
     start_n = start_e = start_yaw = 0.0
     start_yaw_known = False
+    start_landmark = None
     if "start" in top:
-        s = chk.mapping(top["start"], "start", set(), {"north_m", "east_m", "yaw_deg"})
+        s = chk.mapping(top["start"], "start", set(), {"north_m", "east_m", "yaw_deg", "landmark"})
         if s is not None:
             start_n = _num_or(chk, s, "north_m", "start", 0.0)
             start_e = _num_or(chk, s, "east_m", "start", 0.0)
             yaw_deg = _num_or(chk, s, "yaw_deg", "start", 0.0)
             start_yaw = math.radians(yaw_deg)
             start_yaw_known = "yaw_deg" in s
+            if "landmark" in s:
+                start_landmark = _parse_landmark(chk, s["landmark"], "start.landmark", base_dir)
 
     guidance = Guidance()
     if "guidance" in top:
@@ -208,6 +216,7 @@ def parse_mission(data: Any, source: Path) -> Mission:
         start_east_m=start_e,
         start_yaw_rad=start_yaw,
         start_yaw_known=start_yaw_known,
+        start_landmark=start_landmark,
         source=source,
     )
 
@@ -329,6 +338,8 @@ def mission_to_dict(mission: Mission, relative_to: Path | None = None) -> dict:
     out["start"] = {"north_m": mission.start_north_m, "east_m": mission.start_east_m}
     if mission.start_yaw_known:
         out["start"]["yaw_deg"] = math.degrees(mission.start_yaw_rad)
+    if mission.start_landmark is not None:
+        out["start"]["landmark"] = _landmark_dict(mission.start_landmark, relative_to)
     g = mission.guidance
     out["guidance"] = {"cruise_speed_m_s": g.cruise_speed_m_s, "min_speed_m_s": g.min_speed_m_s,
                        "thr1_m": g.thr1_m, "thr2_m": g.thr2_m, "on_complete": g.on_complete}
@@ -338,15 +349,30 @@ def mission_to_dict(mission: Mission, relative_to: Path | None = None) -> dict:
         # recording must see exactly the waypoints the flight saw).
         item: dict[str, Any] = {"name": w.name, "north_m": float(w.north_m), "east_m": float(w.east_m)}
         if w.landmark is not None:
-            tp = w.landmark.template_path
-            if relative_to is not None:
-                with contextlib.suppress(ValueError):  # another drive on Windows: keep it absolute
-                    tp = Path(os.path.relpath(tp, relative_to))
-            item["landmark"] = {"template": tp.as_posix(), "gsd_m_px": w.landmark.gsd_m_px,
-                                "street_width_m": float(w.landmark.street_width_m)}
+            item["landmark"] = _landmark_dict(w.landmark, relative_to)
         wps.append(item)
     out["waypoints"] = wps
     return out
+
+
+def landmark_slots(mission: Mission) -> list[tuple[str, Landmark]]:
+    """Every landmark of a mission in file order: ("start", ...) first if any, then per waypoint."""
+    out = [("start", mission.start_landmark)] if mission.start_landmark is not None else []
+    return out + [(w.name, w.landmark) for w in mission.waypoints if w.landmark is not None]
+
+
+def landmark_dicts(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ``landmark`` mappings of :func:`mission_to_dict` output, in :func:`landmark_slots` order."""
+    out = [data["start"]["landmark"]] if "landmark" in data.get("start", {}) else []
+    return out + [w["landmark"] for w in data["waypoints"] if "landmark" in w]
+
+
+def _landmark_dict(lm: Landmark, relative_to: Path | None) -> dict[str, Any]:
+    tp = lm.template_path
+    if relative_to is not None:
+        with contextlib.suppress(ValueError):  # another drive on Windows: keep it absolute
+            tp = Path(os.path.relpath(tp, relative_to))
+    return {"template": tp.as_posix(), "gsd_m_px": lm.gsd_m_px, "street_width_m": float(lm.street_width_m)}
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from streetnavd.mission import Mission, load_mission, mission_to_dict
+from streetnavd.mission import Mission, landmark_dicts, landmark_slots, load_mission, mission_to_dict
 
 
 def upload_request(path: Path, force: bool = False, push: bool = False) -> tuple[Mission, dict[str, Any]]:
@@ -23,16 +23,14 @@ def upload_request(path: Path, force: bool = False, push: bool = False) -> tuple
     mission = load_mission(path)
     data = mission_to_dict(mission)
     templates: dict[str, str] = {}
-    landmarks = iter(wp for wp in mission.waypoints if wp.landmark is not None)
-    for i, item in enumerate(w for w in data["waypoints"] if "landmark" in w):
-        wp = next(landmarks)
-        suffix = wp.landmark.template_path.suffix.lower()
+    for i, ((label, lm), item) in enumerate(zip(landmark_slots(mission), landmark_dicts(data), strict=True)):
+        suffix = lm.template_path.suffix.lower()
         if not re.fullmatch(r"\.[a-z0-9]{1,5}", suffix):
             suffix = ".img"
-        stem = re.sub(r"[^A-Za-z0-9_-]+", "_", wp.name)[:40] or "wp"
+        stem = re.sub(r"[^A-Za-z0-9_-]+", "_", label)[:40] or "wp"
         rel = f"landmarks/{i:02d}-{stem}{suffix}"
-        item["landmark"]["template"] = rel
-        templates[rel] = base64.b64encode(wp.landmark.template_path.read_bytes()).decode("ascii")
+        item["template"] = rel
+        templates[rel] = base64.b64encode(lm.template_path.read_bytes()).decode("ascii")
     request = {"cmd": "mission.upload", "name": str(path), "yaml": yaml.safe_dump(data, sort_keys=False),
                "templates": templates, "force": bool(force), "push": bool(push)}
     return mission, request

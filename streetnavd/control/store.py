@@ -45,7 +45,7 @@ from streetnavd.control.protocol import (
     ProtocolError,
 )
 from streetnavd.errors import InputError
-from streetnavd.mission import Mission, load_mission, mission_to_dict
+from streetnavd.mission import Mission, landmark_dicts, landmark_slots, load_mission, mission_to_dict
 
 MISSION_FILE = "mission.yaml"
 VERSIONS_DIR = "missions"
@@ -150,13 +150,13 @@ class MissionStore:
             except InputError as exc:
                 raise ProtocolError(INVALID_MISSION, _relabel(str(exc), staging, name)) from None
             used = set()
-            for i, wp in enumerate(mission.waypoints):
-                if wp.landmark is None:
-                    continue
-                tp = wp.landmark.template_path.resolve()
+            wp_index = {w.name: i for i, w in enumerate(mission.waypoints)}
+            for label, lm in landmark_slots(mission):
+                tp = lm.template_path.resolve()
                 if not tp.is_relative_to(staging.resolve()):
+                    where = "start" if mission.start_landmark is lm else f"waypoints[{wp_index[label]}]"
                     raise ProtocolError(INVALID_MISSION,
-                                        f"{name}: waypoints[{i}].landmark.template: {tp} is not part of the upload "
+                                        f"{name}: {where}.landmark.template: {tp} is not part of the upload "
                                         "(send every template with the mission)")
                 used.add(tp)
             unused = sorted(str(r) for r in rel_paths if staging.joinpath(*r.parts).resolve() not in used)
@@ -169,12 +169,11 @@ class MissionStore:
     def commit(self, mission: Mission, name: str) -> StoredMission:
         """Copy a validated mission and its templates into a new version and make it the stored one."""
         templates = []
-        for wp in mission.waypoints:
-            if wp.landmark is not None:
-                try:
-                    templates.append(wp.landmark.template_path.read_bytes())
-                except OSError as exc:
-                    raise ProtocolError(INVALID_MISSION, f"{name}: cannot read template of {wp.name}: {exc}") from None
+        for label, lm in landmark_slots(mission):
+            try:
+                templates.append(lm.template_path.read_bytes())
+            except OSError as exc:
+                raise ProtocolError(INVALID_MISSION, f"{name}: cannot read template of {label}: {exc}") from None
         _check_sizes(templates)
         with self._locked():
             previous = self.current_version()
@@ -209,12 +208,11 @@ class MissionStore:
         rel_templates: list[str] = []
         if templates:
             (vdir / "landmarks").mkdir(mode=0o750)
-        landmarks = [wp for wp in mission.waypoints if wp.landmark is not None]
-        for i, (wp, data) in enumerate(zip(landmarks, templates, strict=True)):
-            suffix = wp.landmark.template_path.suffix.lower()
+        for i, ((label, lm), data) in enumerate(zip(landmark_slots(mission), templates, strict=True)):
+            suffix = lm.template_path.suffix.lower()
             if not re.fullmatch(r"\.[a-z0-9]{1,5}", suffix):
                 suffix = ".img"
-            stem = re.sub(r"[^A-Za-z0-9_-]+", "_", wp.name)[:40] or "wp"
+            stem = re.sub(r"[^A-Za-z0-9_-]+", "_", label)[:40] or "wp"
             rel = f"landmarks/{i:02d}-{stem}{suffix}"
             _write_new(vdir / rel, data)
             rel_templates.append(rel)
@@ -228,10 +226,8 @@ class MissionStore:
     @staticmethod
     def _dump(mission: Mission, template_paths: list[str], name: str, version: str) -> str:
         data = mission_to_dict(mission)
-        it = iter(template_paths)
-        for wp in data["waypoints"]:
-            if "landmark" in wp:
-                wp["landmark"]["template"] = next(it)
+        for item, path in zip(landmark_dicts(data), template_paths, strict=True):
+            item["template"] = path
         origin = re.sub(r"[\x00-\x1f\x7f]+", " ", name)[:200]
         stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         header = f"# streetnavd stored mission: version {version}, stored {stamp}, uploaded from {origin}\n"

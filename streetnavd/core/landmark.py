@@ -106,6 +106,11 @@ class LandmarkConfig:
     #: correlation) instead of giving up. The paper needs the kerbs for the alignment; the
     #: autopilot's heading, corrected by the fixes, is good to a degree or so.
     align_by_prediction: bool = True
+    #: ... and correlate over headings within this of the prediction (0: only the prediction);
+    #: a best heading inside the range is a measurement (the take-off template uses it: the
+    #: heading the vehicle was set down with is only known to a few degrees).
+    prediction_yaw_search_rad: float = 0.0
+    prediction_yaw_step_rad: float = math.radians(1.5)
     borders_every: int = 5
     reuse_max_frames: int = 10
     reuse_second_yaw_above_rad: float = math.radians(0.3)  # see LandmarkMatcher._match
@@ -388,12 +393,12 @@ class LandmarkMatcher:
         fix = self._match(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
                           predicted_east_m, predicted_cov_ne_m2)
         yaw_aligned = fix.yaw_rad
-        if fix.aligned_by == "prediction":
+        if fix.aligned_by in ("prediction", "heading_search"):
             if not fix.accepted and fix.reason in (OUTSIDE_SEARCH_WINDOW, PEAK_WEAK):
                 # Nothing matched without kerbs to align on: the kerbs were the problem, not the
                 # prediction (no widening of the search for this).
                 fix = dataclasses.replace(fix, reason=NO_BORDERS)
-            elif fix.accepted:
+            elif fix.accepted and fix.aligned_by == "prediction":
                 # A heading started from the prediction is not a measurement of it: not for learning.
                 fix = dataclasses.replace(fix, yaw_rad=float("nan"))
         if fix.accepted:
@@ -447,6 +452,10 @@ class LandmarkMatcher:
         r_px = math.ceil(radius_m / self.gsd_t)
         nu_wp = np.array([d_e, -d_n]) / self.gsd_t  # predicted template centre, north-up px from the nadir
         fill = float(cv2.mean(image)[0])
+        if common["aligned_by"] == "prediction" and cfg.prediction_yaw_search_rad > 0:
+            psi, searched = self._search_heading(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
+            if searched:
+                common["aligned_by"] = "heading_search"
         score, peak, res, origin = self._correlate(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
         s_warp = s_est
         if (not reuse and abs(s_est / gsd_baro - 1.0) > cfg.second_scale_above and res is not None
@@ -486,7 +495,8 @@ class LandmarkMatcher:
 
         if cfg.refine:
             psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score,
-                                                        rotate=common["aligned_by"] == "prediction")
+                                                        rotate=common["aligned_by"] in ("prediction",
+                                                                                         "heading_search"))
         scores["score"] = score
         if score < cfg.min_score:
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
@@ -570,6 +580,26 @@ class LandmarkMatcher:
             dy, vy = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
             val = max(val, vy)
         return val, origin + step * np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
+
+    def _search_heading(self, image, h_lvl, psi0, s, nu_wp, r_px, fill) -> tuple[float, bool]:
+        """Correlate over headings psi0 +- prediction_yaw_search_rad; the best by a parabola.
+
+        Returns (heading, True) when the best lies inside the range (a measurement of the
+        heading), else (the best of the range, False).
+        """
+        cfg = self.config
+        step = cfg.prediction_yaw_step_rad
+        n = max(1, round(cfg.prediction_yaw_search_rad / step))
+        cands = [psi0 + k * step for k in range(-n, n + 1)]
+        scores = []
+        for p in cands:
+            sc, _peak, res, _origin = self._correlate(image, h_lvl, p, s, nu_wp, r_px, fill)
+            scores.append(sc if res is not None else -1.0)
+        k = int(np.argmax(scores))
+        if 0 < k < len(cands) - 1:
+            off, _ = _parabola_peak(scores[k - 1], scores[k], scores[k + 1])
+            return cands[k] + max(-1.0, min(1.0, off)) * step, True
+        return cands[k], False
 
     def _refine(self, image, h_lvl, psi, s, centre_nu, fill, score, rotate: bool = False):
         """Scale and rotation from the correlation itself: coordinate steps with 3-point parabolas.

@@ -138,6 +138,8 @@ class Navigator:
         self._matchers: dict[int, Any] = {}
         self.waypoint_index = 0
         self.landmark_stats = [LandmarkStats() for _ in mission.waypoints]
+        self.start_stats = LandmarkStats()  # the take-off template (mission.start_landmark)
+        self._start_matcher_obj: Any = None
         self.vo_failures: dict[str, int] = {}
         self.frames = 0
         self._last_yaw = mission.start_yaw_rad
@@ -219,11 +221,21 @@ class Navigator:
         if fly and self.config.use_landmarks and wp.landmark is not None and d < self.guidance.thr1_m:
             mode = MODE_LANDMARK
             fix_applied, fix_reason = self._try_fix(image, roll_rad, pitch_rad, yaw_rad, yaw_c, alt_m, alt_c,
-                                                    diag, target)
+                                                    diag, self._matcher(target), self.landmark_stats[target])
             if fix_applied:
                 yaw_c = yaw_rad + est.yaw_offset_rad
                 alt_c = alt_m + est.baro_offset_m
                 self._approach_fixes += 1
+            d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
+        elif self._near_start(fly):
+            # Over the take-off point (climbing, or leaving it): its template fixes the position
+            # and measures the heading before the first leg.
+            mode = MODE_LANDMARK
+            fix_applied, fix_reason = self._try_fix(image, roll_rad, pitch_rad, yaw_rad, yaw_c, alt_m, alt_c,
+                                                    diag, self._start_matcher(), self.start_stats, widen=False)
+            if fix_applied:
+                yaw_c = yaw_rad + est.yaw_offset_rad
+                alt_c = alt_m + est.baro_offset_m
             d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
         if fly and not self.complete and self._passed(d):
             if self._should_wait_for_fix(wp, t_s):
@@ -316,6 +328,9 @@ class Navigator:
         """Counts of failures and fallbacks for the report (VO outages, landmark misses)."""
         out = self.health.as_dict()
         out["vo_failures"] = dict(self.vo_failures)
+        if self.mission.start_landmark is not None:
+            out["start_landmark"] = {"attempts": self.start_stats.attempts, "accepted": self.start_stats.accepted,
+                                     "rejected": dict(self.start_stats.rejected)}
         return out
 
     def calibrate_heading(self, ground_ahrs_yaws_rad: list[float]) -> float | None:
@@ -347,17 +362,43 @@ class Navigator:
             return self._closest_m < self.guidance.thr1_m and d_m > self._closest_m + self.config.pass_hysteresis_m
         return d_m < self.guidance.thr2_m
 
-    def _try_fix(self, image, roll_rad, pitch_rad, yaw_ahrs, yaw_c, alt_baro, alt_c, diag,
-                 index: int) -> tuple[bool, str | None]:
+    def _near_start(self, fly: bool) -> bool:
+        m = self.mission
+        if not self.config.use_landmarks or m.start_landmark is None or self.waypoint_index > 0:
+            return False
+        if not fly:
+            return True
         est = self.estimator
-        stats = self.landmark_stats[index]
+        return math.hypot(est.north_m - m.start_north_m, est.east_m - m.start_east_m) < self.guidance.thr1_m
+
+    def _start_matcher(self) -> Any:
+        if self._start_matcher_obj is None:
+            from streetnavd.mission import Waypoint
+
+            m = self.mission
+            start = Waypoint("start", m.start_north_m, m.start_east_m, m.start_landmark)
+            if self._matcher_factory == self._default_matcher:
+                from streetnavd.core.landmark import LandmarkConfig, LandmarkMatcher
+
+                lm = m.start_landmark
+                # The heading the vehicle was set down with is known to a few degrees: search it.
+                self._start_matcher_obj = LandmarkMatcher(
+                    self.camera, lm.template, lm.gsd_m_px, lm.street_width_m, m.start_north_m, m.start_east_m,
+                    LandmarkConfig(prediction_yaw_search_rad=math.radians(6.0)))
+            else:
+                self._start_matcher_obj = self._matcher_factory(start)
+        return self._start_matcher_obj
+
+    def _try_fix(self, image, roll_rad, pitch_rad, yaw_ahrs, yaw_c, alt_baro, alt_c, diag, matcher: Any,
+                 stats: LandmarkStats, widen: bool = True) -> tuple[bool, str | None]:
+        est = self.estimator
         stats.attempts += 1
-        fix = self._matcher(index).match(
+        fix = matcher.match(
             image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m, est.cov_m2)
         diag["fix_score"] = getattr(fix, "score", None)
         if not fix.accepted:
             stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
-            if fix.reason in WIDEN_ON:
+            if widen and fix.reason in WIDEN_ON:
                 est.widen_search()
             return False, fix.reason
         correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)

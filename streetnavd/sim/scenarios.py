@@ -48,10 +48,12 @@ class Scenario:
     sites: list[LandmarkSite]
 
 
-def rate_sites(world: World, template_m: float = 20.0, margin_m: float = 70.0) -> list[LandmarkSite]:
-    """Rate every intersection by the shorter unbroken kerb of its best street inside the template."""
+def rate_sites(world: World, template_m: float = 20.0, margin_m: float = 70.0,
+               intersections=None) -> list[LandmarkSite]:
+    """Rate every intersection (or those given) by the shorter unbroken kerb of its best street
+    inside the template."""
     sites = []
-    for inter in world.intersections:
+    for inter in world.intersections if intersections is None else intersections:
         if not world.raster.contains(inter.north_m, inter.east_m, margin_m=margin_m):
             continue
         if inter.angle_deg < 35:
@@ -164,6 +166,7 @@ def build_scenario(
                             gsd_m_px=template_gsd_m_px, street_width_m=site.street_width_m, template=tpl)
         waypoints.append(Waypoint(name=f"wp{i}", north_m=n, east_m=e, landmark=landmark))
     first = waypoints[0]
+    start_landmark = _start_landmark(world, lm_dir, template_gsd_m_px)
     mission = Mission(
         name=f"{name}-seed{seed}",
         altitude_m=altitude_m,
@@ -174,8 +177,29 @@ def build_scenario(
         start_east_m=0.0,
         start_yaw_rad=math.atan2(first.east_m, first.north_m),
         start_yaw_known=True,
+        start_landmark=start_landmark,
         source=(out_dir / "mission.yaml") if out_dir is not None else None,
     )
     if out_dir is not None:
         write_mission(out_dir / "mission.yaml", mission)
     return Scenario(name=name, world=world, mission=mission, sites=sites)
+
+
+#: The take-off template is larger than the waypoints' (the start is the main avenue crossing,
+#: whose carriageway alone is ~20 m wide): matched while climbing over it, from ~70 m up.
+START_TEMPLATE_PX = 140
+
+
+def _start_landmark(world: World, lm_dir: Path | None, gsd_m_px: float) -> Landmark | None:
+    """A template of the take-off point (0, 0) when it is an intersection, rated like the waypoints."""
+    at_start = [x for x in world.intersections if math.hypot(x.north_m, x.east_m) < 1.0]
+    if not at_start:
+        return None
+    sites = rate_sites(world, template_m=START_TEMPLATE_PX * gsd_m_px, margin_m=0.0, intersections=at_start)
+    width = sites[0].street_width_m if sites else max(world.street(n).width_m for n in at_start[0].streets)
+    tpl = make_template(world, 0.0, 0.0, START_TEMPLATE_PX, gsd_m_px)
+    tpath = (lm_dir / "start.png") if lm_dir is not None else Path("landmarks/start.png")
+    if lm_dir is not None and not cv2.imwrite(str(tpath), tpl):
+        raise OSError(f"cannot write {tpath}")
+    return Landmark(template_path=tpath.resolve() if lm_dir is not None else tpath, gsd_m_px=gsd_m_px,
+                    street_width_m=width, template=tpl)

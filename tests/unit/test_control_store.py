@@ -188,3 +188,20 @@ def test_concurrent_uploads_leave_one_whole_mission_never_a_mix(tmp_path):
     state = tmp_path / "state"
     assert len(list((state / "missions").iterdir())) <= 2
     assert not [p.name for p in state.iterdir() if p.name.startswith(".mission.yaml.")]
+
+
+def test_the_take_off_template_travels_with_the_upload(tmp_path):
+    src = write_mission_dir(tmp_path / "src", "with-start", seed=4)
+    start_png = cv2.GaussianBlur(np.random.default_rng(9).integers(0, 256, (80, 80), dtype=np.uint8), (5, 5), 1.0)
+    cv2.imwrite(str(tmp_path / "src" / "landmarks" / "start.png"), start_png)
+    text = src.read_text().replace(
+        "altitude_m: 80.0\n", "altitude_m: 80.0\nstart: {north_m: 0.0, east_m: 0.0, yaw_deg: 10.0, landmark: "
+        "{template: landmarks/start.png, gsd_m_px: 0.2, street_width_m: 14.0}}\n")
+    src.write_text(text)
+    store = MissionStore(tmp_path / "state")
+    stored = load_mission(store.store_upload(*inline(src)).path)
+    assert stored.start_landmark is not None
+    assert stored.start_landmark.template_path.is_relative_to((tmp_path / "state").resolve())
+    assert np.array_equal(stored.start_landmark.template, start_png)
+    assert stored.start_landmark.street_width_m == 14.0
+    assert template_files(stored) == template_files(load_mission(src))

@@ -1,0 +1,66 @@
+"""The take-off template: matched while climbing, it fixes the position and measures the heading.
+
+The vehicle is set down facing the mission's start heading only as well as a person can align
+it (a few degrees): the matcher searches the heading around the prediction when the kerbs do not
+give it, and the fix's heading is a measurement either way.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from streetnavd.core.geometry import CameraModel, Pose
+from streetnavd.core.landmark import LandmarkConfig, LandmarkMatcher
+from streetnavd.mission import load_mission, write_mission
+from streetnavd.sim.render import Renderer
+from streetnavd.sim.scenarios import START_TEMPLATE_PX, build_scenario
+
+
+@pytest.fixture(scope="module")
+def seed1(tmp_path_factory):
+    return build_scenario("paper", 1, out_dir=tmp_path_factory.mktemp("seed1"))
+
+
+def test_scenario_writes_a_start_template_that_loads_back(seed1):
+    lm = seed1.mission.start_landmark
+    assert lm is not None and lm.template.shape == (START_TEMPLATE_PX, START_TEMPLATE_PX)
+    again = load_mission(seed1.mission.source)
+    assert again.start_landmark is not None
+    assert np.array_equal(again.start_landmark.template, lm.template)
+    assert again.start_landmark.street_width_m == lm.street_width_m
+    out = seed1.mission.source.parent / "copy.yaml"
+    write_mission(out, again)
+    assert load_mission(out).start_landmark.template_path == lm.template_path
+
+
+def test_start_fixes_while_climbing_measure_position_and_heading(seed1):
+    lm = seed1.mission.start_landmark
+    cam = CameraModel.default(300, 300)
+    m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0,
+                        LandmarkConfig(prediction_yaw_search_rad=math.radians(6.0)))
+    rend = Renderer(seed1.world, cam, seed=3)
+    rng = np.random.default_rng(0)
+    how, pos_err, yaw_err = Counter(), [], []
+    for k in range(40):
+        yaw, alt = rng.uniform(-math.pi, math.pi), rng.uniform(70.0, 100.0)
+        pose = Pose(rng.normal(0, 2), rng.normal(0, 2), -alt, rng.normal(0, 0.05), rng.normal(0, 0.05), yaw)
+        m.reset()
+        heading_err = math.radians(rng.uniform(-4.0, 4.0))  # set down by eye, a compass in a city
+        fix = m.match(rend.render(pose, t_s=0.1 * k), pose.roll_rad, pose.pitch_rad, yaw + heading_err, alt,
+                      pose.north_m + rng.normal(0, 1), pose.east_m + rng.normal(0, 1), np.eye(2))
+        how[fix.aligned_by if fix.accepted else fix.reason] += 1
+        if fix.accepted:
+            pos_err.append(math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m))
+            assert math.isfinite(fix.yaw_rad)
+            yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi))))
+    print(f"\nstart template, 40 frames at 70-100 m, heading predicted up to 4 deg off: {dict(how)}; "
+          f"position error max {max(pos_err):.2f} m, heading error p50 {np.median(yaw_err):.2f} "
+          f"max {max(yaw_err):.2f} deg")
+    assert len(pos_err) >= 30
+    assert how["heading_search"] >= 3  # frames without kerbs: the heading came from the search
+    assert max(pos_err) < 0.3
+    assert max(yaw_err) < 0.6
