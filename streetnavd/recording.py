@@ -129,25 +129,29 @@ def write_camera_yaml(path: Path, camera: CameraModel) -> None:
 
 
 def copy_mission(mission: Mission, directory: Path) -> Path:
-    """Write the mission into ``directory`` with its templates copied beside it."""
+    """Write the mission into ``directory`` with its templates (the take-off one too) beside it."""
     from dataclasses import replace
 
     lm_dir = directory / "landmarks"
-    wps = []
-    for wp in mission.waypoints:
-        if wp.landmark is None:
-            wps.append(wp)
-            continue
+
+    def copied(name: str, lm):
         lm_dir.mkdir(parents=True, exist_ok=True)
-        dst = lm_dir / f"{wp.name}{wp.landmark.template_path.suffix or '.png'}"
-        if wp.landmark.template_path.is_file():
-            if wp.landmark.template_path.resolve() != dst.resolve():
-                shutil.copyfile(wp.landmark.template_path, dst)
-        elif not cv2.imwrite(str(dst), wp.landmark.template):
+        dst = lm_dir / f"{name}{lm.template_path.suffix or '.png'}"
+        if lm.template_path.is_file():
+            if lm.template_path.resolve() != dst.resolve():
+                shutil.copyfile(lm.template_path, dst)
+        elif not cv2.imwrite(str(dst), lm.template):
             raise OSError(f"cannot write {dst}")
-        wps.append(replace(wp, landmark=replace(wp.landmark, template_path=dst.resolve())))
+        return replace(lm, template_path=dst.resolve())
+
+    wps = tuple(wp if wp.landmark is None else replace(wp, landmark=copied(wp.name, wp.landmark))
+                for wp in mission.waypoints)
+    start_lm = mission.start_landmark
+    if start_lm is not None:
+        # A waypoint may be called "start": keep the take-off template's file name apart.
+        start_lm = copied("_start" if any(wp.name == "start" for wp in wps) else "start", start_lm)
     out = directory / "mission.yaml"
-    write_mission(out, replace(mission, waypoints=tuple(wps), source=out))
+    write_mission(out, replace(mission, waypoints=wps, start_landmark=start_lm, source=out))
     return out
 
 

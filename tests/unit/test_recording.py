@@ -110,3 +110,14 @@ def test_bad_frames_csv(tmp_path, content, message):
 def test_not_a_recording(tmp_path):
     with pytest.raises(InputError, match=r"frames\.csv missing"):
         Recording(tmp_path)
+
+
+def test_the_take_off_template_is_copied_beside_the_mission(tmp_path, paper):
+    assert paper.mission.start_landmark is not None
+    out = _write_small(tmp_path, CameraModel.default(32, 32), paper.mission)
+    mission = Recording(out).mission()
+    # The recording stands alone: its templates live in it, not where the mission came from.
+    assert mission.start_landmark is not None
+    assert mission.start_landmark.template_path.parent == (out / "landmarks").resolve()
+    assert np.array_equal(mission.start_landmark.template, paper.mission.start_landmark.template)
+    assert len(list((out / "landmarks").iterdir())) == paper.mission.landmark_count + 1
