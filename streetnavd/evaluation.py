@@ -26,6 +26,7 @@ class FrameRecord:
     fix: bool
     frame_ms: float
     climb: bool = False  # before the mission started (climbing, estimate only)
+    fix_ne: tuple[float, float] | None = None  # the accepted landmark fix (measurement) of this frame
 
 
 @dataclass
@@ -77,8 +78,32 @@ class Evaluator:
         out["climb"] = {"frames": n_climb,
                         "rms_error_m": _r(float(np.sqrt(np.mean(climb**2)))) if climb.size else None,
                         "max_error_m": _r(float(climb.max())) if climb.size else None}
+        out["fix_error_m"] = self.fix_errors()
         out.update(extra)
         return plain(out)
+
+    def fix_errors(self) -> dict:
+        """Accepted landmark fixes (the measurements, climb included) against truth at their frame.
+
+        A fix's error sets the error the next VO leg starts from; a mean that is not near zero
+        is a bias (geometry, attitude or ground height), not noise.
+        """
+        d = np.array([(r.fix_ne[0] - r.truth_ne[0], r.fix_ne[1] - r.truth_ne[1]) for r in self.records
+                      if r.fix_ne is not None and r.truth_ne is not None]).reshape(-1, 2)
+        if not len(d):
+            return {"count": 0}
+        e = np.hypot(d[:, 0], d[:, 1])
+        return {"count": len(e), "p50": _r(float(np.median(e))), "p95": _r(float(np.percentile(e, 95))),
+                "max": _r(float(e.max())), "mean_north": _r(float(d[:, 0].mean())),
+                "mean_east": _r(float(d[:, 1].mean()))}
+
+
+def fix_ne_of(result) -> tuple[float, float] | None:
+    """The accepted fix of a NavResult (from its diagnostics), or None."""
+    d = result.diagnostics
+    if not result.fix_applied or d.get("fix_north_m") is None:
+        return None
+    return float(d["fix_north_m"]), float(d["fix_east_m"])
 
 
 def _r(v: float) -> float:

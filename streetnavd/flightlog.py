@@ -18,6 +18,8 @@ DIAG_HEADER = [
     "t_s", "waypoint_index", "sigma_m", "reported_north_m", "reported_east_m", "vn_cmd_m_s", "ve_cmd_m_s",
     "vd_cmd_m_s", "yaw_cmd_rad", "vo_ok", "vo_reason", "vo_inliers", "fix_reason", "fix_score", "frame_ms",
     "truth_north_m", "truth_east_m", "truth_down_m", "error_m",
+    # The accepted landmark fix of this frame (the measurement, before the filter weighs it).
+    "fix_north_m", "fix_east_m",
 ]
 
 
@@ -53,7 +55,7 @@ class FlightLog:
             _f(sp.yaw_rad, 5), int(r.vo_ok), r.vo_reason or "", r.diagnostics.get("vo_inliers", ""),
             r.fix_reason or "", _f(r.diagnostics.get("fix_score"), 3), _f(frame_ms, 3),
             *(("", "", "") if truth_ned is None else (_f(truth_ned[0]), _f(truth_ned[1]), _f(truth_ned[2]))),
-            _f(err),
+            _f(err), _f(r.diagnostics.get("fix_north_m")), _f(r.diagnostics.get("fix_east_m")),
         ])
         self._track.flush()
         self._diag.flush()

@@ -21,7 +21,7 @@ from streetnavd.camera.sources import SimCameraSource
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import NavConfig, Navigator
 from streetnavd.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
-from streetnavd.evaluation import Evaluator, FrameRecord
+from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
 from streetnavd.flightlog import FlightLog
 from streetnavd.log import get_logger
 from streetnavd.recording import RecordingWriter, TelemetrySample
@@ -145,7 +145,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                     if mission_start_t is None and r.flying:
                         mission_start_t = t
                     ev.add(FrameRecord(t, (r.north_m, r.east_m), (tr.pose.north_m, tr.pose.east_m), r.mode,
-                                       r.fix_applied, ms, climb=not r.flying))
+                                       r.fix_applied, ms, climb=not r.flying,
+                                       fix_ne=fix_ne_of(r)))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)

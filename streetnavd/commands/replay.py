@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from streetnavd.core.navigator import NavConfig, Navigator
-    from streetnavd.evaluation import Evaluator, FrameRecord
+    from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
     from streetnavd.flightlog import FlightLog
     from streetnavd.progress import Progress
     from streetnavd.recording import Recording
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             truth = None if frame.truth is None else (frame.truth.north_m, frame.truth.east_m, frame.truth.down_m)
             log.write(r, ms, truth)
             ev.add(FrameRecord(frame.t_s, (r.north_m, r.east_m), None if truth is None else truth[:2], r.mode,
-                               r.fix_applied, ms))
+                               r.fix_applied, ms, fix_ne=fix_ne_of(r)))
             if r.passed_waypoint:
                 passed.append(r.passed_waypoint)
             progress(frame.index + 1, len(rec))

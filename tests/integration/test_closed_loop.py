@@ -47,6 +47,21 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["climb"]["frames"] == len(errs(True)) > 100
     assert rep["climb"]["max_error_m"] == pytest.approx(float(errs(True).max()), abs=1e-3)
     assert rep["frames"] == len(res.evaluator.records)
+    # Accuracy against truth (seed 0 measured 0.91 m rms, 1.93 m max; bounds catch regressions).
+    assert rep["rms_error_m"] < 1.2 and rep["max_error_m"] < 2.5
+
+
+def test_every_accepted_fix_is_logged_and_measured_against_truth(flight):
+    res, out = flight
+    rep = res.report
+    rows = [r for r in _rows(out / "log" / "track.diagnostics.csv") if r["fix_north_m"]]
+    track = _rows(out / "log" / "track.csv")
+    assert len(rows) == sum(r["fix"] == "1" for r in track) == rep["fix_error_m"]["count"]
+    e = np.array([np.hypot(float(r["fix_north_m"]) - float(r["truth_north_m"]),
+                           float(r["fix_east_m"]) - float(r["truth_east_m"])) for r in rows])
+    assert rep["fix_error_m"]["max"] == pytest.approx(float(e.max()), abs=1e-3)
+    # A fix is as good as the AHRS tilt lets it be: 0.3 deg at 100 m is 0.5 m per axis.
+    assert rep["fix_error_m"]["p95"] < 1.5
 
 
 def test_track_csv_is_the_documented_format(flight):

@@ -1,0 +1,45 @@
+"""Reports against truth: mission errors, the climb apart, and the accepted fixes' own errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from streetnavd.evaluation import Evaluator, FrameRecord
+
+
+def _ev() -> Evaluator:
+    ev = Evaluator(landmark_points_ne=[(100.0, 0.0)], thr1_m=20.0)
+    # Climbing over the start: not a mission frame, but its fix counts as a fix.
+    ev.add(FrameRecord(0.0, (0.5, 0.0), (0.0, 0.0), "landmark", True, 1.0, climb=True, fix_ne=(0.3, 0.4)))
+    for k in range(10):  # a leg to the landmark, the estimate 1 m east of the truth
+        n = 10.0 * k
+        ev.add(FrameRecord(1.0 + k, (n, 1.0), (n, 0.0), "vo", False, 2.0))
+    # Two fixes at the landmark, both 0.2 m north and 0.1 m west of the truth: a bias.
+    ev.add(FrameRecord(11.0, (100.0, 0.0), (100.0, 0.0), "landmark", True, 3.0, fix_ne=(100.2, -0.1)))
+    ev.add(FrameRecord(12.0, (100.0, 0.0), (100.0, 0.0), "landmark", True, 3.0, fix_ne=(100.2, -0.1)))
+    return ev
+
+
+def test_mission_errors_leave_the_climb_out():
+    r = _ev().report()
+    assert r["max_error_m"] == pytest.approx(1.0)
+    assert r["rms_error_m"] == pytest.approx(math.sqrt(10 / 12), abs=1e-4)
+    assert r["final_error_m"] == pytest.approx(0.0)
+    assert r["climb"] == {"frames": 1, "rms_error_m": pytest.approx(0.5), "max_error_m": pytest.approx(0.5)}
+
+
+def test_fix_errors_are_the_measurements_against_truth_with_their_bias():
+    f = _ev().report()["fix_error_m"]
+    assert f["count"] == 3
+    assert f["max"] == pytest.approx(0.5)  # the climb's fix: (0.3, 0.4) off
+    assert f["p50"] == pytest.approx(math.hypot(0.2, 0.1), abs=1e-4)
+    assert f["mean_north"] == pytest.approx((0.3 + 0.2 + 0.2) / 3, abs=1e-4)
+    assert f["mean_east"] == pytest.approx((0.4 - 0.1 - 0.1) / 3, abs=1e-4)
+
+
+def test_no_truth_no_fix_errors():
+    ev = Evaluator(landmark_points_ne=[], thr1_m=20.0)
+    ev.add(FrameRecord(0.0, (0.0, 0.0), None, "landmark", True, 1.0, fix_ne=(1.0, 1.0)))
+    assert ev.report()["fix_error_m"] == {"count": 0}
