@@ -27,6 +27,8 @@ class FrameRecord:
     frame_ms: float
     climb: bool = False  # before the mission started (climbing, estimate only)
     fix_ne: tuple[float, float] | None = None  # the accepted landmark fix (measurement) of this frame
+    #: Simulator only: the position error that the AHRS roll/pitch error alone makes (NED m).
+    tilt_ne: tuple[float, float] | None = None
 
 
 @dataclass
@@ -79,8 +81,28 @@ class Evaluator:
                         "rms_error_m": _r(float(np.sqrt(np.mean(climb**2)))) if climb.size else None,
                         "max_error_m": _r(float(climb.max())) if climb.size else None}
         out["fix_error_m"] = self.fix_errors()
+        budget = self.attitude_budget()
+        if budget is not None:
+            out["attitude_error_budget"] = budget
         out.update(extra)
         return plain(out)
+
+    def attitude_budget(self) -> dict | None:
+        """The mission's error split into what the AHRS tilt error makes and the rest.
+
+        Every camera-derived position (VO and fixes alike) carries ``h * tilt error``; no image
+        measurement can remove it at this field of view, so it is a floor set by the autopilot,
+        not by the navigator. ``rest_*`` is the navigator's own error once it is taken out.
+        """
+        recs = [r for r in self._mission() if r.tilt_ne is not None and r.truth_ne is not None]
+        if not recs:
+            return None
+        tilt = np.array([r.tilt_ne for r in recs])
+        err = np.array([(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1]) for r in recs])
+        t = np.hypot(tilt[:, 0], tilt[:, 1])
+        rest = np.hypot(*(err - tilt).T)
+        return {"tilt_rms_m": _r(float(np.sqrt(np.mean(t**2)))), "tilt_max_m": _r(float(t.max())),
+                "rest_rms_m": _r(float(np.sqrt(np.mean(rest**2)))), "rest_max_m": _r(float(rest.max()))}
 
     def fix_errors(self) -> dict:
         """Accepted landmark fixes (the measurements, climb included) against truth at their frame.

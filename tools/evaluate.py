@@ -79,7 +79,11 @@ def main() -> int:
                      "final_error_m": lm["final_error_m"], "fixes_accepted": lm["landmark_fixes_accepted"],
                      "fixes_rejected": lm["landmark_fixes_rejected"], "vo_only_max_error_m": vo["max_error_m"],
                      "vo_only_complete": vo["mission_complete"], "frame_ms_p50": lm["frame_ms_p50"],
-                     "frame_ms_p99": lm["frame_ms_p99"], "sim_wall_s": lm["sim_wall_s"]})
+                     "frame_ms_p99": lm["frame_ms_p99"], "sim_wall_s": lm["sim_wall_s"],
+                     "fix_error_p50_m": lm.get("fix_error_m", {}).get("p50"),
+                     "tilt_rms_m": lm.get("attitude_error_budget", {}).get("tilt_rms_m"),
+                     "rest_rms_m": lm.get("attitude_error_budget", {}).get("rest_rms_m"),
+                     "rest_max_m": lm.get("attitude_error_budget", {}).get("rest_max_m")})
 
     def col(key):
         return [r[key] for r in rows if r[key] is not None]
@@ -88,11 +92,16 @@ def main() -> int:
         "seeds": seeds,
         "all_complete": all(r["mission_complete"] for r in rows),
         "median": {k: statistics.median(col(k)) for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m",
-                                                          "vo_only_max_error_m", "frame_ms_p50", "sim_wall_s")},
+                                                          "vo_only_max_error_m", "frame_ms_p50", "sim_wall_s",
+                                                          "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
+                                                          "rest_max_m") if col(k)},
         "worst": {"rms_error_m": max(col("rms_error_m")), "max_error_m": max(col("max_error_m")),
                   "rms_error_near_landmarks_m": max(col("rms_error_near_landmarks_m")),
                   "vo_only_max_error_m_min": min(col("vo_only_max_error_m")),
                   "frame_ms_p99": max(col("frame_ms_p99"))},
+        # The paper (section 6): 1.4 m rms near landmarks, 2.8 m max.
+        "seeds_beating_paper": sum(1 for r in rows if r["rms_error_near_landmarks_m"] is not None
+                                   and r["rms_error_near_landmarks_m"] < 1.4 and r["max_error_m"] < 2.8),
         "rows": rows,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
@@ -101,17 +110,22 @@ def main() -> int:
           and summary["worst"]["vo_only_max_error_m_min"] >= TARGETS["vo_only_max_error_m_min"])
     summary["targets_met"] = ok
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    lines = ["| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | VO-only max m |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
+             "| AHRS tilt rms m | rest rms / max m | VO-only max m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['mission_complete']} | {r['rms_error_m']} | {r['max_error_m']} | "
                      f"{r['rms_error_near_landmarks_m']} | {r['final_error_m']} | {r['fixes_accepted']}/"
-                     f"{r['fixes_rejected']} | {r['vo_only_max_error_m']} |")
+                     f"{r['fixes_rejected']} | {r['fix_error_p50_m']} | {r['tilt_rms_m']} | "
+                     f"{r['rest_rms_m']} / {r['rest_max_m']} | {r['vo_only_max_error_m']} |")
     med, worst = summary["median"], summary["worst"]
     lines.append(f"| **median** | | {med['rms_error_m']} | {med['max_error_m']} | "
-                 f"{med['rms_error_near_landmarks_m']} | | | {med['vo_only_max_error_m']} |")
+                 f"{med['rms_error_near_landmarks_m']} | | | {med.get('fix_error_p50_m')} | {med.get('tilt_rms_m')} | "
+                 f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med['vo_only_max_error_m']} |")
     lines.append(f"| **worst** | {summary['all_complete']} | {worst['rms_error_m']} | {worst['max_error_m']} | "
-                 f"{worst['rms_error_near_landmarks_m']} | | | {worst['vo_only_max_error_m_min']} (min) |")
+                 f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) |")
+    lines.append(f"\nSeeds beating the paper (near-landmark rms < 1.4 m and max < 2.8 m): "
+                 f"{summary['seeds_beating_paper']}/{len(rows)}.")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"targets met: {ok}  (wall {summary['wall_s']} s)")
