@@ -12,6 +12,9 @@ sim``), written like the fake autopilot's ``T:ACTION`` as ``START-END:KIND`` or 
 ``saturate`` white frames (255)
 ``resize``   the frame at half its size (a camera that came back in another mode)
 ``stop``     no frames at all
+``fog``      the scene washed out (fog, a misted or defocused lens): the frame blurred until no
+             texture is left, with fresh sensor noise, so it is neither dark, bright nor frozen:
+             the camera looks healthy and it is the navigator's VO that must notice
 ===========  ==================================================================================
 """
 
@@ -26,7 +29,7 @@ import numpy as np
 from streetnavd.camera.sources import Frame
 from streetnavd.errors import InputError
 
-KINDS = ("freeze", "jitter", "black", "saturate", "resize", "stop")
+KINDS = ("freeze", "jitter", "black", "saturate", "resize", "stop", "fog")
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,10 @@ class FaultyCameraSource:
             image = self._rng.integers(0, 4, size=image.shape, dtype=np.uint8)
         elif fault.kind == "saturate":
             image = np.full_like(image, 255)
+        elif fault.kind == "fog":
+            washed = cv2.GaussianBlur(image.astype(np.float32), (0, 0), 40.0)
+            washed += self._rng.normal(0.0, 2.0, image.shape).astype(np.float32)
+            image = np.clip(washed, 0, 255).astype(np.uint8)
         elif fault.kind == "resize":
             image = cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
         return replace(frame, image=image)

@@ -61,6 +61,7 @@ class PositionEstimator:
         self._display_offset = np.zeros(2)  # reported = state + offset, offset decays to 0
         self._last_t: float | None = None
         self.velocity_ne_m_s = np.zeros(2)
+        self._dr_velocity: np.ndarray | None = None  # dead-reckoned velocity while VO is out
         self._vo_track = np.array([self.north_m, self.east_m])  # the position VO alone says
         self._history: deque[tuple[float, float, float]] = deque(maxlen=64)
         self.fixes_applied = 0
@@ -72,6 +73,7 @@ class PositionEstimator:
     def predict_vo(self, delta_ne_m: np.ndarray, cov_ne_m2: np.ndarray, t_s: float) -> None:
         """Process step from a VO increment (already in NED with the corrected yaw)."""
         dt = self._dt(t_s)
+        self._dr_velocity = None
         d = np.asarray(delta_ne_m, dtype=np.float64)[:2]
         self._vo_track = self._vo_track + d
         self._remember(t_s, d)
@@ -85,11 +87,24 @@ class PositionEstimator:
         self.cov_m2 = self.cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)[:2, :2] + np.eye(2) * floor
         self._decay_display(dt)
 
-    def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0) -> None:
-        """No VO this frame: coast on the recent velocity (times ``velocity_scale``: < 1 while the
-        vehicle brakes to a hold), and admit that we know less."""
+    def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0,
+                               commanded_ne_m_s: tuple[float, float] | None = None,
+                               response_tau_s: float = 0.65) -> None:
+        """No VO this frame: coast, and admit that we know less.
+
+        Without ``commanded_ne_m_s``: on the recent velocity times ``velocity_scale`` (< 1 while
+        the vehicle brakes to a hold). With it (closed loop): the velocity, from the last VO one,
+        follows the commanded velocity with the vehicle's first-order lag ``response_tau_s``, as
+        the autopilot flies it (a stop ramp is then followed as it is flown).
+        """
         dt = self._dt(t_s)
-        d = self.velocity_ne_m_s * dt * velocity_scale
+        if commanded_ne_m_s is not None:
+            v = self.velocity_ne_m_s if self._dr_velocity is None else self._dr_velocity
+            alpha = 1.0 - math.exp(-dt / response_tau_s) if response_tau_s > 0 else 1.0
+            self._dr_velocity = v + (np.asarray(commanded_ne_m_s, dtype=np.float64) - v) * alpha
+            d = self._dr_velocity * dt
+        else:
+            d = self.velocity_ne_m_s * dt * velocity_scale
         self.north_m += float(d[0])
         self.east_m += float(d[1])
         self._vo_track = self._vo_track + d

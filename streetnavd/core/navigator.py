@@ -59,6 +59,11 @@ class NavConfig:
     #: While VO is lost, the dead-reckoned velocity decays with this time constant (the vehicle
     #: brakes on the hold command).
     vo_lost_stop_tau_s: float = 1.0
+    #: Closed loop without VO, the vehicle flies the velocity we command: the dead-reckoned
+    #: velocity follows the last setpoint with this first-order lag (the autopilot's velocity
+    #: response: a 90 % rise time of 1.5 s is tau 0.65 s). Replays (``advance`` other than
+    #: "thr2") coast on the recent velocity instead, decaying by ``vo_lost_stop_tau_s``.
+    vehicle_velocity_tau_s: float = 0.65
 
 
 @dataclass(frozen=True)
@@ -201,10 +206,15 @@ class Navigator:
                 est.track_yaw_offset(heading_corr)
                 yaw_c = yaw_rad + est.yaw_offset_rad
         else:
-            decay = 1.0
-            if health == HEALTH_VO_LOST and self._last_t_s is not None:
-                decay = math.exp(-max(0.0, t_s - self._last_t_s) / self.config.vo_lost_stop_tau_s)
-            est.predict_dead_reckoning(t_s, velocity_scale=decay)
+            if fly and self.config.advance == "thr2" and self._last_setpoint is not None:
+                sp = self._last_setpoint
+                est.predict_dead_reckoning(t_s, commanded_ne_m_s=(sp.vn_m_s, sp.ve_m_s),
+                                           response_tau_s=self.config.vehicle_velocity_tau_s)
+            else:
+                decay = 1.0
+                if health == HEALTH_VO_LOST and self._last_t_s is not None:
+                    decay = math.exp(-max(0.0, t_s - self._last_t_s) / self.config.vo_lost_stop_tau_s)
+                est.predict_dead_reckoning(t_s, velocity_scale=decay)
             if vo.reason != "first_frame":
                 self.vo_failures[vo.reason] = self.vo_failures.get(vo.reason, 0) + 1
         diag["vo_inliers"] = getattr(vo, "inliers", 0)

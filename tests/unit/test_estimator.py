@@ -64,3 +64,27 @@ def test_yaw_and_baro_offsets_converge_to_the_truth():
         est.learn_altitude(alt_from_scale_m=100.0, baro_alt_m=101.5)
     assert math.degrees(est.yaw_offset_rad) == pytest.approx(4.0, abs=0.01)
     assert est.baro_offset_m == pytest.approx(-1.5, abs=0.01)
+
+
+def test_dead_reckoning_on_the_command_follows_a_stop_ramp_as_the_vehicle_flies_it():
+    """VO out at 8 m/s north, the hold command ramps to zero at 3 m/s^2: the estimate's path
+    must be the one a first-order vehicle (tau 0.65 s) flies on that command, not a coast."""
+    est = PositionEstimator(0.0, 0.0)
+    dt = 0.05
+    for k in range(1, 21):  # 1 s of VO at 8 m/s
+        est.predict_vo(np.array([8.0 * dt, 0.0]), np.eye(2) * 1e-4, k * dt)
+    start_n = est.north_m
+    v_true, n_true, cmd = 8.0, 0.0, 8.0
+    tau = 0.65
+    for k in range(21, 21 + 100):  # 5 s without VO
+        cmd = max(0.0, cmd - 3.0 * dt)
+        v_true += (cmd - v_true) * (1 - math.exp(-dt / tau))
+        n_true += v_true * dt
+        est.predict_dead_reckoning(k * dt, commanded_ne_m_s=(cmd, 0.0), response_tau_s=tau)
+    assert est.north_m - start_n == pytest.approx(n_true, abs=0.05)
+    # Coasting on the last velocity would have put it 8 m/s * 5 s = 40 m on.
+    assert n_true < 20.0
+    assert est.sigma_m > 0.5  # it knows it knows less
+    # VO back: the dead-reckoned velocity is forgotten, VO's own is used again.
+    est.predict_vo(np.array([0.0, 0.0]), np.eye(2) * 1e-4, 121 * dt)
+    assert est._dr_velocity is None
