@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="pick landmark intersections along a path (--path, or the waypoints as a route)")
     p.add_argument("--path", type=_path, default=None, metavar="N,E:N,E[:...]",
                    help="--auto: route in NED metres (default: start, then the --waypoints/--mission-in points)")
-    p.add_argument("--streets", type=Path, default=None, metavar="FILE",
+    p.add_argument("--streets", type=Path, default=None, metavar="FILE",  # also --start-template: widths
                    help="--auto/--suggest: street map (streets.json as 'streetnavd world' writes it): junctions "
                    "and their streets' widths")
     p.add_argument("--corridor-m", type=positive_float, default=20.0, help="--auto: distance from the path (20)")
@@ -78,6 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--count", type=int, default=None, help="--auto: at most this many landmarks")
     p.add_argument("--altitude-m", type=positive_float, default=None, help="flight height (default 100)")
     p.add_argument("--name", default=None, help="mission name (default: the output folder's name)")
+    p.add_argument("--start-template", action="store_true",
+                   help="also write a take-off template at the start (mission start.landmark), when it scores well")
+    p.add_argument("--start-template-px", type=int, default=140, help="take-off template side in pixels (140)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,14 +89,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.landmark_command != "make":
         raise AssertionError(args.landmark_command)
-    if args.template_px < 16:
-        raise InputError("--template-px must be at least 16")
+    if args.template_px < 16 or args.start_template_px < 16:
+        raise InputError("--template-px and --start-template-px must be at least 16")
     if args.auto and args.path is None and args.waypoints is None and args.mission_in is None:
         raise InputError("--auto needs --path N,E:N,E (or --waypoints / --mission-in as the route)")
     if not args.auto and (args.path is not None or args.count is not None):
         raise InputError("--path and --count only go with --auto")
-    if args.streets is not None and not (args.auto or args.suggest):
-        raise InputError("--streets goes with --auto or --suggest")
+    if args.streets is not None and not (args.auto or args.suggest or args.start_template):
+        raise InputError("--streets goes with --auto, --suggest or --start-template")
     if args.count is not None and args.count < 1:
         raise InputError("--count must be at least 1")
     opts = MakeOptions(ortho=args.ortho, out_dir=args.out, waypoints_csv=args.waypoints,
@@ -101,11 +104,14 @@ def run(args: argparse.Namespace) -> int:
                        origin=args.origin, template_px=args.template_px, template_gsd_m_px=args.template_gsd_m_px,
                        suggest=args.suggest, auto=args.auto, path_ne=args.path, corridor_m=args.corridor_m,
                        spacing_m=args.spacing_m, count=args.count, streets=args.streets, min_score=args.min_score,
-                       altitude_m=args.altitude_m, name=args.name)
+                       altitude_m=args.altitude_m, name=args.name, start_template=args.start_template,
+                       start_template_px=args.start_template_px)
     res = make_landmarks(opts)
     print(res.mission.summary())
     for w in res.waypoints:
         flag = "landmark" if w.with_landmark else "VO only"
         print(f"  {w.name}: {w.score.describe()} -> {flag}")
+    if res.start is not None:
+        print(f"  start: {res.start.score.describe()} -> {'take-off template' if res.start.with_landmark else 'none'}")
     print(f"mission: {res.mission_path}\npreview: {res.preview_path}")
     return 0 if res.all_good else 1

@@ -50,6 +50,10 @@ class MakeOptions:
     min_score: float = GOOD_SCORE
     altitude_m: float | None = None
     name: str | None = None
+    #: Also crop and rate a take-off template at the start (mission ``start.landmark``): matched
+    #: while climbing, it fixes the position and measures the heading before the first leg.
+    start_template: bool = False
+    start_template_px: int = 140
 
 
 @dataclass
@@ -68,6 +72,7 @@ class MakeResult:
     waypoints: list[MadeWaypoint]
     ortho: Orthophoto
     candidates: int = 0  # --auto: points rated quickly
+    start: MadeWaypoint | None = None  # --start-template: its score (with_landmark: written)
 
     @property
     def all_good(self) -> bool:
@@ -160,7 +165,33 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
     for mw in made:
         if opts.auto:
             say(f"  {mw.name}: N {mw.score.north_m:.1f} E {mw.score.east_m:.1f}: {mw.score.describe()}")
-    return _write(opts, base, origin, start, ortho, made, candidates, say)
+    start_made = _rate_start(opts, base, ortho, start, say) if opts.start_template else None
+    return _write(opts, base, origin, start, ortho, made, candidates, say, start_made)
+
+
+def _rate_start(opts: MakeOptions, base: Mission | None, ortho: Orthophoto, start: tuple[float, float],
+                say: Say) -> MadeWaypoint:
+    cfg = ScoreConfig(template_px=opts.start_template_px, template_gsd_m_px=opts.template_gsd_m_px)
+    margin = required_margin_m(cfg)
+    if not ortho.covers(start[0], start[1], margin):
+        raise InputError(f"--start-template: the start (N {start[0]:.1f}, E {start[1]:.1f}) is not inside the "
+                         f"orthophoto with {margin:.0f} m around it")
+    widths: list[float | None] = [None]
+    source = "measured"
+    if base is not None and base.start_landmark is not None:
+        widths, source = [base.start_landmark.street_width_m], "csv"
+    elif opts.streets is not None:
+        # A junction of the street map at the start: rate it with each of its streets' widths.
+        near = [j for j in read_street_map(opts.streets) if math.hypot(j.north_m - start[0], j.east_m - start[1]) < 3.0]
+        if near:
+            widths, source = sorted(set(near[0].street_widths_m)), "map"
+    scores = [score_point(ortho.gray, ortho.raster, start[0], start[1], w, cfg, width_source=source) for w in widths]
+    s = max(scores, key=lambda x: x.total)
+    ok = s.total >= opts.min_score and s.model is not None
+    say(f"  start: {s.describe()} -> {'take-off template' if ok else 'no take-off template (scores too low)'}")
+    for note in s.notes:
+        say(f"      {note}")
+    return MadeWaypoint("start", s, ok)
 
 
 def _points_as_path(opts: MakeOptions, base: Mission | None, origin: Origin | None,
@@ -191,7 +222,8 @@ def _file_stem(name: str, used: set[str]) -> str:
 
 
 def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start: tuple[float, float],
-           ortho: Orthophoto, made: list[MadeWaypoint], candidates: int, say: Say) -> MakeResult:
+           ortho: Orthophoto, made: list[MadeWaypoint], candidates: int, say: Say,
+           start_made: MadeWaypoint | None = None) -> MakeResult:
     out = opts.out_dir
     lm_dir = out / "landmarks"
     lm_dir.mkdir(parents=True, exist_ok=True)
@@ -206,11 +238,18 @@ def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start
                 raise InputError(f"{tpath}: cannot write the template")
             landmark = Landmark(tpath.resolve(), opts.template_gsd_m_px, float(s.street_width_m), s.template)
         waypoints.append(Waypoint(mw.name, float(s.north_m), float(s.east_m), landmark))
+    start_landmark = base.start_landmark if base is not None else None
+    if start_made is not None and start_made.with_landmark and start_made.score.template is not None:
+        tpath = lm_dir / f"{_file_stem('start', used)}.png"
+        if not cv2.imwrite(str(tpath), start_made.score.template):
+            raise InputError(f"{tpath}: cannot write the take-off template")
+        start_landmark = Landmark(tpath.resolve(), opts.template_gsd_m_px, float(start_made.score.street_width_m),
+                                  start_made.score.template)
     first = waypoints[0]
     yaw = math.atan2(first.east_m - start[1], first.north_m - start[0])
     mission_path = out / "mission.yaml"
     if base is not None:
-        mission = replace(base, waypoints=tuple(waypoints), source=mission_path)
+        mission = replace(base, waypoints=tuple(waypoints), start_landmark=start_landmark, source=mission_path)
         if opts.altitude_m is not None:
             mission = replace(mission, altitude_m=opts.altitude_m)
         if opts.name is not None:
@@ -218,7 +257,8 @@ def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start
     else:
         mission = Mission(name=opts.name or out.resolve().name, altitude_m=opts.altitude_m or 100.0,
                           waypoints=tuple(waypoints), guidance=Guidance(), origin=origin, start_north_m=start[0],
-                          start_east_m=start[1], start_yaw_rad=yaw, start_yaw_known=True, source=mission_path)
+                          start_east_m=start[1], start_yaw_rad=yaw, start_yaw_known=True,
+                          start_landmark=start_landmark, source=mission_path)
     write_mission(mission_path, mission)
     mission = load_mission(mission_path)  # what the daemon will read: must validate
     items = [PreviewItem(mw.name, mw.score, opts.template_px * opts.template_gsd_m_px, tuple(mw.suggestions))
@@ -229,4 +269,4 @@ def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start
         raise InputError(f"{preview_path}: cannot write the preview")
     n_lm = sum(1 for w in made if w.with_landmark)
     say(f"wrote {mission_path} ({len(made)} waypoints, {n_lm} with landmarks), {lm_dir}/, {preview_path}")
-    return MakeResult(mission, mission_path, preview_path, made, ortho, candidates)
+    return MakeResult(mission, mission_path, preview_path, made, ortho, candidates, start_made)

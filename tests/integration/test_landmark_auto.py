@@ -71,3 +71,53 @@ def _dist_to_segment(n: float, e: float, a: tuple[float, float], b: tuple[float,
     dn, de = b[0] - a[0], b[1] - a[1]
     t = max(0.0, min(1.0, ((n - a[0]) * dn + (e - a[1]) * de) / (dn * dn + de * de)))
     return math.hypot(n - (a[0] + t * dn), e - (a[1] + t * de))
+
+
+#: A start at a junction of the seed-0 world that rates well (an input of the test).
+BASE_MISSION = """\
+name: start-test
+origin: {lat_deg: 56.469, lon_deg: 84.948, alt_m: 120.0}
+altitude_m: 100.0
+start: {north_m: -63.81, east_m: 132.28, yaw_deg: 39.1}
+waypoints:
+  - {name: wp5, north_m: -10.11, east_m: 175.97}
+"""
+
+
+@pytest.mark.slow
+def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path, capsys):
+    world_dir, out = tmp_path / "world", tmp_path / "mission"
+    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario"]) == 0
+    meta = json.loads((world_dir / "orthophoto.json").read_text())
+    ortho_args = [str(world_dir / "orthophoto.png"), "--gsd-m-px", str(meta["gsd_m_px"]), "--origin-px",
+                  ",".join(str(v) for v in meta["origin_px"])]
+    streets = ["--streets", str(world_dir / "streets.json")]
+    # The world's own take-off point is a symmetric avenue crossing: rated, and refused.
+    capsys.readouterr()
+    assert main(["landmark", "make", *ortho_args, "--waypoints", _csv(tmp_path, "wp1,-43.61,-2.5\n"), *streets,
+                 "--start-template", "--out", str(tmp_path / "refused")]) == 0
+    said = capsys.readouterr()
+    assert "no take-off template" in said.err
+    assert load_mission(tmp_path / "refused" / "mission.yaml").start_landmark is None
+    # A start at a junction that rates well gets one, and the climb over it is fixed in flight.
+    (tmp_path / "base.yaml").write_text(BASE_MISSION)
+    assert main(["landmark", "make", *ortho_args, "--mission-in", str(tmp_path / "base.yaml"), *streets,
+                 "--start-template", "--out", str(out)]) == 0
+    mission = load_mission(out / "mission.yaml")
+    lm = mission.start_landmark
+    assert lm is not None and lm.template.shape == (140, 140)
+    assert lm.template_path == (out / "landmarks" / "start.png").resolve()
+    report = tmp_path / "report.json"
+    assert main(["sim", "--seed", "0", "--mission", str(out / "mission.yaml"), "--report", str(report)]) == 0
+    rep = json.loads(report.read_text())
+    start = rep["navigation"]["start_landmark"]
+    assert start["accepted"] >= 50, start  # measured: 238, nothing rejected but frames without it in view
+    assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique"}
+    assert rep["climb"]["max_error_m"] < 2.0
+    assert rep["fix_error_m"]["max"] < 2.5  # every fix, the start's included, against truth
+
+
+def _csv(tmp_path: Path, rows: str) -> str:
+    p = tmp_path / "wps.csv"
+    p.write_text("name,north_m,east_m\n" + rows)
+    return str(p)
