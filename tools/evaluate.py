@@ -91,10 +91,10 @@ def main() -> int:
     summary = {
         "seeds": seeds,
         "all_complete": all(r["mission_complete"] for r in rows),
-        "median": {k: statistics.median(col(k)) for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m",
-                                                          "vo_only_max_error_m", "frame_ms_p50", "sim_wall_s",
-                                                          "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
-                                                          "rest_max_m") if col(k)},
+        "median": {k: round(statistics.median(col(k)), 4)
+                   for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m", "vo_only_max_error_m",
+                             "frame_ms_p50", "sim_wall_s", "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
+                             "rest_max_m") if col(k)},
         "worst": {"rms_error_m": max(col("rms_error_m")), "max_error_m": max(col("max_error_m")),
                   "rms_error_near_landmarks_m": max(col("rms_error_near_landmarks_m")),
                   "vo_only_max_error_m_min": min(col("vo_only_max_error_m")),
