@@ -106,11 +106,24 @@ class LandmarkConfig:
     #: correlation) instead of giving up. The paper needs the kerbs for the alignment; the
     #: autopilot's heading, corrected by the fixes, is good to a degree or so.
     align_by_prediction: bool = True
-    #: ... and correlate over headings within this of the prediction (0: only the prediction);
-    #: a best heading inside the range is a measurement (the take-off template uses it: the
-    #: heading the vehicle was set down with is only known to a few degrees).
+    #: ... and correlate over headings within this of the prediction (0: only the prediction).
+    #: The take-off template searches (see take_off). Waypoints do not: searching +-3 deg made
+    #: the stress campaign's fixes without kerbs better (seed 1 "true" frames, 2 deg heading
+    #: error: max 0.86 -> 0.28 m, 60 -> 72 accepted) but the 20-seed closed loop no better (rms
+    #: median 0.82 -> 0.87 m, max median 1.87 -> 1.92 m; seed 7 3.3 -> 5.5 m), in flight the
+    #: predicted heading is good to a few tenths of a degree.
     prediction_yaw_search_rad: float = 0.0
     prediction_yaw_step_rad: float = math.radians(1.5)
+    #: Report a best heading found inside the search range as a measurement
+    #: (``LandmarkFix.yaw_rad``, which the navigator learns from).
+    heading_search_is_measurement: bool = True
+
+    @classmethod
+    def take_off(cls, **overrides) -> LandmarkConfig:
+        """For the take-off template: the heading the vehicle was set down with is searched
+        (+-6 deg) and measured."""
+        return cls(**{"prediction_yaw_search_rad": math.radians(6.0), "heading_search_is_measurement": True,
+                      **overrides})
     borders_every: int = 5
     reuse_max_frames: int = 10
     reuse_second_yaw_above_rad: float = math.radians(0.3)  # see LandmarkMatcher._match
@@ -398,7 +411,7 @@ class LandmarkMatcher:
                 # Nothing matched without kerbs to align on: the kerbs were the problem, not the
                 # prediction (no widening of the search for this).
                 fix = dataclasses.replace(fix, reason=NO_BORDERS)
-            elif fix.accepted and fix.aligned_by == "prediction":
+            elif fix.accepted and (fix.aligned_by == "prediction" or not self.config.heading_search_is_measurement):
                 # A heading started from the prediction is not a measurement of it: not for learning.
                 fix = dataclasses.replace(fix, yaw_rad=float("nan"))
         if fix.accepted:

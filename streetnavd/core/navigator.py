@@ -394,7 +394,7 @@ class Navigator:
                 # The heading the vehicle was set down with is known to a few degrees: search it.
                 self._start_matcher_obj = LandmarkMatcher(
                     self.camera, lm.template, lm.gsd_m_px, lm.street_width_m, m.start_north_m, m.start_east_m,
-                    LandmarkConfig(prediction_yaw_search_rad=math.radians(6.0)))
+                    LandmarkConfig.take_off())
             else:
                 self._start_matcher_obj = self._matcher_factory(start)
         return self._start_matcher_obj

@@ -41,7 +41,7 @@ def test_start_fixes_while_climbing_measure_position_and_heading(seed1):
     lm = seed1.mission.start_landmark
     cam = CameraModel.default(300, 300)
     m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0,
-                        LandmarkConfig(prediction_yaw_search_rad=math.radians(6.0)))
+                        LandmarkConfig.take_off())
     rend = Renderer(seed1.world, cam, seed=3)
     rng = np.random.default_rng(0)
     how, pos_err, yaw_err = Counter(), [], []
