@@ -108,8 +108,14 @@ def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path
     assert lm is not None and lm.template.shape == (140, 140)
     assert lm.template_path == (out / "landmarks" / "start.png").resolve()
     report = tmp_path / "report.json"
+    capsys.readouterr()
     assert main(["sim", "--seed", "0", "--mission", str(out / "mission.yaml"), "--report", str(report)]) == 0
+    printed = capsys.readouterr().out
     rep = json.loads(report.read_text())
+    # The summary says what the report says: the fixes against truth and the error budget.
+    f, b = rep["fix_error_m"], rep["attitude_error_budget"]
+    assert f"fixes against truth: {f['count']} accepted, error p50 {f['p50']} m" in printed
+    assert f"the AHRS tilt error alone {b['tilt_rms_m']} m rms" in printed
     start = rep["navigation"]["start_landmark"]
     assert start["accepted"] >= 50, start  # measured: 238, nothing rejected but frames without it in view
     assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique"}
