@@ -98,6 +98,8 @@ class Renderer:
         c0, r0 = raster.to_pixel(pose.north_m, pose.east_m)
         col_ground = cv2.scaleAdd(a_col, alt_m, np.full(grid, c0, np.float32))
         row_ground = cv2.scaleAdd(a_row, alt_m, np.full(grid, r0, np.float32))
+        if self.terrain is not None:
+            col_ground, row_ground = self._on_relief(pose, a_col, a_row, col_ground, row_ground)
         top_m = self._max_height_in_view(col_ground, row_ground, a_col, a_row)
         if top_m <= 0.05:
             return col_ground, row_ground, np.zeros(grid, np.float32), np.zeros(grid, bool)
@@ -108,6 +110,28 @@ class Renderer:
         cols = cv2.subtract(col_ground, cv2.multiply(a_col, z_hit))
         rows = cv2.subtract(row_ground, cv2.multiply(a_row, z_hit))
         return cols, rows, z_hit, is_wall
+
+    #: Samples per image side of the relief under the footprint (it is smooth: hills of ~150 m).
+    RELIEF_GRID = 9
+
+    def _on_relief(self, pose: Pose, a_col, a_row, col_ground, row_ground) -> tuple[np.ndarray, np.ndarray]:
+        """Move each ray's ground point onto the relief (``pose`` is already at its height above
+        the ground under the nadir): where the ground is ``dh`` higher than under the nadir the
+        ray meets it ``dh`` earlier, so a footprint on a slope is seen as a slope, not as a flat
+        ground at the nadir's height. One fixed-point step: the slope is a few percent, so the
+        step left is a few percent of ``dh``."""
+        raster = self.world.raster
+        g = self.RELIEF_GRID
+        h, w = col_ground.shape
+        cs = cv2.resize(col_ground, (g, g), interpolation=cv2.INTER_AREA)
+        rs = cv2.resize(row_ground, (g, g), interpolation=cv2.INTER_AREA)
+        north, east = raster.to_ned(cs, rs)
+        h0 = self.terrain.height_m(pose.north_m, pose.east_m)
+        dh = np.array([[self.terrain.height_m(n, e) - h0 for n, e in zip(row_n, row_e, strict=True)]
+                       for row_n, row_e in zip(north, east, strict=True)], np.float32)
+        dh_px = cv2.resize(dh, (w, h), interpolation=cv2.INTER_LINEAR)
+        cols = cv2.subtract(col_ground, cv2.multiply(a_col, dh_px))
+        return cols, cv2.subtract(row_ground, cv2.multiply(a_row, dh_px))
 
     def _sample_dm(self, a_col, a_row, col_ground, row_ground, z_m) -> np.ndarray:
         """Height map (decimetres) where each ray crosses the plane at height ``z_m`` (scalar or per pixel)."""

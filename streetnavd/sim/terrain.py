@@ -6,8 +6,10 @@ hills: over a mission the ground under the vehicle rises and falls by metres, so
 take-off point by a few percent, and a VO that scales its increments by the barometer drifts by
 metres. :class:`TerrainField` is a smooth random relief (a sum of plane waves, like
 :class:`streetnavd.sim.sensors.MagneticHeadingField`), zero at the take-off point. The renderer
-puts the camera at its true height above the local ground (the relief under the nadir; its slope
-over one footprint, ~1 %, is ignored).
+puts the camera at its true height above the ground under the nadir and meets every pixel's ray
+with the relief where it is (a footprint on a slope is seen as a slope: a VO that assumed the
+ground flat under the nadir and carried its depth from frame to frame would otherwise be
+flattered, because the whole footprint would rise and fall with the nadir).
 """
 
 from __future__ import annotations

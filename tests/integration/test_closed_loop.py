@@ -47,7 +47,7 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["climb"]["frames"] == len(errs(True)) > 100
     assert rep["climb"]["max_error_m"] == pytest.approx(float(errs(True).max()), abs=1e-3)
     assert rep["frames"] == len(res.evaluator.records)
-    # Accuracy against truth (seed 0 measured 0.91 m rms, 1.93 m max; bounds catch regressions).
+    # Accuracy against truth (seed 0 measured 0.96 m rms, 1.92 m max; bounds catch regressions).
     assert rep["rms_error_m"] < 1.2 and rep["max_error_m"] < 2.5
 
 

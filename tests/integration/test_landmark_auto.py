@@ -117,7 +117,7 @@ def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path
     assert f"fixes against truth: {f['count']} accepted, error p50 {f['p50']} m" in printed
     assert f"the AHRS tilt error alone {b['tilt_rms_m']} m rms" in printed
     start = rep["navigation"]["start_landmark"]
-    assert start["accepted"] >= 50, start  # measured: 238, nothing rejected but frames without it in view
+    assert start["accepted"] >= 50, start  # measured: 239, nothing rejected but frames without it in view
     assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique"}
     assert rep["climb"]["max_error_m"] < 2.0
     assert rep["fix_error_m"]["max"] < 2.5  # every fix, the start's included, against truth

@@ -74,4 +74,4 @@ def test_no_jump_and_a_bounded_error_through_the_outage(foggy):
     # Dead reckoning follows the stop as commanded (the vehicle's velocity lag), then VO again.
     print(f"\nfog {FOG_S}: error before {err[(t > FOG_S[0] - 1) & (t < FOG_S[0])].max():.2f} m, "
           f"max through the outage {err[window].max():.2f} m, largest reported step {step.max():.3f} m")
-    assert err[window].max() < 2.5  # measured 1.39 m; coasting on the last VO velocity gave 5.6 m
+    assert err[window].max() < 2.5  # measured 1.27 m; coasting on the last VO velocity gave 5.6 m
