@@ -56,6 +56,8 @@ def test_telemetry_attitude_position_flight_mode(vehicle):
     tel = Telemetry(system)
     wait_until(feeder.origin_confirmed.is_set, 15, "origin acknowledged")
     wait_until(lambda: tel.health().is_global_position_ok, 15, "MAVSDK global position ok")
+    # MAVSDK answers NaN until its first ATTITUDE has arrived (the position health can come first).
+    wait_until(lambda: math.isfinite(tel.attitude_euler().roll_deg), 10, "MAVSDK attitude")
     att = tel.attitude_euler()
     assert abs(att.roll_deg) < 5 and abs(att.pitch_deg) < 5  # on the ground, small AHRS errors
     pos = tel.position()
