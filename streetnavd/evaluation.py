@@ -128,6 +128,26 @@ def fix_ne_of(result) -> tuple[float, float] | None:
     return float(d["fix_north_m"]), float(d["fix_east_m"])
 
 
+def tilt_offset_ne(inputs, pose) -> tuple[float, float] | None:
+    """Where the AHRS roll/pitch error alone puts a camera-derived position (NED metres).
+
+    A down-looking camera takes the vehicle to be where the image centre's ground point is, less
+    the offset that the attitude says the tilt makes: a pitch read ``dp`` too high puts the
+    estimate ``h * dp`` behind the vehicle, a roll read ``dr`` too high ``h * dr`` to its right.
+    VO and landmark fixes share this error (both use the attitude), so no camera measurement
+    removes it; the report gives it apart (``attitude_error_budget``). Truth only: evaluation.
+    """
+    if inputs is None:
+        return None
+    roll, pitch = float(inputs[0]), float(inputs[1])
+    d_roll = math.remainder(roll - pose.roll_rad, math.tau)
+    d_pitch = math.remainder(pitch - pose.pitch_rad, math.tau)
+    h = -pose.down_m
+    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+    back, right = -h * math.tan(d_pitch), h * math.tan(d_roll)
+    return back * c - right * s, back * s + right * c
+
+
 def _r(v: float) -> float:
     return round(v, 4)
 

@@ -21,7 +21,7 @@ from streetnavd.camera.sources import SimCameraSource
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import NavConfig, Navigator
 from streetnavd.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
-from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
+from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
 from streetnavd.flightlog import FlightLog
 from streetnavd.log import get_logger
 from streetnavd.recording import RecordingWriter, TelemetrySample
@@ -66,26 +66,6 @@ class SimResult:
     evaluator: Evaluator
     truth_track: list[tuple[float, float, float]] = field(default_factory=list)  # t, n, e
     mission_complete: bool = False
-
-
-def _tilt_offset_ne(inputs, pose) -> tuple[float, float] | None:
-    """Where the AHRS roll/pitch error alone puts a camera-derived position (NED metres).
-
-    A down-looking camera takes the vehicle to be where the image centre's ground point is, less
-    the offset that the attitude says the tilt makes: a pitch read ``dp`` too high puts the
-    estimate ``h * dp`` behind the vehicle, a roll read ``dr`` too high ``h * dr`` to its right.
-    VO and landmark fixes share this error (both use the attitude), so no camera measurement
-    removes it; the report gives it apart (``attitude_error_budget``). Truth only: evaluation.
-    """
-    if inputs is None:
-        return None
-    roll, pitch = float(inputs[0]), float(inputs[1])
-    d_roll = math.remainder(roll - pose.roll_rad, math.tau)
-    d_pitch = math.remainder(pitch - pose.pitch_rad, math.tau)
-    h = -pose.down_m
-    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
-    back, right = -h * math.tan(d_pitch), h * math.tan(d_roll)
-    return back * c - right * s, back * s + right * c
 
 
 def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimResult:
@@ -166,7 +146,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                         mission_start_t = t
                     ev.add(FrameRecord(t, (r.north_m, r.east_m), (tr.pose.north_m, tr.pose.east_m), r.mode,
                                        r.fix_applied, ms, climb=not r.flying,
-                                       fix_ne=fix_ne_of(r), tilt_ne=_tilt_offset_ne(core.last_inputs, tr.pose)))
+                                       fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, tr.pose)))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)

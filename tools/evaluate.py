@@ -81,9 +81,8 @@ def main() -> int:
                      "vo_only_complete": vo["mission_complete"], "frame_ms_p50": lm["frame_ms_p50"],
                      "frame_ms_p99": lm["frame_ms_p99"], "sim_wall_s": lm["sim_wall_s"],
                      "fix_error_p50_m": lm.get("fix_error_m", {}).get("p50"),
-                     "tilt_rms_m": lm.get("attitude_error_budget", {}).get("tilt_rms_m"),
-                     "rest_rms_m": lm.get("attitude_error_budget", {}).get("rest_rms_m"),
-                     "rest_max_m": lm.get("attitude_error_budget", {}).get("rest_max_m")})
+                     **{k: lm.get("attitude_error_budget", {}).get(k) for k in ("tilt_rms_m", "rest_rms_m",
+                                                                                 "rest_max_m")}})
 
     def col(key):
         return [r[key] for r in rows if r[key] is not None]

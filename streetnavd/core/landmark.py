@@ -114,16 +114,6 @@ class LandmarkConfig:
     #: predicted heading is good to a few tenths of a degree.
     prediction_yaw_search_rad: float = 0.0
     prediction_yaw_step_rad: float = math.radians(1.5)
-    #: Report a best heading found inside the search range as a measurement
-    #: (``LandmarkFix.yaw_rad``, which the navigator learns from).
-    heading_search_is_measurement: bool = True
-
-    @classmethod
-    def take_off(cls, **overrides) -> LandmarkConfig:
-        """For the take-off template: the heading the vehicle was set down with is searched
-        (+-6 deg) and measured."""
-        return cls(**{"prediction_yaw_search_rad": math.radians(6.0), "heading_search_is_measurement": True,
-                      **overrides})
     borders_every: int = 5
     reuse_max_frames: int = 10
     reuse_second_yaw_above_rad: float = math.radians(0.3)  # see LandmarkMatcher._match
@@ -138,6 +128,12 @@ class LandmarkConfig:
             raise ValueError("min_score and max_second_ratio are correlation ratios in (0, 1)")
         if self.search_min_radius_m > self.search_max_radius_m:
             raise ValueError("search_min_radius_m > search_max_radius_m")
+
+    @classmethod
+    def take_off(cls, **overrides) -> LandmarkConfig:
+        """For the take-off template: the heading the vehicle was set down with is known only to
+        a few degrees, so frames without kerbs search it (+-6 deg) and measure it."""
+        return cls(**{"prediction_yaw_search_rad": math.radians(6.0), **overrides})
 
 
 @dataclass(frozen=True)
@@ -411,7 +407,7 @@ class LandmarkMatcher:
                 # Nothing matched without kerbs to align on: the kerbs were the problem, not the
                 # prediction (no widening of the search for this).
                 fix = dataclasses.replace(fix, reason=NO_BORDERS)
-            elif fix.accepted and (fix.aligned_by == "prediction" or not self.config.heading_search_is_measurement):
+            elif fix.accepted and fix.aligned_by == "prediction":
                 # A heading started from the prediction is not a measurement of it: not for learning.
                 fix = dataclasses.replace(fix, yaw_rad=float("nan"))
         if fix.accepted:

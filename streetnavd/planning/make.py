@@ -115,6 +115,7 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
     cfg = ScoreConfig(template_px=opts.template_px, template_gsd_m_px=opts.template_gsd_m_px)
     margin = required_margin_m(cfg)
     start = (base.start_north_m, base.start_east_m) if base is not None else (0.0, 0.0)
+    junctions = read_street_map(opts.streets) if opts.streets is not None else []
 
     made: list[MadeWaypoint] = []
     candidates = 0
@@ -123,7 +124,6 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
         say(f"auto: picking landmarks within {opts.corridor_m:g} m of a {len(path)}-point path, "
             f"{opts.spacing_m:g} m apart")
         if opts.streets is not None:
-            junctions = read_street_map(opts.streets)
             say(f"  {len(junctions)} junctions in {opts.streets}")
             picked, candidates = pick_mapped_junctions(ortho.gray, r, path, junctions, cfg,
                                                        corridor_m=opts.corridor_m, spacing_m=opts.spacing_m,
@@ -142,7 +142,7 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
         made = [MadeWaypoint(f"lm{i}", s, s.total >= opts.min_score) for i, s in enumerate(picked, start=1)]
     else:
         points = _requested_points(opts, base)
-        mapped = read_street_map(opts.streets) if opts.streets is not None and opts.suggest else []
+        mapped = junctions if opts.suggest else []
         for k, p in enumerate(points, start=1):
             n, e = p.ned(origin, str(opts.waypoints_csv or opts.base_mission))
             if not ortho.covers(n, e, margin):
@@ -165,12 +165,12 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
     for mw in made:
         if opts.auto:
             say(f"  {mw.name}: N {mw.score.north_m:.1f} E {mw.score.east_m:.1f}: {mw.score.describe()}")
-    start_made = _rate_start(opts, base, ortho, start, say) if opts.start_template else None
+    start_made = _rate_start(opts, base, ortho, start, junctions, say) if opts.start_template else None
     return _write(opts, base, origin, start, ortho, made, candidates, say, start_made)
 
 
 def _rate_start(opts: MakeOptions, base: Mission | None, ortho: Orthophoto, start: tuple[float, float],
-                say: Say) -> MadeWaypoint:
+                junctions: list, say: Say) -> MadeWaypoint:
     cfg = ScoreConfig(template_px=opts.start_template_px, template_gsd_m_px=opts.template_gsd_m_px)
     margin = required_margin_m(cfg)
     if not ortho.covers(start[0], start[1], margin):
@@ -180,9 +180,9 @@ def _rate_start(opts: MakeOptions, base: Mission | None, ortho: Orthophoto, star
     source = "measured"
     if base is not None and base.start_landmark is not None:
         widths, source = [base.start_landmark.street_width_m], "csv"
-    elif opts.streets is not None:
+    else:
         # A junction of the street map at the start: rate it with each of its streets' widths.
-        near = [j for j in read_street_map(opts.streets) if math.hypot(j.north_m - start[0], j.east_m - start[1]) < 3.0]
+        near = [j for j in junctions if math.hypot(j.north_m - start[0], j.east_m - start[1]) < 3.0]
         if near:
             widths, source = sorted(set(near[0].street_widths_m)), "map"
     scores = [score_point(ortho.gray, ortho.raster, start[0], start[1], w, cfg, width_source=source) for w in widths]
@@ -221,6 +221,12 @@ def _file_stem(name: str, used: set[str]) -> str:
     return out
 
 
+def _write_template(tpath: Path, s: LandmarkScore, gsd_m_px: float) -> Landmark:
+    if not cv2.imwrite(str(tpath), s.template):
+        raise InputError(f"{tpath}: cannot write the template")
+    return Landmark(tpath.resolve(), gsd_m_px, float(s.street_width_m), s.template)
+
+
 def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start: tuple[float, float],
            ortho: Orthophoto, made: list[MadeWaypoint], candidates: int, say: Say,
            start_made: MadeWaypoint | None = None) -> MakeResult:
@@ -233,18 +239,12 @@ def _write(opts: MakeOptions, base: Mission | None, origin: Origin | None, start
         s = mw.score
         landmark = None
         if mw.with_landmark and s.template is not None:
-            tpath = lm_dir / f"{_file_stem(mw.name, used)}.png"
-            if not cv2.imwrite(str(tpath), s.template):
-                raise InputError(f"{tpath}: cannot write the template")
-            landmark = Landmark(tpath.resolve(), opts.template_gsd_m_px, float(s.street_width_m), s.template)
+            landmark = _write_template(lm_dir / f"{_file_stem(mw.name, used)}.png", s, opts.template_gsd_m_px)
         waypoints.append(Waypoint(mw.name, float(s.north_m), float(s.east_m), landmark))
     start_landmark = base.start_landmark if base is not None else None
     if start_made is not None and start_made.with_landmark and start_made.score.template is not None:
-        tpath = lm_dir / f"{_file_stem('start', used)}.png"
-        if not cv2.imwrite(str(tpath), start_made.score.template):
-            raise InputError(f"{tpath}: cannot write the take-off template")
-        start_landmark = Landmark(tpath.resolve(), opts.template_gsd_m_px, float(start_made.score.street_width_m),
-                                  start_made.score.template)
+        start_landmark = _write_template(lm_dir / f"{_file_stem('start', used)}.png", start_made.score,
+                                         opts.template_gsd_m_px)
     first = waypoints[0]
     yaw = math.atan2(first.east_m - start[1], first.north_m - start[0])
     mission_path = out / "mission.yaml"

@@ -126,9 +126,8 @@ class Renderer:
         cs = cv2.resize(col_ground, (g, g), interpolation=cv2.INTER_AREA)
         rs = cv2.resize(row_ground, (g, g), interpolation=cv2.INTER_AREA)
         north, east = raster.to_ned(cs, rs)
-        h0 = self.terrain.height_m(pose.north_m, pose.east_m)
-        dh = np.array([[self.terrain.height_m(n, e) - h0 for n, e in zip(row_n, row_e, strict=True)]
-                       for row_n, row_e in zip(north, east, strict=True)], np.float32)
+        dh = self.terrain.height_m(north, east) - self.terrain.height_m(pose.north_m, pose.east_m)
+        dh = np.broadcast_to(np.asarray(dh, np.float32), (g, g)).copy()
         dh_px = cv2.resize(dh, (w, h), interpolation=cv2.INTER_LINEAR)
         cols = cv2.subtract(col_ground, cv2.multiply(a_col, dh_px))
         return cols, cv2.subtract(row_ground, cv2.multiply(a_row, dh_px))

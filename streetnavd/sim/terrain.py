@@ -35,11 +35,14 @@ class TerrainField:
         self._zero = 0.0
         self._zero = self.height_m(*origin_ne)
 
-    def height_m(self, north_m: float, east_m: float) -> float:
+    def height_m(self, north_m, east_m):
+        """Height at a point (float), or at arrays of points (an array of their shape)."""
+        n, e = np.asarray(north_m, dtype=np.float64), np.asarray(east_m, dtype=np.float64)
         if self.std_m == 0.0:
-            return 0.0
-        arg = self._k[:, 0] * north_m + self._k[:, 1] * east_m + self._phase
-        return float(self._amp * np.cos(arg).sum()) - self._zero
+            return 0.0 if n.ndim == 0 else np.zeros(np.broadcast(n, e).shape)
+        arg = np.multiply.outer(n, self._k[:, 0]) + np.multiply.outer(e, self._k[:, 1]) + self._phase
+        h = self._amp * np.cos(arg).sum(axis=-1) - self._zero
+        return float(h) if h.ndim == 0 else h
 
 
 def terrain_for(seed: int, start_ne: tuple[float, float], std_m: float = RELIEF_STD_M,

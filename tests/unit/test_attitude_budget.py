@@ -2,7 +2,7 @@
 
 A camera-derived position carries ``h * tilt error`` (VO and fixes alike), so the sim report
 gives it apart. Here a frame rendered from a known pose is matched with a roll and pitch that
-are off, and the fix's error must be what ``_tilt_offset_ne`` predicts, sign and size.
+are off, and the fix's error must be what ``tilt_offset_ne`` predicts, sign and size.
 """
 
 from __future__ import annotations
@@ -14,18 +14,18 @@ import pytest
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.core.landmark import LandmarkMatcher
+from streetnavd.evaluation import tilt_offset_ne
 from streetnavd.sim.render import Renderer
-from streetnavd.simulation import _tilt_offset_ne
 
 
 def test_level_and_exact_attitude_has_no_offset():
     pose = Pose(0.0, 0.0, -100.0, 0.02, -0.03, 1.0)
-    assert _tilt_offset_ne((0.02, -0.03, 1.0, 100.0), pose) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert tilt_offset_ne((0.02, -0.03, 1.0, 100.0), pose) == pytest.approx((0.0, 0.0), abs=1e-12)
 
 
 def test_pitch_read_high_puts_the_estimate_behind_heading_north():
     pose = Pose(0.0, 0.0, -100.0, 0.0, 0.0, 0.0)
-    n, e = _tilt_offset_ne((0.0, 0.01, 0.0, 100.0), pose)
+    n, e = tilt_offset_ne((0.0, 0.01, 0.0, 100.0), pose)
     assert n == pytest.approx(-100 * math.tan(0.01)) and e == pytest.approx(0.0, abs=1e-12)
 
 
@@ -47,7 +47,7 @@ def test_a_fix_with_a_wrong_tilt_is_off_by_the_predicted_offset(paper, d_roll_de
                       pose.north_m, pose.east_m, np.eye(2) * 4.0)
         if not fix.accepted:
             continue
-        tn, te = _tilt_offset_ne((roll, pitch, pose.yaw_rad, 100.0), pose)
+        tn, te = tilt_offset_ne((roll, pitch, pose.yaw_rad, 100.0), pose)
         err_n, err_e = fix.north_m - pose.north_m, fix.east_m - pose.east_m
         assert math.hypot(tn, te) > 0.6  # 0.5 deg at 100 m is 0.87 m: the effect is real
         misses.append(math.hypot(err_n - tn, err_e - te))
