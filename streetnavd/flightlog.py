@@ -20,6 +20,8 @@ DIAG_HEADER = [
     "truth_north_m", "truth_east_m", "truth_down_m", "error_m",
     # The accepted landmark fix of this frame (the measurement, before the filter weighs it).
     "fix_north_m", "fix_east_m",
+    # Between landmarks: the mapped street whose kerbs measured the heading, or why none did.
+    "street_heading",
 ]
 
 
@@ -56,6 +58,7 @@ class FlightLog:
             r.fix_reason or "", _f(r.diagnostics.get("fix_score"), 3), _f(frame_ms, 3),
             *(("", "", "") if truth_ned is None else (_f(truth_ned[0]), _f(truth_ned[1]), _f(truth_ned[2]))),
             _f(err), _f(r.diagnostics.get("fix_north_m")), _f(r.diagnostics.get("fix_east_m")),
+            r.diagnostics.get("street_heading") or "",
         ])
         self._track.flush()
         self._diag.flush()

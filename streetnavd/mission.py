@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import json
 import math
 import os
 import tempfile
@@ -20,6 +21,7 @@ import cv2
 import numpy as np
 import yaml
 
+from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import ValidationError
 from streetnavd.schema import Checker, load_yaml_file
 
@@ -83,6 +85,10 @@ class Mission:
     #: fixes the position and, above all, measures the heading before the first leg.
     start_landmark: Landmark | None = None
     source: Path | None = None
+    #: A street map of the area (optional, mission ``streets``: a streets.json file): between
+    #: landmarks any mapped street's kerbs measure the heading (streetnavd.core.street_heading).
+    street_map: StreetMap | None = field(default=None, compare=False, repr=False)
+    streets_path: Path | None = None
 
     @property
     def path_length_m(self) -> float:
@@ -129,7 +135,7 @@ def load_mission(path: str | os.PathLike) -> Mission:
 def parse_mission(data: Any, source: Path) -> Mission:
     chk = Checker(str(source))
     base_dir = source.parent
-    top = chk.mapping(data, "", {"altitude_m", "waypoints"}, {"name", "origin", "start", "guidance"})
+    top = chk.mapping(data, "", {"altitude_m", "waypoints"}, {"name", "origin", "start", "guidance", "streets"})
     if top is None:
         raise ValidationError(str(source), chk.errors)
 
@@ -183,6 +189,21 @@ def parse_mission(data: Any, source: Path) -> Mission:
             if guidance.thr2_m >= guidance.thr1_m:
                 chk.error("guidance.thr2_m", "must be smaller than guidance.thr1_m")
 
+    street_map = streets_path = None
+    if "streets" in top:
+        rel = chk.string(top["streets"], "streets")
+        if rel is not None:
+            streets_path = (base_dir / rel).resolve()
+            try:
+                street_map = StreetMap.from_data(json.loads(streets_path.read_text(encoding="utf-8")),
+                                                 str(streets_path))
+            except FileNotFoundError:
+                chk.error("streets", f"no such file: {streets_path}")
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                chk.error("streets", f"not a readable JSON street map ({streets_path}): {exc}")
+            except ValueError as exc:
+                chk.error("streets", str(exc))
+
     waypoints: list[Waypoint] = []
     wps = top.get("waypoints")
     if "waypoints" in top:
@@ -218,6 +239,8 @@ def parse_mission(data: Any, source: Path) -> Mission:
         start_yaw_known=start_yaw_known,
         start_landmark=start_landmark,
         source=source,
+        street_map=street_map,
+        streets_path=streets_path if street_map is not None else None,
     )
 
 
@@ -352,6 +375,12 @@ def mission_to_dict(mission: Mission, relative_to: Path | None = None) -> dict:
             item["landmark"] = _landmark_dict(w.landmark, relative_to)
         wps.append(item)
     out["waypoints"] = wps
+    if mission.streets_path is not None:
+        sp = mission.streets_path
+        if relative_to is not None:
+            with contextlib.suppress(ValueError):
+                sp = Path(os.path.relpath(sp, relative_to))
+        out["streets"] = sp.as_posix()
     return out
 
 

@@ -15,6 +15,7 @@ GLOBAL_POSITION_INT.relative_alt (or ALTITUDE.altitude_relative) for altitude.
 from __future__ import annotations
 
 import csv
+import json
 import math
 import shutil
 from collections.abc import Iterator
@@ -27,7 +28,7 @@ import yaml
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.errors import InputError
-from streetnavd.mission import Mission, write_mission
+from streetnavd.mission import Mission, write_mission, write_text_atomic
 from streetnavd.schema import Checker, load_yaml_file
 
 FRAMES_HEADER = ["t_s", "file"]
@@ -150,8 +151,15 @@ def copy_mission(mission: Mission, directory: Path) -> Path:
     if start_lm is not None:
         # A waypoint may be called "start": keep the take-off template's file name apart.
         start_lm = copied("_start" if any(wp.name == "start" for wp in wps) else "start", start_lm)
+    streets_path = None
+    if mission.street_map is not None:
+        # The street map beside the mission, so that a replay sees what the flight saw.
+        streets_path = (directory / "streets.json").resolve()
+        if mission.streets_path is None or mission.streets_path.resolve() != streets_path:
+            write_text_atomic(streets_path, json.dumps(mission.street_map.to_data(), indent=1) + "\n")
     out = directory / "mission.yaml"
-    write_mission(out, replace(mission, waypoints=wps, start_landmark=start_lm, source=out))
+    write_mission(out, replace(mission, waypoints=wps, start_landmark=start_lm, source=out,
+                               streets_path=streets_path))
     return out
 
 

@@ -151,11 +151,12 @@ class PositionEstimator:
         s = self.cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)
         return float(v @ np.linalg.solve(s, v))
 
-    def learn_yaw(self, measured_yaw_rad: float, ahrs_yaw_rad: float) -> None:
+    def learn_yaw(self, measured_yaw_rad: float, ahrs_yaw_rad: float, gain: float | None = None) -> None:
         """A fix's yaw (from the street direction) teaches the AHRS heading offset."""
         residual = wrap_angle_rad(measured_yaw_rad - (ahrs_yaw_rad + self.yaw_offset_rad))
         lim = self.config.max_yaw_offset_rad
-        self.yaw_offset_rad = max(-lim, min(lim, self.yaw_offset_rad + self.config.yaw_offset_gain * residual))
+        k = self.config.yaw_offset_gain if gain is None else gain
+        self.yaw_offset_rad = max(-lim, min(lim, self.yaw_offset_rad + k * residual))
 
     def track_yaw_offset(self, change_rad: float) -> None:
         """VO measured a change of the AHRS heading error: follow it (within the offset limit)."""

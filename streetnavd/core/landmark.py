@@ -95,8 +95,18 @@ class LandmarkConfig:
     refine_rotation_step_rad: float = math.radians(0.75)
     refine_scale_step: float = 0.015
     refine_margin_px: int = 3
-    # A rotation step as well: measured no better than Eq. 3's psi (p50 0.07 vs 0.06 deg), so off.
-    refine_rotation: bool = False
+    #: A rotation step as well. Eq. 3's psi carries the template's own border direction error
+    #: (measured on the 160 templates of the 20 paper seeds: median 0.1 deg, but 1.3 deg at p90),
+    #: the correlation's rotation does not: seed 10's accepted fixes, heading error p90 0.65 ->
+    #: 0.12 deg with it.
+    refine_rotation: bool = True
+    #: A peak that is not unique (two places match) still measures the heading: refine the
+    #: rotation at the best peak and report it as ``heading_only`` when it scores at least
+    #: ``heading_only_min_score``. The bar is higher than for a fix: with no uniqueness to guard
+    #: it, a look-alike place matched 2.4 deg off at 0.88-0.89 (seed 10's take-off crossing),
+    #: the true heading at 0.97-0.98.
+    heading_from_ambiguous_peak: bool = True
+    heading_only_min_score: float = 0.93
     refine_fine_scale: bool = False  # a third, finer scale step (measured: no gain in fix error)
     refine_max_gain: float = 0.25  # below min_score by more than this before refining: weak at once
     # After an accepted fix, align the next frames with the AHRS yaw and baro scale corrected by it
@@ -158,6 +168,11 @@ class LandmarkFix:
     mahalanobis2: float = float("nan")
     aligned_by: str | None = None  # "borders" (Algorithm 1 + Eq. 3 on this frame) or "previous_fix"
     borders: BorderResult | None = field(default=None, repr=False)
+    #: A rejected frame whose rotation is still a measurement: the template matched well in two
+    #: places (a symmetric crossing, a look-alike), and both agree on the street directions, so
+    #: ``yaw_rad`` (refined by the correlation) is the vehicle heading even though the position
+    #: is not known. See LandmarkConfig.heading_from_ambiguous_peak.
+    heading_only: bool = False
 
     @property
     def position_ne_m(self) -> np.ndarray:
@@ -466,6 +481,17 @@ class LandmarkMatcher:
             if searched:
                 common["aligned_by"] = "heading_search"
         score, peak, res, origin = self._correlate(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
+        if (common["aligned_by"] == "borders" and cfg.prediction_yaw_search_rad > 0 and res is not None
+                and score < cfg.min_score):
+            # Kerbs found but a weak peak: Eq. 3's psi carries the template's border direction
+            # error (a degree or more on wide, striped crossings). Search the heading around it.
+            psi_s, searched = self._search_heading(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
+            if searched:
+                alt = self._correlate(image, h_lvl, psi_s, s_est, nu_wp, r_px, fill)
+                if alt[2] is not None and alt[0] > score:
+                    score, peak, res, origin = alt
+                    psi = psi_s
+                    common["aligned_by"] = "heading_search"
         s_warp = s_est
         if (not reuse and abs(s_est / gsd_baro - 1.0) > cfg.second_scale_above and res is not None
                 and score < cfg.min_score):
@@ -495,12 +521,19 @@ class LandmarkMatcher:
         scores = {"score": score, "second_score": second}
         if score < cfg.min_score - cfg.refine_max_gain:  # refinement cannot lift it over the bar
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
-        if second > cfg.max_second_ratio * score:
-            return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
         s_est = s_warp
         dx, _ = _parabola_peak(res[iy, ix - 1], res[iy, ix], res[iy, ix + 1])
         dy, _ = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
         centre_nu = origin + np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
+        if second > cfg.max_second_ratio * score:
+            if not (cfg.heading_from_ambiguous_peak and cfg.refine):
+                return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
+            # Where is ambiguous, which way is not: the rotation the correlation settles on at
+            # the best peak is the heading (the look-alike place has the same street directions).
+            psi_r, s_r, _c, score_r = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score, rotate=True)
+            ok = score_r >= cfg.heading_only_min_score and abs(s_r / gsd_baro - 1.0) <= cfg.scale_tol
+            return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi_r if ok else psi, heading_only=ok,
+                               score=score_r, second_score=second, **common)
 
         if cfg.refine:
             psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score,

@@ -42,6 +42,17 @@ class NavConfig:
     #: Learn the AHRS heading offset and the barometer offset from accepted fixes.
     learn_yaw: bool = True
     learn_altitude: bool = True
+    #: Frames whose template matched in two places still measure the heading (LandmarkFix
+    #: heading_only): taken when within this of the current heading, at this share per frame.
+    heading_only_gate_rad: float = math.radians(4.0)
+    heading_only_gain: float = 0.1
+    #: With a street map (mission ``streets``): between landmarks, the kerbs of any mapped street
+    #: in view measure the heading (streetnavd.core.street_heading); this share per measurement.
+    street_heading: bool = True
+    street_heading_gain: float = 0.1
+    #: (Their width, known from the map, also gives the height above that street; learning the
+    #: baro offset from it at 0.05 per frame made the 20-seed evaluation worse, rms median 0.82 ->
+    #: 0.88 m, with map widths good to 1.5 %: not done. StreetHeading.alt_from_width_m reports it.)
     #: How a waypoint is passed: "thr2" (the paper: d < thr2, closed loop) or "closest_approach"
     #: (replay of a recorded flight, whose aircraft flew its own path: passed when d, having come
     #: within thr1, grows again by ``pass_hysteresis_m``).
@@ -104,13 +115,15 @@ class HealthCounters:
     landmark_wait_s: float = 0.0
     landmarks_passed_without_fix: list[str] = field(default_factory=list)
     largest_fix_correction_m: float = 0.0  # biggest position change by one fix (reported smoothly)
+    street_heading_frames: int = 0  # cruise frames whose mapped street's kerbs measured the heading
 
     def as_dict(self) -> dict:
         return {"vo_degraded_frames": self.vo_degraded_frames, "vo_lost_events": self.vo_lost_events,
                 "vo_lost_s": round(self.vo_lost_s, 3), "longest_vo_outage_s": round(self.longest_vo_outage_s, 3),
                 "landmark_waits": self.landmark_waits, "landmark_wait_s": round(self.landmark_wait_s, 3),
                 "landmarks_passed_without_fix": list(self.landmarks_passed_without_fix),
-                "largest_fix_correction_m": round(self.largest_fix_correction_m, 3)}
+                "largest_fix_correction_m": round(self.largest_fix_correction_m, 3),
+                "street_heading_frames": self.street_heading_frames}
 
 
 @dataclass
@@ -118,6 +131,7 @@ class LandmarkStats:
     attempts: int = 0
     accepted: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    heading_only: int = 0  # rejected frames whose heading was learnt (see NavConfig.heading_only_gate_rad)
 
 
 class Navigator:
@@ -140,6 +154,12 @@ class Navigator:
         if matcher_factory is None:
             matcher_factory = self._default_matcher
         self._matcher_factory = matcher_factory
+        self._street_meter: Any = None
+        if (self.config.street_heading and self.config.use_landmarks
+                and getattr(mission, "street_map", None) is not None and len(mission.street_map)):
+            from streetnavd.core.street_heading import StreetHeadingMeter
+
+            self._street_meter = StreetHeadingMeter(camera, mission.street_map)
         self._matchers: dict[int, Any] = {}
         self.waypoint_index = 0
         self.landmark_stats = [LandmarkStats() for _ in mission.waypoints]
@@ -247,6 +267,15 @@ class Navigator:
                 yaw_c = yaw_rad + est.yaw_offset_rad
                 alt_c = alt_m + est.baro_offset_m
             d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
+        if ((mode == MODE_VO or not fly) and not fix_applied and self._street_meter is not None
+                and self.config.learn_yaw and self._street_meter.due()):
+            # Any street segment: a mapped street's kerbs give the heading between landmarks.
+            sh = self._street_meter.measure(image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m,
+                                            est.sigma_m)
+            diag["street_heading"] = sh.street if sh.ok else sh.reason
+            if sh.ok:
+                self._learn_heading(sh.yaw_rad, yaw_rad, self.config.street_heading_gain)
+                self.health.street_heading_frames += 1
         if fly and not self.complete and self._passed(d):
             if self._should_wait_for_fix(wp, t_s):
                 waiting = True
@@ -340,7 +369,9 @@ class Navigator:
         out["vo_failures"] = dict(self.vo_failures)
         if self.mission.start_landmark is not None:
             out["start_landmark"] = {"attempts": self.start_stats.attempts, "accepted": self.start_stats.accepted,
-                                     "rejected": dict(self.start_stats.rejected)}
+                                     "rejected": dict(self.start_stats.rejected),
+                                     "heading_only": self.start_stats.heading_only}
+        out["landmark_heading_only_frames"] = sum(s.heading_only for s in self.landmark_stats)
         return out
 
     def calibrate_heading(self, ground_ahrs_yaws_rad: list[float]) -> float | None:
@@ -399,6 +430,17 @@ class Navigator:
                 self._start_matcher_obj = self._matcher_factory(start)
         return self._start_matcher_obj
 
+    def _learn_heading(self, yaw_measured_rad: float, yaw_ahrs_rad: float, gain: float | None = None) -> None:
+        """A measured vehicle heading teaches the AHRS heading offset; VO's keyframe turns with it."""
+        if not self.config.learn_yaw or not math.isfinite(yaw_measured_rad):
+            return
+        est = self.estimator
+        before = est.yaw_offset_rad
+        est.learn_yaw(yaw_measured_rad, yaw_ahrs_rad, gain=gain)
+        rotate = getattr(self.vo, "rotate_frame", None)
+        if rotate is not None:
+            rotate(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
+
     def _try_fix(self, image, roll_rad, pitch_rad, yaw_ahrs, yaw_c, alt_baro, alt_c, diag, matcher: Any,
                  stats: LandmarkStats, widen: bool = True) -> tuple[bool, str | None]:
         est = self.estimator
@@ -410,18 +452,20 @@ class Navigator:
             stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
             if widen and fix.reason in WIDEN_ON:
                 est.widen_search()
+            if getattr(fix, "heading_only", False):
+                # Two places match, one heading does: learn it, gently (no position from it).
+                yaw_c = yaw_ahrs + est.yaw_offset_rad
+                if abs(wrap_angle_rad(fix.yaw_rad - yaw_c)) < self.config.heading_only_gate_rad:
+                    self._learn_heading(fix.yaw_rad, yaw_ahrs, self.config.heading_only_gain)
+                    stats.heading_only += 1
             return False, fix.reason
         correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
         self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
                                                    float(np.hypot(*correction)))
         stats.accepted += 1
         yaw_fix = getattr(fix, "yaw_rad", None)
-        if self.config.learn_yaw and yaw_fix is not None and math.isfinite(yaw_fix):
-            before = est.yaw_offset_rad
-            est.learn_yaw(yaw_fix, yaw_ahrs)
-            rotate = getattr(self.vo, "rotate_frame", None)
-            if rotate is not None:
-                rotate(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
+        if yaw_fix is not None and math.isfinite(yaw_fix):
+            self._learn_heading(yaw_fix, yaw_ahrs)
         alt_fix = getattr(fix, "alt_from_scale_m", None)
         if self.config.learn_altitude and alt_fix is not None and math.isfinite(alt_fix):
             est.learn_altitude(alt_fix, alt_baro)

@@ -79,6 +79,12 @@ class VoConfig:
     #: which at 150 px from the centre is more than the RANSAC threshold.
     solve_yaw: bool = True
     max_yaw_correction_rad: float = math.radians(4.0)
+    #: With solve_yaw: also solve the ground's slope under the footprint (see _solve), so that
+    #: relief is not read as a heading change. Prior: ``ground_slope_sigma`` (rise over run)
+    #: against a flow noise of ``flow_sigma_px``.
+    solve_ground_slope: bool = True
+    ground_slope_sigma: float = 0.03
+    flow_sigma_px: float = 0.5
     #: Report the heading correction solved at each keyframe change (VoResult.heading_correction_rad)
     #: and start the new keyframe in the corrected heading: the caller adds it to its AHRS heading
     #: offset, so the VO heading follows the image (a visual gyro) instead of the compass, whose
@@ -288,17 +294,39 @@ class VisualOdometry:
         best = int(np.argmax(inl_count))
         inl = err_px[best] < cfg.ransac_threshold_px
         u = u_h[best]
+        prior_rows = None
+        if m == 4 and cfg.solve_ground_slope:
+            # The ground is not flat: a slope under the footprint makes the flow shear across the
+            # motion, which a heading-only model reads as a rotation (1.7 % of slope is 0.1 deg per
+            # 12 m keyframe at 100 m, the same sign street after street). Two more unknowns, the
+            # ground slope (north, east) since the keyframe's back-projection, with a weak prior;
+            # a rotation also moves points across the motion, a slope does not, so they separate.
+            rel = ground - self._c_kf  # keyframe rays to the points (keyframe NED)
+            depth_kf = np.maximum(rel[:, 2], 1e-3)
+            q_n = -rel * (rel[:, 0] / depth_kf)[:, None]  # dX / d(slope north)
+            q_e = -rel * (rel[:, 1] / depth_kf)[:, None]  # dX / d(slope east)
+            a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1[:, :3], q_n)[:, None],
+                                 -np.einsum("ij,ij->i", a1[:, :3], q_e)[:, None]], axis=1)
+            a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2[:, :3], q_n)[:, None],
+                                 -np.einsum("ij,ij->i", a2[:, :3], q_e)[:, None]], axis=1)
+            u = np.concatenate([u, np.zeros(2)])
+            lam = (cfg.flow_sigma_px / f) / cfg.ground_slope_sigma
+            prior_rows = np.zeros((2, 6))
+            prior_rows[0, 4] = prior_rows[1, 5] = lam
         for _ in range(3):
             if inl.sum() < 3:
                 return None
-            wgt = 1.0 / np.maximum(depth_of(u)[inl], 1e-3)
+            wgt = 1.0 / np.maximum(depth_of(u[:4] if m == 4 else u)[inl], 1e-3)
             aa = np.concatenate([a1[inl] * wgt[:, None], a2[inl] * wgt[:, None]])
             bb = np.concatenate([b1[inl] * wgt, b2[inl] * wgt])
+            if prior_rows is not None:
+                aa = np.concatenate([aa, prior_rows])
+                bb = np.concatenate([bb, np.zeros(2)])
             ata1 = aa.T @ aa
             if np.linalg.cond(ata1) > 1e12:
                 return None
             u = np.linalg.solve(ata1, aa.T @ bb)
-            d_all = np.maximum(depth_of(u), 1e-3)
+            d_all = np.maximum(depth_of(u[:4] if m == 4 else u), 1e-3)
             e1 = (a1 @ u - b1) / d_all
             e2 = (a2 @ u - b2) / d_all
             err = f * np.sqrt(e1 * e1 + e2 * e2)
@@ -309,7 +337,7 @@ class VisualOdometry:
         if inl.sum() < 3:
             return None
         res = (aa @ u - bb)
-        dof = max(1, len(bb) - m)
+        dof = max(1, len(bb) - len(u))
         sigma2 = float(res @ res) / dof
         cov = sigma2 * np.linalg.inv(ata1)
         rms_px = float(np.sqrt(np.mean(err[inl] ** 2)))

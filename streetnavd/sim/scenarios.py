@@ -7,6 +7,7 @@ whose 20 m templates show two long parallel street borders, a path of about 425 
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,8 +16,9 @@ import cv2
 import numpy as np
 
 from streetnavd.core.raster import crop_north_up
+from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import InputError
-from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission
+from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission, write_text_atomic
 from streetnavd.sim.city import World, WorldConfig, load_or_generate
 from streetnavd.sim.streets import Intersection, border_visibility_m
 
@@ -127,6 +129,11 @@ def make_template(world: World, north_m: float, east_m: float, size_px: int = 10
     return crop_north_up(world.ortho_gray, world.raster, north_m, east_m, size_px, gsd_m_px)
 
 
+#: Relative error of the street map's widths (1 sigma): measured on a 0.2 m/px orthophoto, a
+#: 10-20 m street is good to a couple of decimetres. OpenStreetMap width tags are far worse.
+MAP_WIDTH_ERROR = 0.015
+
+
 def build_scenario(
     name: str = "paper",
     seed: int = 0,
@@ -167,6 +174,17 @@ def build_scenario(
         waypoints.append(Waypoint(name=f"wp{i}", north_m=n, east_m=e, landmark=landmark))
     first = waypoints[0]
     start_landmark = _start_landmark(world, lm_dir, template_gsd_m_px)
+    # The street map a user would take from OpenStreetMap: centre lines, and widths measured on
+    # the orthophoto (MAP_WIDTH_ERROR: a map is not the world, see docs/reference.md).
+    data = world.metadata()
+    wrng = np.random.default_rng([seed, 4099])
+    for st in data["streets"]:
+        st["width_m"] = round(float(st["width_m"]) * (1.0 + MAP_WIDTH_ERROR * float(wrng.normal())), 2)
+    street_map = StreetMap.from_data(data, f"world seed {world.config.seed}")
+    streets_path = None
+    if out_dir is not None:
+        streets_path = (out_dir / "streets.json").resolve()
+        write_text_atomic(streets_path, json.dumps(street_map.to_data(), indent=1) + "\n")
     mission = Mission(
         name=f"{name}-seed{seed}",
         altitude_m=altitude_m,
@@ -179,6 +197,8 @@ def build_scenario(
         start_yaw_known=True,
         start_landmark=start_landmark,
         source=(out_dir / "mission.yaml") if out_dir is not None else None,
+        street_map=street_map,
+        streets_path=streets_path,
     )
     if out_dir is not None:
         write_mission(out_dir / "mission.yaml", mission)

@@ -51,6 +51,20 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["rms_error_m"] < 1.2 and rep["max_error_m"] < 2.5
 
 
+def test_the_street_map_measures_heading_and_height_between_landmarks(flight, paper):
+    res, out = flight
+    nav = res.report["navigation"]
+    # Between landmarks the kerbs of mapped streets measured the heading on many cruise frames.
+    assert nav["street_heading_frames"] > 200, nav
+    rows = _rows(out / "log" / "track.diagnostics.csv")
+    named = {r["street_heading"] for r in rows if r.get("street_heading")}
+    mapped = {s.name for s in paper.mission.street_map.segments}
+    assert named & mapped, named  # a street of the map, by name
+    # The recording carries the map (replay must see what the flight saw).
+    assert (out / "rec" / "streets.json").is_file()
+    assert "streets: streets.json" in (out / "rec" / "mission.yaml").read_text()
+
+
 def test_every_accepted_fix_is_logged_and_measured_against_truth(flight):
     res, out = flight
     rep = res.report

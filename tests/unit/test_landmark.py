@@ -104,7 +104,12 @@ def test_fixes_within_20_m_at_any_yaw_are_within_0_3_m(paper, setup):
           f"alt from scale error max {100 * max(alt_err):.2f} %; rejections {dict(reasons)}")
     assert len(errors) >= 0.6 * n, f"only {len(errors)} of {n} frames gave a fix: {dict(reasons)}"
     assert errors.max() <= 0.3
-    assert max(yaw_err) <= 0.5
+    # The heading is the correlation's rotation (LandmarkConfig.refine_rotation): per frame a
+    # little noisier than Eq. 3's psi on these templates (max 0.34 -> 0.59 deg, measured), but not
+    # biased by a template's own border direction error (1.3 deg at p90 over the 20 paper seeds;
+    # see tests/unit/test_start_landmark.py and the template test below). Learning averages it.
+    assert np.median(yaw_err) <= 0.15
+    assert max(yaw_err) <= 0.7
     assert max(alt_err) <= 0.02
 
 
@@ -384,3 +389,36 @@ def test_alignment_reuse_with_an_estimator_that_applies_the_fix_yaw(paper, setup
           f"yaw error max {max(yaw_err):.2f} deg")
     assert len(errors) >= 9 and modes["previous_fix"] >= 5
     assert max(errors) <= 0.3 and max(yaw_err) <= 0.5
+
+
+def test_a_template_whose_kerbs_are_off_still_gives_the_true_heading(paper, setup):
+    """A template model whose border direction is 1.2 deg off (as measured on some paper templates):
+    Eq. 3's psi carries the error, the correlation's rotation refinement removes most of it."""
+    import dataclasses
+
+    cam, _matchers, rend = setup
+    wp = paper.mission.waypoints[0]
+    m = LandmarkMatcher(cam, wp.landmark.template, wp.landmark.gsd_m_px, wp.landmark.street_width_m,
+                        wp.north_m, wp.east_m)
+    b = m.model.borders
+    m.model = dataclasses.replace(m.model, borders=dataclasses.replace(b, angle_rad=b.angle_rad + math.radians(1.2)))
+    rng = np.random.default_rng(11)
+    yaw_err, eq3_err = [], []
+    for k in range(20):
+        yaw = rng.uniform(-math.pi, math.pi)
+        pose = Pose(wp.north_m + rng.normal(0, 3), wp.east_m + rng.normal(0, 3), -100.0, rng.normal(0, 0.05),
+                    rng.normal(0, 0.05), yaw)
+        m.reset()
+        fix = m.match(rend.render(pose, t_s=0.1 * k), pose.roll_rad, pose.pitch_rad, yaw + math.radians(0.5), 100.0,
+                      pose.north_m + rng.normal(0, 1), pose.east_m + rng.normal(0, 1), np.eye(2))
+        if fix.accepted and fix.aligned_by == "borders":
+            yaw_err.append(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi)))
+            eq3_err.append(math.degrees(math.remainder(fix.psi_borders_rad - yaw, 2 * math.pi)))
+    print(f"\ntemplate kerbs 1.2 deg off: {len(yaw_err)} fixes aligned by kerbs; Eq. 3 psi error median "
+          f"{np.median(eq3_err):+.2f} deg, fix heading error median {np.median(yaw_err):+.2f} "
+          f"max |{np.abs(yaw_err).max():.2f}| deg")
+    assert len(yaw_err) >= 8
+    assert abs(np.median(eq3_err)) > 0.9  # Eq. 3 alone is off by the template's error
+    # Measured: Eq. 3 +1.11 deg, the fix +0.37 deg (a third of it; the rest is where the
+    # correlation's rotation optimum lies at half resolution).
+    assert abs(np.median(yaw_err)) < 0.5 * abs(np.median(eq3_err))

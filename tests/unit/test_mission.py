@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import textwrap
 from pathlib import Path
@@ -40,6 +41,7 @@ def mission_dir(tmp_path: Path) -> Path:
     cv2.imwrite(str(tmp_path / "landmarks" / "wp1.png"), tpl)
     (tmp_path / "landmarks" / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
     cv2.imwrite(str(tmp_path / "landmarks" / "tiny.png"), tpl[:8, :8])
+    (tmp_path / "bad_streets.json").write_text('{"intersections": []}')
     return tmp_path
 
 
@@ -82,6 +84,19 @@ def test_written_mission_loads_back_identical(mission_dir, tmp_path_factory):
     assert [(w.name, w.north_m, w.east_m) for w in m2.waypoints] == [(w.name, w.north_m, w.east_m) for w in m.waypoints]
     assert m2.start_yaw_rad == m.start_yaw_rad
     assert m2.guidance == m.guidance and m2.waypoints[0].landmark.template_path == m.waypoints[0].landmark.template_path
+
+
+def test_a_street_map_loads_and_is_written_back(mission_dir, tmp_path_factory):
+    streets = {"streets": [{"name": "A1", "north0_m": -50.0, "east0_m": 0.0, "north1_m": 150.0, "east1_m": 0.0,
+                            "width_m": 12.0}], "intersections": []}
+    (mission_dir / "streets.json").write_text(json.dumps(streets))
+    m = load_mission(_write(mission_dir, "streets: streets.json\n" + GOOD))
+    assert len(m.street_map) == 1 and m.street_map.segments[0].width_m == 12.0
+    assert m.streets_path == (mission_dir / "streets.json").resolve()
+    out = tmp_path_factory.mktemp("out2") / "copy.yaml"
+    write_mission(out, m)
+    again = load_mission(out)
+    assert again.streets_path == m.streets_path and again.street_map.segments == m.street_map.segments
 
 
 WP = "  - {name: a, north_m: 1, east_m: 2}\n"
@@ -138,6 +153,9 @@ BAD = {
     "bad on_complete": ("guidance: {on_complete: crash}\n" + HEAD + WP, "guidance.on_complete",
                         "must be one of"),
     "top level is a list": ("- 1\n- 2\n", "(top level)", "must be a mapping"),
+    "missing street map": ("streets: none.json\n" + HEAD + WP, "streets", "no such file"),
+    "street map not JSON": ("streets: landmarks/broken.png\n" + HEAD + WP, "streets", "not a readable JSON"),
+    "street map without streets": ("streets: bad_streets.json\n" + HEAD + WP, "streets", "needs a list 'streets'"),
 }
 
 

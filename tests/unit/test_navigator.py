@@ -39,6 +39,7 @@ class _Fix:
     yaw_rad: float | None = None
     alt_from_scale_m: float | None = None
     score: float = 0.9
+    heading_only: bool = False
 
 
 class World:
@@ -93,14 +94,33 @@ def _mission() -> Mission:
     return Mission(name="t", altitude_m=100.0, waypoints=wps, guidance=Guidance())
 
 
+class AmbiguousMatcher(FakeMatcher):
+    """Every frame matches in two places: no position, but the heading (``heading_only``)."""
+
+    def __init__(self, *args, yaw_error_deg: float = 0.0, **kw):
+        super().__init__(*args, **kw)
+        self.yaw_error_rad = math.radians(yaw_error_deg)
+
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov):
+        if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
+            return _Fix(False, reason="outside_search_window")
+        return _Fix(False, reason="peak_not_unique", heading_only=True,
+                    yaw_rad=self.w.yaw + self.yaw_error_rad + float(self.rng.normal(0, 0.002)))
+
+
 def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
-         vo_outage_s: tuple[float, float] | None = None, blind_waypoint: str | None = None):
+         vo_outage_s: tuple[float, float] | None = None, blind_waypoint: str | None = None,
+         matcher=None):
     world = World()
     rng = np.random.default_rng(seed)
     mission = _mission()
+    if matcher is None:
+        def matcher(wp):
+            return FakeMatcher(world, wp, rng, blind=wp.name == blind_waypoint)
+    else:
+        matcher = matcher(world, rng)
     nav = Navigator(mission, CameraModel.default(), NavConfig(use_landmarks=use_landmarks),
-                    vo=FakeVo(world, outage_s=vo_outage_s),
-                    matcher_factory=lambda wp: FakeMatcher(world, wp, rng, blind=wp.name == blind_waypoint))
+                    vo=FakeVo(world, outage_s=vo_outage_s), matcher_factory=matcher)
     vel = np.zeros(2)
     dt = 0.05
     log = []
@@ -141,6 +161,24 @@ def test_heading_offset_is_learnt_from_the_fixes():
     assert nav.complete
     assert nav.estimator.fixes_applied > 20
     assert math.degrees(nav.estimator.yaw_offset_rad) == pytest.approx(-4.0, abs=0.2)
+
+
+def test_ambiguous_matches_teach_the_heading_but_not_the_position():
+    # Every landmark matches in two places: the AHRS heading error (4 deg) is learnt from the
+    # frames' rotation all the same; the position is not touched (no fix applied).
+    nav, _, _ = _fly(use_landmarks=True, ahrs_yaw_bias_deg=4.0,
+                     matcher=lambda w, rng: (lambda wp: AmbiguousMatcher(w, wp, rng)))
+    assert nav.estimator.fixes_applied == 0
+    assert sum(s.heading_only for s in nav.landmark_stats) > 20
+    assert math.degrees(nav.estimator.yaw_offset_rad) == pytest.approx(-4.0, abs=0.2)
+
+
+def test_a_heading_only_measurement_far_from_the_heading_is_ignored():
+    # A rotation 10 deg off the current heading is beyond NavConfig.heading_only_gate_rad.
+    nav, _, _ = _fly(use_landmarks=True,
+                     matcher=lambda w, rng: (lambda wp: AmbiguousMatcher(w, wp, rng, yaw_error_deg=10.0)))
+    assert sum(s.heading_only for s in nav.landmark_stats) == 0
+    assert abs(math.degrees(nav.estimator.yaw_offset_rad)) < 0.1
 
 
 def test_vo_only_drifts_and_misses_the_waypoints():

@@ -64,3 +64,42 @@ def test_start_fixes_while_climbing_measure_position_and_heading(seed1):
     assert how["heading_search"] >= 3  # frames without kerbs: the heading came from the search
     assert max(pos_err) < 0.3
     assert max(yaw_err) < 0.6
+
+
+@pytest.fixture(scope="module")
+def seed10():
+    return build_scenario("paper", 10)
+
+
+def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
+    """Seed 10's take-off crossing matches in two places (its template is symmetric enough that no
+    frame gives a unique peak), and its template's kerbs are 1.2 deg off the street: Eq. 3 alone
+    would give a heading a degree off. The heading search around the kerbs' psi and the rotation
+    at the best peak give the heading anyway, flagged ``heading_only`` (no position), on frames
+    that score well enough (LandmarkConfig.heading_only_min_score)."""
+    lm = seed10.mission.start_landmark
+    cam = CameraModel.default(300, 300)
+    m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0, LandmarkConfig.take_off())
+    rend = Renderer(seed10.world, cam, seed=5)
+    rng = np.random.default_rng(1)
+    how, yaw_err, eq3_err = Counter(), [], []
+    for k in range(40):
+        yaw, alt = rng.uniform(-math.pi, math.pi), rng.uniform(70.0, 100.0)
+        pose = Pose(rng.normal(0, 2), rng.normal(0, 2), -alt, rng.normal(0, 0.05), rng.normal(0, 0.05), yaw)
+        m.reset()
+        heading_err = math.radians(rng.uniform(-4.0, 4.0))
+        fix = m.match(rend.render(pose, t_s=0.1 * k), pose.roll_rad, pose.pitch_rad, yaw + heading_err, alt,
+                      pose.north_m + rng.normal(0, 1), pose.east_m + rng.normal(0, 1), np.eye(2))
+        how["accepted" if fix.accepted else ("heading_only" if fix.heading_only else fix.reason)] += 1
+        if fix.heading_only or fix.accepted:
+            yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi))))
+        if math.isfinite(fix.psi_borders_rad):
+            eq3_err.append(abs(math.degrees(math.remainder(fix.psi_borders_rad - yaw, 2 * math.pi))))
+    yaw_err = np.array(yaw_err)
+    print(f"\nseed-10 start, 40 frames: {dict(how)}; heading error of the measuring frames p50 "
+          f"{np.median(yaw_err):.3f} p90 {np.percentile(yaw_err, 90):.3f} max {yaw_err.max():.2f} deg; "
+          f"Eq. 3 alone p50 {np.median(eq3_err):.2f} deg")
+    assert how["accepted"] == 0  # the position is ambiguous on every frame
+    assert how["heading_only"] >= 5  # measured: 7 (a look-alike 2.4 deg off scores under the bar)
+    assert np.median(eq3_err) > 0.7  # the template's kerbs are off: Eq. 3 alone is not enough
+    assert yaw_err.max() < 0.3

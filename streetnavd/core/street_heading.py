@@ -1,0 +1,134 @@
+"""Heading from any street segment: the kerbs of a mapped street measure the vehicle's heading.
+
+The paper aligns a frame with a landmark template by the slope of the street borders (Eq. 3:
+``psi = atan(m2) - atan(m1)``); the template is only there to say which way its street runs. A
+street map says that for every street: wherever the camera sees a mapped street's kerbs (Canny,
+probabilistic Hough and Algorithm 1, as at the landmarks), the angle between them and the map's
+centre line is the heading error, far from any landmark. VO carries the heading between
+landmarks and drifts by tenths of a degree per keyframe (the ground is not flat, roofs are not
+ground); at 100 m a degree over a 100 m leg is 1.7 m across the track. This measurement has no
+drift: a kerb's direction is good to about 0.1 deg (tests/unit/test_borders_rendered.py).
+
+It gives the heading only, not the position: which of the parallel kerbs of a grid is seen is
+left to the landmark fixes. The street map is optional (mission ``streets``); a street the map
+does not hold, or kerbs that disagree with every mapped street near the estimate by more than
+the gate, give no measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from streetnavd.core.borders import BorderConfig, extract_borders
+from streetnavd.core.geometry import CameraModel, wrap_angle_rad
+from streetnavd.core.street_map import StreetMap, StreetSegment
+from streetnavd.core.vision_geometry import body_level_offset, frame_polygon, levelling_homography
+
+NO_STREET = "no_street"  # no mapped street in view
+NO_BORDERS = "no_borders"  # Algorithm 1 found no kerb pair of a mapped street
+OUTSIDE_GATE = "outside_gate"  # kerbs found, but not within the gate of the predicted heading
+WIDTH_MISMATCH = "width_mismatch"
+
+
+@dataclass(frozen=True)
+class StreetHeadingConfig:
+    borders: BorderConfig = field(default_factory=BorderConfig)
+    #: |measured - predicted heading| above this: not a measurement (another street, a wrong pair).
+    gate_rad: float = math.radians(2.5)
+    #: Kerbs may be this far (m) beyond the position uncertainty from where the map puts them.
+    offset_margin_m: float = 4.0
+    #: At most this many (direction, width) candidates are tried per frame, nearest first.
+    max_candidates: int = 2
+    #: A frame tries this often (every n-th frame handed in).
+    every_n_frames: int = 2
+
+
+@dataclass(frozen=True)
+class StreetHeading:
+    ok: bool
+    reason: str | None
+    yaw_rad: float = float("nan")  # the vehicle heading the kerbs imply
+    street: str | None = None
+    residual_rad: float = float("nan")  # measured minus predicted heading
+    #: Eq. 3's scale from the mapped width: the camera's height above that street (m).
+    alt_from_width_m: float = float("nan")
+
+
+class StreetHeadingMeter:
+    """Measures the heading from mapped streets' kerbs in level frames; see the module docstring."""
+
+    def __init__(self, camera: CameraModel, street_map: StreetMap, config: StreetHeadingConfig | None = None):
+        self.camera = camera
+        self.map = street_map
+        self.config = config or StreetHeadingConfig()
+        self._frames = 0
+        half_diag_px = 0.5 * math.hypot(camera.width_px, camera.height_px)
+        self._reach_factor = half_diag_px / camera.fx_px  # footprint half-diagonal per metre of height
+
+    def due(self) -> bool:
+        """Counts the frame; True on every ``every_n_frames``-th."""
+        self._frames += 1
+        return (self._frames - 1) % max(1, self.config.every_n_frames) == 0
+
+    def measure(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad_predicted: float,
+                alt_m: float, north_m: float, east_m: float, sigma_m: float) -> StreetHeading:
+        cam, cfg = self.camera, self.config
+        if not (alt_m > 5.0 and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
+                and math.isfinite(east_m)):
+            return StreetHeading(False, NO_STREET)
+        reach_m = alt_m * self._reach_factor
+        cands = self._candidates(self.map.near(north_m, east_m, reach_m), north_m, east_m)
+        if not cands:
+            return StreetHeading(False, NO_STREET)
+        gsd = alt_m / cam.fx_px
+        h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
+        level = cv2.warpPerspective(image, h_lvl, (cam.width_px, cam.height_px), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REPLICATE)
+        mask = np.zeros(level.shape, np.uint8)
+        poly = np.round(frame_polygon(cam, h_lvl, inset_px=1.0) * 16).astype(np.int32)
+        cv2.fillConvexPoly(mask, poly, 255, cv2.LINE_8, 4)
+        cv2.polylines(mask, [poly], True, 0, 7, cv2.LINE_8, 4)
+        reason = NO_BORDERS
+        for seg in cands[: cfg.max_candidates]:
+            # Eq. 3 read backwards: a street of azimuth a runs at image angle a - yaw - 90 deg.
+            theta = (seg.azimuth_rad - yaw_rad_predicted - math.pi / 2) % math.pi
+            d_f = np.array([math.cos(theta), math.sin(theta)])
+            n_f = np.array([-d_f[1], d_f[0]])
+            fwd, right = body_level_offset(seg.north0_m - north_m, seg.east0_m - east_m, yaw_rad_predicted)
+            on_centre = np.array([cam.cx_px + right / gsd, cam.cy_px - fwd / gsd])
+            c = float(n_f @ on_centre)
+            half_w = 0.5 * seg.width_m / gsd
+            tol = (3.0 * sigma_m + cfg.offset_margin_m) / gsd
+            borders = extract_borders(level, cfg.borders, direction_hint_rad=theta,
+                                      width_hint_px=seg.width_m / gsd, street_polarity=1,
+                                      expected_offsets_px=(c - half_w, c + half_w), offset_tol_px=tol, mask=mask)
+            if not borders.ok:
+                continue
+            if abs(borders.width_px * gsd / seg.width_m - 1.0) > cfg.borders.width_tol:
+                reason = WIDTH_MISMATCH
+                continue
+            yaw0 = seg.azimuth_rad - math.pi / 2 - borders.angle_rad
+            k = round((yaw_rad_predicted - yaw0) / math.pi)
+            yaw = wrap_angle_rad(yaw0 + k * math.pi)
+            residual = wrap_angle_rad(yaw - yaw_rad_predicted)
+            if abs(residual) > cfg.gate_rad:
+                reason = OUTSIDE_GATE
+                continue
+            return StreetHeading(True, None, yaw, seg.name, residual,
+                                 alt_from_width_m=seg.width_m / borders.width_px * cam.fx_px)
+        return StreetHeading(False, reason)
+
+    def _candidates(self, segs: list[StreetSegment], north_m: float, east_m: float) -> list[StreetSegment]:
+        """One segment per (direction, width): the nearest of each, nearest first."""
+        segs = sorted(segs, key=lambda s: s.distance_m(north_m, east_m))
+        out: list[StreetSegment] = []
+        for s in segs:
+            same = any(abs(math.remainder(s.azimuth_rad - o.azimuth_rad, math.pi)) < math.radians(1.0)
+                       and abs(s.width_m / o.width_m - 1.0) < 0.1 for o in out)
+            if not same:
+                out.append(s)
+        return out
