@@ -267,8 +267,12 @@ class Navigator:
                 yaw_c = yaw_rad + est.yaw_offset_rad
                 alt_c = alt_m + est.baro_offset_m
             d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        if ((mode == MODE_VO or not fly) and not fix_applied and self._street_meter is not None
-                and self.config.learn_yaw and self._street_meter.due()):
+        # (Also over the take-off point, where the climb sees the start crossing's kerbs; not
+        # on a frame that a fix already corrected. Nothing here depends on ``fly``: a replay,
+        # which flies nothing, must take the same measurements.)
+        at_start = mode == MODE_LANDMARK and self.waypoint_index == 0 and not fix_applied
+        if ((mode == MODE_VO or at_start) and self._street_meter is not None and self.config.learn_yaw
+                and self._street_meter.due()):
             # Any street segment: a mapped street's kerbs give the heading between landmarks.
             sh = self._street_meter.measure(image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m,
                                             est.sigma_m)

@@ -83,7 +83,7 @@ class VoConfig:
     #: relief is not read as a heading change. Prior: ``ground_slope_sigma`` (rise over run)
     #: against a flow noise of ``flow_sigma_px``.
     solve_ground_slope: bool = True
-    ground_slope_sigma: float = 0.03
+    ground_slope_sigma: float = 0.01
     flow_sigma_px: float = 0.5
     #: Report the heading correction solved at each keyframe change (VoResult.heading_correction_rad)
     #: and start the new keyframe in the corrected heading: the caller adds it to its AHRS heading

@@ -229,3 +229,40 @@ def test_a_jump_to_another_place_gives_no_increment(world0, camera):
     r = vo.step(rend.render(elsewhere, t_s=traj[2].t_s), far.roll_rad, far.pitch_rad, far.yaw_rad, 100.0,
                 traj[2].t_s)
     assert not r.ok and np.all(r.delta_ned_m == 0), (r.reason, r.delta_ned_m)
+
+
+class _CrossSlope:
+    """Ground rising 4 % to the east, across a northbound track: the nadir stays at one height."""
+
+    def height_m(self, north_m, east_m):
+        return 0.04 * (np.asarray(east_m, dtype=np.float64) - 20.0)
+
+
+def _heading_drift_over_slope(world, camera, config: VoConfig) -> float:
+    traj = straight_segment((-80.0, 20.0), 0.0, SPEED_M_S, 100, RATE_HZ, 100.0, 0.0, 0.0, seed=7)
+    rend = Renderer(world, camera, seed=7, terrain=_CrossSlope())
+    vo = VisualOdometry(camera, config)
+    offset = 0.0
+    for smp in traj:
+        p = smp.pose
+        r = vo.step(rend.render(p, t_s=smp.t_s), p.roll_rad, p.pitch_rad, p.yaw_rad + offset, 100.0, smp.t_s)
+        offset += r.heading_correction_rad
+    return math.degrees(offset)
+
+
+@pytest.mark.slow
+def test_a_slope_across_the_track_is_not_read_as_a_turn(world0, camera):
+    """Exact attitude, height exact above the nadir: any heading the VO tracks is its own error.
+    Points on the uphill side are nearer and move faster, which a heading-only model reads as a
+    rotation; solving the ground slope (VoConfig.solve_ground_slope) separates the two."""
+    flat_model = _heading_drift_over_slope(world0, camera, VoConfig(solve_ground_slope=False))
+    default = _heading_drift_over_slope(world0, camera, VoConfig())
+    loose = _heading_drift_over_slope(world0, camera, VoConfig(ground_slope_sigma=0.03))
+    print(f"\n4 % cross slope, 99 m north: heading drift {flat_model:+.2f} deg assuming flat ground, "
+          f"{default:+.2f} deg solving the slope (prior 1 %), {loose:+.2f} deg (prior 3 %)")
+    # Measured -1.35 / -1.07 / -0.40 deg. The default prior is weak on purpose: 3 % costs VO
+    # position in fast turns (test_vo_drift_with_exact_attitude, turning right: 1.40 -> 1.60 % of
+    # the distance); with a street map the kerbs carry the heading (core/street_heading.py).
+    assert abs(flat_model) > 1.0  # the slope is read as a turn: the effect is real
+    assert abs(default) < 0.9 * abs(flat_model)
+    assert abs(loose) < 0.5 * abs(flat_model)
