@@ -81,7 +81,9 @@ class VoConfig:
     max_yaw_correction_rad: float = math.radians(4.0)
     #: With solve_yaw: also solve the ground's slope under the footprint (see _solve), so that
     #: relief is not read as a heading change. Prior: ``ground_slope_sigma`` (rise over run)
-    #: against a flow noise of ``flow_sigma_px``.
+    #: against a flow noise of ``flow_sigma_px``. Weak on purpose (tests/unit/test_vo.py): over a
+    #: 4 % cross slope the heading drifts 1.35 deg per 99 m flat, 1.07 with 1 %, 0.40 with 3 %, but
+    #: 3 % costs position in fast turns (1.15 -> 1.60 % of the distance).
     solve_ground_slope: bool = True
     ground_slope_sigma: float = 0.01
     flow_sigma_px: float = 0.5
