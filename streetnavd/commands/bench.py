@@ -7,7 +7,9 @@ the landmark matcher, with an autopilot-like attitude (0.3 deg roll/pitch, 2 deg
 1 m baro errors) and a prediction 1.5 m off, in flight order (so the matcher reuses the alignment
 of its last fix and runs Algorithm 1 on every 5th frame, as in flight; landmark p99 is the cost of
 a frame with Algorithm 1). ``frame`` is VO plus, where it runs, the landmark step: the time the
-navigator's vision needs for that frame. Rendering is not timed.
+navigator's vision needs for that frame. ``street`` is the heading from a mapped street's kerbs
+(streetnavd.core.street_heading), timed on every frame apart from ``frame``: in flight it runs
+on every second frame between landmarks, not with the landmark step. Rendering is not timed.
 """
 
 from __future__ import annotations
@@ -68,10 +70,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"bench {report['size']}, {report['frames']} frames ({report['landmark_frames']} within "
               f"{NEAR_M:.0f} m of a landmark), {report['threads']} thread")
-        for stage in ("vo", "landmark", "frame"):
+        for stage in ("vo", "landmark", "frame", "street"):
             print(f"  {stage:9s} p50 {report[f'{stage}_ms_p50']:7.2f} ms   p99 {report[f'{stage}_ms_p99']:7.2f} ms")
         print(f"  VO increments {report['vo_ok_frames']}/{report['frames']}, landmark fixes accepted "
-              f"{report['landmark_fixes_accepted']}/{report['landmark_frames']}")
+              f"{report['landmark_fixes_accepted']}/{report['landmark_frames']}, street headings "
+              f"{report['street_heading_frames']}/{report['frames']}")
     return 0
 
 
@@ -82,6 +85,7 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
 
     from streetnavd.core.geometry import CameraModel
     from streetnavd.core.landmark import LandmarkMatcher
+    from streetnavd.core.street_heading import StreetHeadingMeter
     from streetnavd.core.vo import VisualOdometry
     from streetnavd.sim.render import Renderer
     from streetnavd.sim.trajectory import fly_waypoints
@@ -114,8 +118,9 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
     bias_rp, bias_yaw, bias_alt = math.radians(0.3), math.radians(2.0), 1.0
     cov = np.eye(2) * 4.0
     vo = VisualOdometry(cam)
-    vo_ms, lm_ms, frame_ms = [], [], []
-    vo_ok = lm_tried = lm_accepted = 0
+    street = StreetHeadingMeter(cam, mission.street_map) if mission.street_map is not None else None
+    vo_ms, lm_ms, frame_ms, street_ms = [], [], [], []
+    vo_ok = lm_tried = lm_accepted = street_ok = 0
     t_offset = samples[0].t_s
     if profiler is not None:
         profiler.enable()
@@ -141,6 +146,13 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
             lm_accepted += fix.accepted
             total += t3 - t2
         frame_ms.append(1e3 * total)
+        if street is not None:
+            e = rng.normal(0.0, 1.5, 2)
+            t4 = time.perf_counter()
+            sh = street.measure(img, roll, pitch, p.yaw_rad + rng.normal(0.0, 0.01), alt, p.north_m + e[0],
+                                p.east_m + e[1], 1.5)
+            street_ms.append(1e3 * (time.perf_counter() - t4))
+            street_ok += sh.ok
     if profiler is not None:
         profiler.disable()
     return {
@@ -154,6 +166,9 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
         "frame_ms_p99": _percentile(frame_ms, 99),
         "landmark_frames": lm_tried,
         "landmark_fixes_accepted": lm_accepted,
+        "street_ms_p50": _percentile(street_ms, 50),
+        "street_ms_p99": _percentile(street_ms, 99),
+        "street_heading_frames": street_ok,
         "vo_ok_frames": vo_ok,
         "threads": cv2.getNumThreads(),
     }
