@@ -17,6 +17,9 @@ import yaml
 
 from streetnavd.mission import Mission, landmark_dicts, landmark_slots, load_mission, mission_to_dict
 
+#: The name of a mission's street map (mission ``streets``) inside an upload and a stored version.
+STREETS_FILE = "streets.json"
+
 
 def upload_request(path: Path, force: bool = False, push: bool = False) -> tuple[Mission, dict[str, Any]]:
     """Load ``path`` (raises the usual field-path errors) and the request that uploads it."""
@@ -31,6 +34,9 @@ def upload_request(path: Path, force: bool = False, push: bool = False) -> tuple
         rel = f"landmarks/{i:02d}-{stem}{suffix}"
         item["template"] = rel
         templates[rel] = base64.b64encode(lm.template_path.read_bytes()).decode("ascii")
+    if mission.streets_path is not None:  # the street map travels with the mission too
+        data["streets"] = STREETS_FILE
+        templates[STREETS_FILE] = base64.b64encode(mission.streets_path.read_bytes()).decode("ascii")
     request = {"cmd": "mission.upload", "name": str(path), "yaml": yaml.safe_dump(data, sort_keys=False),
                "templates": templates, "force": bool(force), "push": bool(push)}
     return mission, request

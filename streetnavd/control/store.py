@@ -35,6 +35,7 @@ from pathlib import Path, PurePosixPath
 
 import yaml
 
+from streetnavd.control.bundle import STREETS_FILE
 from streetnavd.control.protocol import (
     BAD_REQUEST,
     INVALID_MISSION,
@@ -159,6 +160,12 @@ class MissionStore:
                                         f"{name}: {where}.landmark.template: {tp} is not part of the upload "
                                         "(send every template with the mission)")
                 used.add(tp)
+            if mission.streets_path is not None:
+                sp = mission.streets_path.resolve()
+                if not sp.is_relative_to(staging.resolve()):
+                    raise ProtocolError(INVALID_MISSION, f"{name}: streets: {sp} is not part of the upload "
+                                                         "(send the street map with the mission)")
+                used.add(sp)
             unused = sorted(str(r) for r in rel_paths if staging.joinpath(*r.parts).resolve() not in used)
             if unused:
                 raise ProtocolError(INVALID_MISSION, f"{name}: templates not used by any waypoint: {', '.join(unused)}")
@@ -174,7 +181,13 @@ class MissionStore:
                 templates.append(lm.template_path.read_bytes())
             except OSError as exc:
                 raise ProtocolError(INVALID_MISSION, f"{name}: cannot read template of {label}: {exc}") from None
-        _check_sizes(templates)
+        streets = None
+        if mission.streets_path is not None:
+            try:
+                streets = mission.streets_path.read_bytes()
+            except OSError as exc:
+                raise ProtocolError(INVALID_MISSION, f"{name}: cannot read the street map: {exc}") from None
+        _check_sizes(templates + ([streets] if streets is not None else []))
         with self._locked():
             previous = self.current_version()
             version = f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{secrets.token_hex(4)}"
@@ -182,8 +195,9 @@ class MissionStore:
             tmp_pointer: Path | None = None
             try:
                 vdir.mkdir(parents=True, mode=0o750)
-                rel_templates = self._write_version(vdir, mission, templates, name, version)
-                pointer = self._dump(mission, [f"{VERSIONS_DIR}/{version}/{r}" for r in rel_templates], name, version)
+                rel_templates = self._write_version(vdir, mission, templates, name, version, streets)
+                pointer = self._dump(mission, [f"{VERSIONS_DIR}/{version}/{r}" for r in rel_templates], name, version,
+                                     None if streets is None else f"{VERSIONS_DIR}/{version}/{STREETS_FILE}")
                 tmp_pointer = self.state_dir / f".{MISSION_FILE}.{secrets.token_hex(6)}"
                 _write_new(tmp_pointer, pointer.encode("utf-8"))
                 try:  # the exact bytes that will be loaded at the next start
@@ -204,7 +218,7 @@ class MissionStore:
     # ------------------------------------------------------------------ internals
 
     def _write_version(self, vdir: Path, mission: Mission, templates: list[bytes], name: str,
-                       version: str) -> list[str]:
+                       version: str, streets: bytes | None = None) -> list[str]:
         rel_templates: list[str] = []
         if templates:
             (vdir / "landmarks").mkdir(mode=0o750)
@@ -218,16 +232,22 @@ class MissionStore:
             rel_templates.append(rel)
         if templates:
             _fsync_dir(vdir / "landmarks")
-        _write_new(vdir / MISSION_FILE, self._dump(mission, rel_templates, name, version).encode("utf-8"))
+        if streets is not None:
+            _write_new(vdir / STREETS_FILE, streets)
+        _write_new(vdir / MISSION_FILE, self._dump(mission, rel_templates, name, version,
+                                                   None if streets is None else STREETS_FILE).encode("utf-8"))
         _fsync_dir(vdir)
         _fsync_dir(self.versions_dir)
         return rel_templates
 
     @staticmethod
-    def _dump(mission: Mission, template_paths: list[str], name: str, version: str) -> str:
+    def _dump(mission: Mission, template_paths: list[str], name: str, version: str,
+              streets_path: str | None = None) -> str:
         data = mission_to_dict(mission)
         for item, path in zip(landmark_dicts(data), template_paths, strict=True):
             item["template"] = path
+        if streets_path is not None:
+            data["streets"] = streets_path
         origin = re.sub(r"[\x00-\x1f\x7f]+", " ", name)[:200]
         stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         header = f"# streetnavd stored mission: version {version}, stored {stamp}, uploaded from {origin}\n"
@@ -277,6 +297,13 @@ def _check_template_refs(yaml_text: str, name: str) -> None:
             except ProtocolError as exc:
                 raise ProtocolError(INVALID_MISSION, f"{name}: waypoints[{i}].landmark.template: {exc.message}; "
                                                      "send every template with the mission") from None
+    ref = data.get("streets") if isinstance(data, dict) else None
+    if isinstance(ref, str):
+        try:
+            safe_relative_path(ref)
+        except ProtocolError as exc:
+            raise ProtocolError(INVALID_MISSION, f"{name}: streets: {exc.message}; "
+                                                 "send the street map with the mission") from None
 
 
 def _check_sizes(blobs) -> None:

@@ -6,6 +6,7 @@ Real files in a temporary state directory; missions with real PNG templates.
 from __future__ import annotations
 
 import base64
+import json
 import threading
 from pathlib import Path
 
@@ -205,3 +206,29 @@ def test_the_take_off_template_travels_with_the_upload(tmp_path):
     assert np.array_equal(stored.start_landmark.template, start_png)
     assert stored.start_landmark.street_width_m == 14.0
     assert template_files(stored) == template_files(load_mission(src))
+
+
+def test_the_street_map_travels_with_the_upload_and_is_kept_with_the_version(tmp_path):
+    src = write_mission_dir(tmp_path / "src", "with-streets", seed=5)
+    streets = {"streets": [{"name": "A1", "north0_m": -50.0, "east0_m": 0.0, "north1_m": 150.0, "east1_m": 0.0,
+                            "width_m": 12.0}], "intersections": []}
+    (tmp_path / "src" / "streets.json").write_text(json.dumps(streets))
+    src.write_text("streets: streets.json\n" + src.read_text())
+    store = MissionStore(tmp_path / "state")
+    stored = store.store_upload(*inline(src))
+    (tmp_path / "src" / "streets.json").unlink()  # the stored copy does not depend on the user's file
+    again = load_mission(stored.path)
+    assert again.streets_path.is_relative_to((tmp_path / "state").resolve())
+    assert [s.name for s in again.street_map.segments] == ["A1"]
+    # A mission the daemon reads itself is copied in with its street map as well.
+    (tmp_path / "src" / "streets.json").write_text(json.dumps(streets))
+    by_path = load_mission(store.store_path(src).path)
+    assert by_path.streets_path.is_relative_to((tmp_path / "state").resolve())
+    assert by_path.street_map.segments == again.street_map.segments
+
+
+def test_a_street_map_outside_the_upload_is_refused(tmp_path):
+    src = write_mission_dir(tmp_path / "src", "escape", seed=6)
+    yaml_text, templates, name = inline(src)
+    with pytest.raises(ProtocolError, match="streets"):
+        MissionStore(tmp_path / "state").store_upload("streets: ../../etc/streets.json\n" + yaml_text, templates, name)
