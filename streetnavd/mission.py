@@ -419,6 +419,11 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise
 
 
+def write_street_map(path: Path, street_map: StreetMap) -> None:
+    """A mission's street map as the ``streets.json`` that ``streets`` names (atomically)."""
+    write_text_atomic(path, json.dumps(street_map.to_data(), indent=1) + "\n")
+
+
 def write_mission(path: Path, mission: Mission) -> None:
     data = mission_to_dict(mission, relative_to=path.parent.resolve())
     write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))

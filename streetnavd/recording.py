@@ -15,7 +15,6 @@ GLOBAL_POSITION_INT.relative_alt (or ALTITUDE.altitude_relative) for altitude.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import shutil
 from collections.abc import Iterator
@@ -28,7 +27,7 @@ import yaml
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.errors import InputError
-from streetnavd.mission import Mission, write_mission, write_text_atomic
+from streetnavd.mission import Mission, write_mission, write_street_map
 from streetnavd.schema import Checker, load_yaml_file
 
 FRAMES_HEADER = ["t_s", "file"]
@@ -156,7 +155,7 @@ def copy_mission(mission: Mission, directory: Path) -> Path:
         # The street map beside the mission, so that a replay sees what the flight saw.
         streets_path = (directory / "streets.json").resolve()
         if mission.streets_path is None or mission.streets_path.resolve() != streets_path:
-            write_text_atomic(streets_path, json.dumps(mission.street_map.to_data(), indent=1) + "\n")
+            write_street_map(streets_path, mission.street_map)
     out = directory / "mission.yaml"
     write_mission(out, replace(mission, waypoints=wps, start_landmark=start_lm, source=out,
                                streets_path=streets_path))

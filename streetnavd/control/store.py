@@ -32,6 +32,7 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 import yaml
 
@@ -287,23 +288,23 @@ def _check_template_refs(yaml_text: str, name: str) -> None:
         data = yaml.safe_load(yaml_text)
     except yaml.YAMLError:
         return
-    wps = data.get("waypoints") if isinstance(data, dict) else None
-    for i, wp in enumerate(wps if isinstance(wps, list) else []):
-        lm = wp.get("landmark") if isinstance(wp, dict) else None
-        ref = lm.get("template") if isinstance(lm, dict) else None
+    if not isinstance(data, dict):
+        return
+
+    def inside(ref: Any, field: str, what: str) -> None:
         if isinstance(ref, str):
             try:
                 safe_relative_path(ref)
             except ProtocolError as exc:
-                raise ProtocolError(INVALID_MISSION, f"{name}: waypoints[{i}].landmark.template: {exc.message}; "
-                                                     "send every template with the mission") from None
-    ref = data.get("streets") if isinstance(data, dict) else None
-    if isinstance(ref, str):
-        try:
-            safe_relative_path(ref)
-        except ProtocolError as exc:
-            raise ProtocolError(INVALID_MISSION, f"{name}: streets: {exc.message}; "
-                                                 "send the street map with the mission") from None
+                raise ProtocolError(INVALID_MISSION, f"{name}: {field}: {exc.message}; send {what} with the mission"
+                                    ) from None
+
+    wps = data.get("waypoints")
+    for i, wp in enumerate(wps if isinstance(wps, list) else []):
+        lm = wp.get("landmark") if isinstance(wp, dict) else None
+        inside(lm.get("template") if isinstance(lm, dict) else None, f"waypoints[{i}].landmark.template",
+               "every template")
+    inside(data.get("streets"), "streets", "the street map")
 
 
 def _check_sizes(blobs) -> None:

@@ -52,7 +52,7 @@ class NavConfig:
     street_heading_gain: float = 0.1
     #: (Their width, known from the map, also gives the height above that street; learning the
     #: baro offset from it at 0.05 per frame made the 20-seed evaluation worse, rms median 0.82 ->
-    #: 0.88 m, with map widths good to 1.5 %: not done. StreetHeading.alt_from_width_m reports it.)
+    #: 0.88 m, with map widths good to 1.5 %: not done.)
     #: How a waypoint is passed: "thr2" (the paper: d < thr2, closed loop) or "closest_approach"
     #: (replay of a recorded flight, whose aircraft flew its own path: passed when d, having come
     #: within thr1, grows again by ``pass_hysteresis_m``).
@@ -156,7 +156,7 @@ class Navigator:
         self._matcher_factory = matcher_factory
         self._street_meter: Any = None
         if (self.config.street_heading and self.config.use_landmarks
-                and getattr(mission, "street_map", None) is not None and len(mission.street_map)):
+                and mission.street_map is not None and len(mission.street_map)):
             from streetnavd.core.street_heading import StreetHeadingMeter
 
             self._street_meter = StreetHeadingMeter(camera, mission.street_map)

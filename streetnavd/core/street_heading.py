@@ -54,8 +54,6 @@ class StreetHeading:
     yaw_rad: float = float("nan")  # the vehicle heading the kerbs imply
     street: str | None = None
     residual_rad: float = float("nan")  # measured minus predicted heading
-    #: Eq. 3's scale from the mapped width: the camera's height above that street (m).
-    alt_from_width_m: float = float("nan")
 
 
 class StreetHeadingMeter:
@@ -81,7 +79,7 @@ class StreetHeadingMeter:
                 and math.isfinite(east_m)):
             return StreetHeading(False, NO_STREET)
         reach_m = alt_m * self._reach_factor
-        cands = self._candidates(self.map.near(north_m, east_m, reach_m), north_m, east_m)
+        cands = self._candidates(self.map.near(north_m, east_m, reach_m))
         if not cands:
             return StreetHeading(False, NO_STREET)
         gsd = alt_m / cam.fx_px
@@ -118,13 +116,12 @@ class StreetHeadingMeter:
             if abs(residual) > cfg.gate_rad:
                 reason = OUTSIDE_GATE
                 continue
-            return StreetHeading(True, None, yaw, seg.name, residual,
-                                 alt_from_width_m=seg.width_m / borders.width_px * cam.fx_px)
+            return StreetHeading(True, None, yaw, seg.name, residual)
         return StreetHeading(False, reason)
 
-    def _candidates(self, segs: list[StreetSegment], north_m: float, east_m: float) -> list[StreetSegment]:
-        """One segment per (direction, width): the nearest of each, nearest first."""
-        segs = sorted(segs, key=lambda s: s.distance_m(north_m, east_m))
+    @staticmethod
+    def _candidates(segs: list[StreetSegment]) -> list[StreetSegment]:
+        """One segment per (direction, width): the nearest of each, nearest first (``segs`` are)."""
         out: list[StreetSegment] = []
         for s in segs:
             same = any(abs(math.remainder(s.azimuth_rad - o.azimuth_rad, math.pi)) < math.radians(1.0)

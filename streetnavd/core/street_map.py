@@ -30,14 +30,6 @@ class StreetSegment:
         """Direction of the centre line, 0 = north, clockwise, in [0, pi) (a street has no sense)."""
         return math.atan2(self.east1_m - self.east0_m, self.north1_m - self.north0_m) % math.pi
 
-    def distance_m(self, north_m: float, east_m: float) -> float:
-        """Distance of a point from the centre-line segment."""
-        a = np.array([self.north0_m, self.east0_m])
-        d = np.array([self.north1_m, self.east1_m]) - a
-        p = np.array([north_m, east_m]) - a
-        t = float(np.clip(p @ d / max(float(d @ d), 1e-12), 0.0, 1.0))
-        return float(np.hypot(*(p - t * d)))
-
 
 class StreetMap:
     """The streets of a mission's area; :meth:`near` gives those a camera footprint may hold."""
@@ -54,14 +46,15 @@ class StreetMap:
         return len(self.segments)
 
     def near(self, north_m: float, east_m: float, radius_m: float) -> list[StreetSegment]:
-        """Segments whose centre line passes within ``radius_m`` of the point."""
+        """Segments whose centre line passes within ``radius_m`` of the point, nearest first."""
         if not self.segments:
             return []
         p = np.array([north_m, east_m]) - self._a
         dd = np.maximum(np.einsum("ij,ij->i", self._d, self._d), 1e-12)
         t = np.clip(np.einsum("ij,ij->i", p, self._d) / dd, 0.0, 1.0)
         dist = np.hypot(*(p - t[:, None] * self._d).T)
-        return [self.segments[i] for i in np.flatnonzero(dist <= radius_m)]
+        idx = np.flatnonzero(dist <= radius_m)
+        return [self.segments[i] for i in idx[np.argsort(dist[idx], kind="stable")]]
 
     def to_data(self) -> dict:
         """The ``streets.json`` form (streets only)."""

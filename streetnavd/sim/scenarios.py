@@ -7,7 +7,6 @@ whose 20 m templates show two long parallel street borders, a path of about 425 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 from streetnavd.core.raster import crop_north_up
 from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import InputError
-from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission, write_text_atomic
+from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission, write_street_map
 from streetnavd.sim.city import World, WorldConfig, load_or_generate
 from streetnavd.sim.streets import Intersection, border_visibility_m
 
@@ -184,7 +183,7 @@ def build_scenario(
     streets_path = None
     if out_dir is not None:
         streets_path = (out_dir / "streets.json").resolve()
-        write_text_atomic(streets_path, json.dumps(street_map.to_data(), indent=1) + "\n")
+        write_street_map(streets_path, street_map)
     mission = Mission(
         name=f"{name}-seed{seed}",
         altitude_m=altitude_m,

@@ -37,21 +37,28 @@ def test_scenario_writes_a_start_template_that_loads_back(seed1):
     assert load_mission(out).start_landmark.template_path == lm.template_path
 
 
-def test_start_fixes_while_climbing_measure_position_and_heading(seed1):
-    lm = seed1.mission.start_landmark
+def _take_off_frames(scenario, render_seed: int, rng_seed: int, n: int = 40):
+    """Frames over the take-off point at 70-100 m, any yaw, the heading predicted up to 4 deg off
+    (set down by eye, a compass in a city), matched with the take-off matcher: (pose, fix)."""
+    lm = scenario.mission.start_landmark
     cam = CameraModel.default(300, 300)
-    m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0,
-                        LandmarkConfig.take_off())
-    rend = Renderer(seed1.world, cam, seed=3)
-    rng = np.random.default_rng(0)
-    how, pos_err, yaw_err = Counter(), [], []
-    for k in range(40):
+    m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0, LandmarkConfig.take_off())
+    rend = Renderer(scenario.world, cam, seed=render_seed)
+    rng = np.random.default_rng(rng_seed)
+    for k in range(n):
         yaw, alt = rng.uniform(-math.pi, math.pi), rng.uniform(70.0, 100.0)
         pose = Pose(rng.normal(0, 2), rng.normal(0, 2), -alt, rng.normal(0, 0.05), rng.normal(0, 0.05), yaw)
         m.reset()
-        heading_err = math.radians(rng.uniform(-4.0, 4.0))  # set down by eye, a compass in a city
+        heading_err = math.radians(rng.uniform(-4.0, 4.0))
         fix = m.match(rend.render(pose, t_s=0.1 * k), pose.roll_rad, pose.pitch_rad, yaw + heading_err, alt,
                       pose.north_m + rng.normal(0, 1), pose.east_m + rng.normal(0, 1), np.eye(2))
+        yield pose, fix
+
+
+def test_start_fixes_while_climbing_measure_position_and_heading(seed1):
+    how, pos_err, yaw_err = Counter(), [], []
+    for pose, fix in _take_off_frames(seed1, render_seed=3, rng_seed=0):
+        yaw = pose.yaw_rad
         how[fix.aligned_by if fix.accepted else fix.reason] += 1
         if fix.accepted:
             pos_err.append(math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m))
@@ -77,19 +84,9 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     would give a heading a degree off. The heading search around the kerbs' psi and the rotation
     at the best peak give the heading anyway, flagged ``heading_only`` (no position), on frames
     that score well enough (LandmarkConfig.heading_only_min_score)."""
-    lm = seed10.mission.start_landmark
-    cam = CameraModel.default(300, 300)
-    m = LandmarkMatcher(cam, lm.template, lm.gsd_m_px, lm.street_width_m, 0.0, 0.0, LandmarkConfig.take_off())
-    rend = Renderer(seed10.world, cam, seed=5)
-    rng = np.random.default_rng(1)
     how, yaw_err, eq3_err = Counter(), [], []
-    for k in range(40):
-        yaw, alt = rng.uniform(-math.pi, math.pi), rng.uniform(70.0, 100.0)
-        pose = Pose(rng.normal(0, 2), rng.normal(0, 2), -alt, rng.normal(0, 0.05), rng.normal(0, 0.05), yaw)
-        m.reset()
-        heading_err = math.radians(rng.uniform(-4.0, 4.0))
-        fix = m.match(rend.render(pose, t_s=0.1 * k), pose.roll_rad, pose.pitch_rad, yaw + heading_err, alt,
-                      pose.north_m + rng.normal(0, 1), pose.east_m + rng.normal(0, 1), np.eye(2))
+    for pose, fix in _take_off_frames(seed10, render_seed=5, rng_seed=1):
+        yaw = pose.yaw_rad
         how["accepted" if fix.accepted else ("heading_only" if fix.heading_only else fix.reason)] += 1
         if fix.heading_only or fix.accepted:
             yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi))))
