@@ -205,6 +205,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         signing=_signing_report(opts.signing_key, link, ap),
         learnt_yaw_offset_deg=round(math.degrees(nav.estimator.yaw_offset_rad), 3),
         learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
+        learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
     )
     return result
 

@@ -45,6 +45,17 @@ class EstimatorConfig:
     #: a few decimetres that does not accumulate. The state follows the VO track through a
     #: constant-velocity predictor, taking this share of the difference per frame (1 = raw VO).
     vo_track_gain: float = 0.3
+    #: VO's scale error, learnt from the fixes: increments over a built-up street come out
+    #: 0.3-2.4 % too long (roof and tree points back-projected onto the ground move faster than
+    #: the ground; the paper's flat-ground assumption), the same sign street after street. The
+    #: first fix after at least ``scale_baseline_m`` of VO measures it along the distance flown
+    #: (noise ``scale_fix_sigma_m``: the fix's own error and the AHRS tilt's change); the
+    #: estimate is the information-weighted mean against a zero prior of ``scale_prior_sigma``.
+    learn_vo_scale: bool = True
+    scale_baseline_m: float = 25.0
+    scale_fix_sigma_m: float = 1.0
+    scale_prior_sigma: float = 0.02
+    max_vo_scale_error: float = 0.05
 
 
 @dataclass
@@ -65,6 +76,13 @@ class PositionEstimator:
         self._vo_track = np.array([self.north_m, self.east_m])  # the position VO alone says
         self._history: deque[tuple[float, float, float]] = deque(maxlen=64)
         self.fixes_applied = 0
+        #: VO increments are (1 + vo_scale_error) times too long; they are divided by it.
+        self.vo_scale_error = 0.0
+        self._scale_info = 1.0 / self.config.scale_prior_sigma**2
+        self._scale_sum = 0.0  # information-weighted sum of the measurements
+        self._since_fix_ne = np.zeros(2)  # corrected VO travel since the last fix
+        self._since_fix_clean = True  # no dead-reckoned step since the last fix
+        self.scale_measurements = 0
 
     @property
     def position_ne(self) -> np.ndarray:
@@ -74,7 +92,8 @@ class PositionEstimator:
         """Process step from a VO increment (already in NED with the corrected yaw)."""
         dt = self._dt(t_s)
         self._dr_velocity = None
-        d = np.asarray(delta_ne_m, dtype=np.float64)[:2]
+        d = np.asarray(delta_ne_m, dtype=np.float64)[:2] / (1.0 + self.vo_scale_error)
+        self._since_fix_ne = self._since_fix_ne + d
         self._vo_track = self._vo_track + d
         self._remember(t_s, d)
         # Constant-velocity prediction pulled toward the VO track (see vo_track_gain).
@@ -108,6 +127,7 @@ class PositionEstimator:
         self.north_m += float(d[0])
         self.east_m += float(d[1])
         self._vo_track = self._vo_track + d
+        self._since_fix_clean = False
         self.cov_m2 = self.cov_m2 + np.eye(2) * self.config.dead_reckoning_noise_m2_s * dt
         self._remember(t_s, d)
         self._decay_display(dt)
@@ -132,6 +152,7 @@ class PositionEstimator:
         """Kalman update with an absolute fix; returns the correction applied to the state."""
         z = np.array([north_m, east_m])
         r = np.asarray(cov_ne_m2, dtype=np.float64)
+        self._learn_scale(z - self.position_ne)
         s = self.cov_m2 + r
         k = self.cov_m2 @ np.linalg.inv(s)
         correction = k @ (z - self.position_ne)
@@ -144,6 +165,22 @@ class PositionEstimator:
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
         return correction
+
+    def _learn_scale(self, innovation_ne_m: np.ndarray) -> None:
+        """The first fix after a long VO stretch: the innovation along the travel is its scale error."""
+        cfg = self.config
+        travel = self._since_fix_ne
+        dist2 = float(travel @ travel)
+        if cfg.learn_vo_scale and self._since_fix_clean and dist2 >= cfg.scale_baseline_m**2:
+            residual = -float(innovation_ne_m @ travel) / dist2  # > 0: the travel came out too long
+            info = dist2 / cfg.scale_fix_sigma_m**2
+            self._scale_sum += info * (self.vo_scale_error + residual)
+            self._scale_info += info
+            lim = cfg.max_vo_scale_error
+            self.vo_scale_error = max(-lim, min(lim, self._scale_sum / self._scale_info))
+            self.scale_measurements += 1
+        self._since_fix_ne = np.zeros(2)
+        self._since_fix_clean = True
 
     def innovation_m2(self, north_m: float, east_m: float, cov_ne_m2: np.ndarray) -> float:
         """Squared Mahalanobis distance of a candidate fix from the prediction (chi-square, 2 dof)."""

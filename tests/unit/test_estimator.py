@@ -88,3 +88,61 @@ def test_dead_reckoning_on_the_command_follows_a_stop_ramp_as_the_vehicle_flies_
     # VO back: the dead-reckoned velocity is forgotten, VO's own is used again.
     est.predict_vo(np.array([0.0, 0.0]), np.eye(2) * 1e-4, 121 * dt)
     assert est._dr_velocity is None
+
+
+def _fly_legs(est: PositionEstimator, rng: np.random.Generator, scale: float, legs: int, leg_m: float = 60.0,
+              fix_sigma_m: float = 0.5) -> list[float]:
+    """Legs in turning directions, VO ``scale`` times too long, one noisy fix at each leg's end;
+    returns the along-track error just before each fix."""
+    truth = est.position_ne.copy()
+    errs, t = [], 0.0
+    for leg in range(legs):
+        heading = 1.1 * leg
+        u = np.array([math.cos(heading), math.sin(heading)])
+        for _ in range(round(leg_m / 0.5)):  # 10 m/s at 20 Hz
+            t += 0.05
+            truth = truth + 0.5 * u
+            est.predict_vo(np.append(0.5 * u * scale, 0.0), np.eye(3) * 1e-4, t)
+        for _ in range(40):  # hover until the follower has caught up
+            t += 0.05
+            est.predict_vo(np.zeros(3), np.eye(3) * 1e-4, t)
+        errs.append(float((est.position_ne - truth) @ u))
+        z = truth + rng.normal(0.0, fix_sigma_m, 2)
+        est.update_fix(float(z[0]), float(z[1]), np.eye(2) * fix_sigma_m**2)
+    return errs
+
+
+def test_vo_scale_error_is_learnt_from_the_fixes_along_the_travel():
+    """VO 1.5 % too long (roofs over a built-up street), fixes good to 0.5 m at the end of 60 m
+    legs: after a few legs the fixes have taught it (10 flights), and what is left along the
+    track before a fix is the previous fix's noise, not the 0.9 m a leg adds."""
+    learnt, late_on, late_off = [], [], []
+    for seed in range(10):
+        est = PositionEstimator(0.0, 0.0)
+        errs = _fly_legs(est, np.random.default_rng(seed), 1.015, legs=8)
+        assert est.scale_measurements == 8
+        assert errs[0] == pytest.approx(0.9, abs=0.01)  # the first leg flies with the bias
+        learnt.append(est.vo_scale_error)
+        late_on += errs[-4:]
+        off = PositionEstimator(0.0, 0.0, EstimatorConfig(learn_vo_scale=False))
+        late_off += _fly_legs(off, np.random.default_rng(seed), 1.015, legs=8)[-4:]
+        assert off.vo_scale_error == 0.0
+    # The zero prior (2 %) shrinks 8 legs' estimate by about 8 %: 0.0138 expected.
+    assert float(np.mean(learnt)) == pytest.approx(0.0138, abs=0.0015)
+    assert max(abs(e - 0.015) for e in learnt) < 0.007
+    assert abs(float(np.mean(late_on))) < 0.25
+    assert float(np.mean(late_off)) > 0.7
+
+
+def test_vo_scale_is_not_learnt_from_short_travel_or_dead_reckoning():
+    est = PositionEstimator(0.0, 0.0)
+    for k in range(1, 31):  # 15 m: shorter than scale_baseline_m
+        est.predict_vo(np.array([0.5 * 1.05, 0.0, 0.0]), np.eye(3) * 1e-4, 0.05 * k)
+    est.update_fix(14.0, 0.0, np.eye(2) * 0.25)
+    assert est.scale_measurements == 0
+    for k in range(31, 131):  # 50 m, one frame of it dead-reckoned
+        est.predict_vo(np.array([0.5 * 1.05, 0.0, 0.0]), np.eye(3) * 1e-4, 0.05 * k)
+        if k == 80:
+            est.predict_dead_reckoning(0.05 * k + 0.01)
+    est.update_fix(64.0, 0.0, np.eye(2) * 0.25)
+    assert est.scale_measurements == 0 and est.vo_scale_error == 0.0
