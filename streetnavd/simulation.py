@@ -27,6 +27,7 @@ from streetnavd.log import get_logger
 from streetnavd.recording import RecordingWriter, TelemetrySample
 from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
 from streetnavd.sim.fake_clock import ManualClock
+from streetnavd.sim.lens import CalibrationErrorConfig, calibration_error_report, true_camera
 from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import terrain_for
@@ -54,6 +55,9 @@ class SimOptions:
     terrain: bool = True
     motion_blur: bool = True
     start_align_sigma_deg: float = 1.5
+    #: The camera renders with a model slightly off the calibrated one the navigator is given
+    #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
+    calibration_error: bool = True
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
@@ -72,7 +76,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     t_wall = time.perf_counter()
     cv2.setNumThreads(1)
     mission = scenario.mission
-    camera = CameraModel.default(*opts.camera_size)
+    camera = CameraModel.default(*opts.camera_size)  # the calibrated model: what the navigator knows
+    lens = (true_camera(camera, CalibrationErrorConfig(), np.random.default_rng([opts.seed, 9001]))
+            if opts.calibration_error else camera)
     clock = ManualClock()
     # The vehicle is set down facing the mission's start heading, as well as a person can align it.
     align_err_rad = math.radians(float(np.random.default_rng(opts.seed + 7).normal(0.0, opts.start_align_sigma_deg)))
@@ -93,7 +99,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     effects = SensorEffects(motion_blur=opts.motion_blur)
     m = scenario.mission
     terrain = terrain_for(scenario.world.config.seed, (m.start_north_m, m.start_east_m)) if opts.terrain else None
-    renderer = Renderer(scenario.world, camera, effects=effects, seed=opts.seed + 101, terrain=terrain)
+    renderer = Renderer(scenario.world, lens, effects=effects, seed=opts.seed + 101, terrain=terrain)
 
     def truth():
         tr = ap.truth()
@@ -206,6 +212,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         learnt_yaw_offset_deg=round(math.degrees(nav.estimator.yaw_offset_rad), 3),
         learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
+        camera_calibration_error=calibration_error_report(camera, lens),
     )
     return result
 
