@@ -65,7 +65,9 @@ def test_telemetry_attitude_position_flight_mode(vehicle):
     assert pos.longitude_deg == pytest.approx(84.9480, abs=1e-5)
     assert abs(pos.relative_altitude_m) < 1.0
     assert tel.flight_mode() == FlightMode.STABILIZED  # ArduPilot STABILIZE
-    assert tel.health().is_armable
+    # Armable needs a current position estimate: on a loaded machine the feeder's estimate can be
+    # a moment stale when the last SYS_STATUS went out, so wait for the next ones.
+    wait_until(lambda: tel.health().is_armable, 10, "MAVSDK armable")
 
 
 def test_arms_takes_off_to_20_m(vehicle):
