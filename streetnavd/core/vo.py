@@ -93,6 +93,11 @@ class VoConfig:
     #: error changes street by street in a city. Landmark fixes anchor it (see rotate_frame).
     track_heading: bool = True
     keyframe_shift_px: float = 60.0  # median feature travel since the keyframe (longer: roofs stand out)
+    #: Nothing is below the ground: a point ahead of its ground prediction along the translation's
+    #: flow by more than this is off the ground (roof, tree, car) and is dropped, however small
+    #: its total residual (see _solve). 0: a symmetric threshold only.
+    above_ground_cut_px: float = 0.3
+    above_ground_min_flow_px: float = 4.0  # the cut needs this much translation flow since the keyframe
     keyframe_keep_ratio: float = 0.6  # new keyframe when fewer of its features remain inliers
     max_speed_m_s: float = 40.0
     max_vertical_speed_m_s: float = 10.0
@@ -315,7 +320,8 @@ class VisualOdometry:
             lam = (cfg.flow_sigma_px / f) / cfg.ground_slope_sigma
             prior_rows = np.zeros((2, 6))
             prior_rows[0, 4] = prior_rows[1, 5] = lam
-        for _ in range(3):
+        cut = cfg.above_ground_cut_px
+        for _ in range(5 if cut > 0 else 3):
             if inl.sum() < 3:
                 return None
             wgt = 1.0 / np.maximum(depth_of(u[:4] if m == 4 else u)[inl], 1e-3)
@@ -333,6 +339,16 @@ class VisualOdometry:
             e2 = (a2 @ u - b2) / d_all
             err = f * np.sqrt(e1 * e1 + e2 * e2)
             new_inl = err < cfg.ransac_threshold_px
+            if cut > 0:
+                # (e1, e2) is observed minus predicted (normalized). The flow the translation since
+                # the keyframe gives a ground point is -(a . dC) / depth; a point above the ground
+                # moves further along it (by flow * h / (depth - h)), a point on the ground does not.
+                d_c = u[:3] - self._c_kf
+                tf1 = -(a1[:, :3] @ d_c) / d_all
+                tf2 = -(a2[:, :3] @ d_c) / d_all
+                tf = np.sqrt(tf1 * tf1 + tf2 * tf2)
+                ahead = f * (e1 * tf1 + e2 * tf2) / np.maximum(tf, 1e-12)
+                new_inl &= ~((f * tf > cfg.above_ground_min_flow_px) & (ahead > cut))
             if (new_inl == inl).all():
                 break
             inl = new_inl
