@@ -20,7 +20,8 @@ few frames and after any rejection (``LandmarkConfig.reuse_alignment``, :meth:`L
 
 Every rejection is named (``LandmarkFix.reason``): ``no_borders``, ``scale_implausible`` (Eq. 3
 scale, or the refined one, against the barometric altitude), ``peak_weak``, ``peak_not_unique`` (a
-separate second peak too close to the first), ``innovation_gate`` (too far from the prediction for
+separate second peak too close to the first, and, both refined, not leaving at least
+``min_residual_ratio`` times as much of the template unexplained), ``innovation_gate`` (too far from the prediction for
 the combined covariance), ``outside_search_window`` (the peak on the window's edge: the landmark
 may lie beyond the window, so the navigator widens the search), ``not_in_view`` (the predicted
 template footprint is not (enough) in the frame: nothing to search, nothing to widen),
@@ -88,6 +89,12 @@ class LandmarkConfig:
     # second peak at 0.97 of it. Real orthophotos against real frames score lower: recalibrate.
     min_score: float = 0.88  # TM_CCOEFF_NORMED peak (after refinement)
     max_second_ratio: float = 0.9  # separate second peak / main peak
+    #: ... unless, both refined, the main peak fits far better: 1 - NCC is the share of the
+    #: template's energy a match leaves unexplained, so a second peak leaving this many times
+    #: more of it is no rival, however close the raw scores were as a ratio (seed 7's wp5, a
+    #: crossing whose stripes also match a metre off: 0.99 against 0.81 once refined).
+    #: Look-alike places (0.86 against 0.83) stay ambiguous. 0: the ratio alone.
+    min_residual_ratio: float = 3.0
     peak_exclusion_px: int = 4  # template pixels around the peak that belong to it
     gate_chi2: float = 13.8  # 2 dof, 99.9 %
     # Refinement of rotation and scale by the correlation (steps of the 3-point parabola fits).
@@ -181,7 +188,14 @@ class LandmarkFix:
 
 def _second_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
                  candidates: int = 8) -> float:
-    """Highest *separate* peak of the correlation surface besides the main one (-1 if none).
+    """Highest *separate* peak of the correlation surface besides the main one (-1 if none);
+    see :func:`_separate_peak`."""
+    return _separate_peak(res, iy, ix, exclusion_px, valley, candidates)[0]
+
+
+def _separate_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
+                   candidates: int = 8) -> tuple[float, int, int]:
+    """Highest *separate* peak besides the main one: (value, row, column), value -1 if none.
 
     A separate peak is a local maximum outside ``exclusion_px`` of the main peak with a valley
     between them: somewhere on the straight path from the main peak the correlation drops below
@@ -193,7 +207,7 @@ def _second_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: f
     local_max[max(0, iy - exclusion_px): iy + exclusion_px + 1, max(0, ix - exclusion_px): ix + exclusion_px + 1] = 0
     ys, xs = np.nonzero(local_max)
     if ys.size == 0:
-        return -1.0
+        return -1.0, -1, -1
     vals = res[ys, xs]
     order = np.argsort(-vals)[:candidates]
     for k in order:
@@ -202,8 +216,8 @@ def _second_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: f
         py = np.rint(np.linspace(iy, y, n)).astype(int)
         px = np.rint(np.linspace(ix, x, n)).astype(int)
         if float(res[py, px].min()) < valley * v:
-            return v
-    return -1.0
+            return v, y, x
+    return -1.0, -1, -1
 
 
 def _parabola_peak(ym: float, y0: float, yp: float) -> tuple[float, float]:
@@ -517,7 +531,7 @@ class LandmarkMatcher:
         iy, ix = peak
         if ix in (0, res.shape[1] - 1) or iy in (0, res.shape[0] - 1):
             return LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=psi, score=score, **common)
-        second = _second_peak(res, iy, ix, cfg.peak_exclusion_px)
+        second, iy2, ix2 = _separate_peak(res, iy, ix, cfg.peak_exclusion_px)
         scores = {"score": score, "second_score": second}
         if score < cfg.min_score - cfg.refine_max_gain:  # refinement cannot lift it over the bar
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
@@ -525,17 +539,31 @@ class LandmarkMatcher:
         dx, _ = _parabola_peak(res[iy, ix - 1], res[iy, ix], res[iy, ix + 1])
         dy, _ = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
         centre_nu = origin + np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
+        refined = None
         if second > cfg.max_second_ratio * score:
-            if not (cfg.heading_from_ambiguous_peak and cfg.refine):
+            if not cfg.refine:
                 return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
-            # Where is ambiguous, which way is not: the rotation the correlation settles on at
-            # the best peak is the heading (the look-alike place has the same street directions).
-            psi_r, s_r, _c, score_r = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score, rotate=True)
-            ok = score_r >= cfg.heading_only_min_score and abs(s_r / gsd_baro - 1.0) <= cfg.scale_tol
-            return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi_r if ok else psi, heading_only=ok,
-                               score=score_r, second_score=second, **common)
+            refined = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score, rotate=True)
+            psi_r, s_r, _c, score_r = refined
+            clear = False
+            if cfg.min_residual_ratio > 0:
+                # Refine the rival too (same start), then compare what each leaves unexplained.
+                centre2 = origin + np.array([ix2, iy2], dtype=np.float64) + (np.array([tw, th]) - 1) / 2.0
+                second_r = self._refine(image, h_lvl, psi, s_est, centre2, fill, second, rotate=True)[3]
+                scores["second_score"] = second_r
+                clear = (1.0 - second_r) >= cfg.min_residual_ratio * (1.0 - score_r)
+            if not clear:
+                if not cfg.heading_from_ambiguous_peak:
+                    return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
+                # Where is ambiguous, which way is not: the rotation the correlation settles on at
+                # the best peak is the heading (the look-alike place has the same street directions).
+                ok = score_r >= cfg.heading_only_min_score and abs(s_r / gsd_baro - 1.0) <= cfg.scale_tol
+                return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi_r if ok else psi, heading_only=ok,
+                                   score=score_r, second_score=scores["second_score"], **common)
 
-        if cfg.refine:
+        if refined is not None:
+            psi, s_est, centre_nu, score = refined
+        elif cfg.refine:
             psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score,
                                                         rotate=common["aligned_by"] in ("prediction",
                                                                                          "heading_search"))

@@ -79,15 +79,20 @@ def seed10():
 
 
 def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
-    """Seed 10's take-off crossing matches in two places (its template is symmetric enough that no
-    frame gives a unique peak), and its template's kerbs are 1.2 deg off the street: Eq. 3 alone
-    would give a heading a degree off. The heading search around the kerbs' psi and the rotation
-    at the best peak give the heading anyway, flagged ``heading_only`` (no position), on frames
-    that score well enough (LandmarkConfig.heading_only_min_score)."""
-    how, yaw_err, eq3_err = Counter(), [], []
+    """Seed 10's take-off crossing matches in two places (its template is symmetric enough that
+    most frames give no unique peak), and its template's kerbs are 1.2 deg off the street: Eq. 3
+    alone would give a heading a degree off. The heading search around the kerbs' psi and the
+    rotation at the best peak give the heading anyway: flagged ``heading_only`` (no position) on
+    frames that score well enough (LandmarkConfig.heading_only_min_score), or as a fix on the
+    frames where, both peaks refined, the main one leaves a third or less of what the rival leaves
+    unexplained (LandmarkConfig.min_residual_ratio; 0.97-0.98 against 0.85-0.92). Those fixes must
+    be right."""
+    how, yaw_err, eq3_err, pos_err = Counter(), [], [], []
     for pose, fix in _take_off_frames(seed10, render_seed=5, rng_seed=1):
         yaw = pose.yaw_rad
         how["accepted" if fix.accepted else ("heading_only" if fix.heading_only else fix.reason)] += 1
+        if fix.accepted:
+            pos_err.append(math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m))
         if fix.heading_only or fix.accepted:
             yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi))))
         if math.isfinite(fix.psi_borders_rad):
@@ -96,7 +101,11 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     print(f"\nseed-10 start, 40 frames: {dict(how)}; heading error of the measuring frames p50 "
           f"{np.median(yaw_err):.3f} p90 {np.percentile(yaw_err, 90):.3f} max {yaw_err.max():.2f} deg; "
           f"Eq. 3 alone p50 {np.median(eq3_err):.2f} deg")
-    assert how["accepted"] == 0  # the position is ambiguous on every frame
-    assert how["heading_only"] >= 5  # measured: 7 (a look-alike 2.4 deg off scores under the bar)
+    print(f"accepted fixes' position error max {max(pos_err, default=float('nan')):.2f} m")
+    assert how["peak_not_unique"] >= 20  # the position is ambiguous on most frames (measured 26 of 40)
+    assert max(pos_err, default=0.0) < 0.3  # measured: 6 accepted, 0.02-0.06 m from the truth
+    # Frames that measure the heading: measured 1 heading-only + 6 fixes (before the residual
+    # rule: 7 heading-only, 0 fixes; a look-alike 2.4 deg off scores under the bar).
+    assert how["heading_only"] + how["accepted"] >= 5
     assert np.median(eq3_err) > 0.7  # the template's kerbs are off: Eq. 3 alone is not enough
     assert yaw_err.max() < 0.3
