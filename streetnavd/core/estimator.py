@@ -45,10 +45,11 @@ class EstimatorConfig:
     #: a few decimetres that does not accumulate. The state follows the VO track through a
     #: constant-velocity predictor, taking this share of the difference per frame (1 = raw VO).
     vo_track_gain: float = 0.3
-    #: VO's scale error, learnt from the fixes: increments over a built-up street come out
-    #: 0.3-2.4 % too long (roof and tree points back-projected onto the ground move faster than
-    #: the ground; the paper's flat-ground assumption), the same sign street after street. The
-    #: first fix after at least ``scale_baseline_m`` of VO measures it along the distance flown
+    #: VO's scale error, learnt from the fixes: what the image scale gets wrong between
+    #: landmarks (the relief under the track against the barometer, the camera's focal length
+    #: against its calibration, and what is left of roof points that VO keeps, which made the
+    #: increments 0.3-2.3 % too long before VoConfig.above_ground_cut_px). The first fix after
+    #: at least ``scale_baseline_m`` of VO measures it along the distance flown
     #: (noise ``scale_fix_sigma_m``: the fix's own error and the AHRS tilt's change); the
     #: estimate is the information-weighted mean against a zero prior of ``scale_prior_sigma``.
     learn_vo_scale: bool = True

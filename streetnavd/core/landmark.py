@@ -92,7 +92,8 @@ class LandmarkConfig:
     #: ... unless, both refined, the main peak fits far better: 1 - NCC is the share of the
     #: template's energy a match leaves unexplained, so a second peak leaving this many times
     #: more of it is no rival, however close the raw scores were as a ratio (seed 7's wp5, a
-    #: crossing whose stripes also match a metre off: 0.99 against 0.81 once refined).
+    #: crossing whose stripes also match a metre off: 0.96-0.995 against 0.88-0.91 once both
+    #: are refined; tests/unit/test_landmark_uniqueness.py).
     #: Look-alike places (0.86 against 0.83) stay ambiguous. 0: the ratio alone.
     min_residual_ratio: float = 3.0
     peak_exclusion_px: int = 4  # template pixels around the peak that belong to it

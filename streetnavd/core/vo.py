@@ -23,6 +23,11 @@ What is done differently, and why:
   error does not accumulate, and roof points (flat-ground assumption wrong by up to 15 %) drift
   away from their ground-plane prediction as the baseline grows, so RANSAC drops them. A new
   keyframe starts when the features have moved far, too many were lost, or a frame failed.
+* **Nothing is below the ground.** Under vibration a keyframe lasts only a few frames, too short
+  a baseline for the symmetric RANSAC threshold to drop points a few metres up, and kept roof,
+  tree and car points made the increments 0.3-2.3 % too long (tools/vo_scale.py). A point that
+  runs ahead of its ground prediction along the translation's flow is off the ground and is
+  dropped (``VoConfig.above_ground_cut_px``); a point behind it is only noise.
 
 Per frame: the NED increment, its covariance, inlier and tracked counts, and a named reason when
 there is no increment: ``first_frame`` (no earlier frame to compare with), ``too_little_texture``
