@@ -27,7 +27,11 @@ What is done differently, and why:
   a baseline for the symmetric RANSAC threshold to drop points a few metres up, and kept roof,
   tree and car points made the increments 0.3-2.3 % too long (tools/vo_scale.py). A point that
   runs ahead of its ground prediction along the translation's flow is off the ground and is
-  dropped (``VoConfig.above_ground_cut_px``); a point behind it is only noise.
+  dropped (``VoConfig.above_ground_cut_px``); a point behind it is only noise. The cut is
+  one-sided inside the tracking noise (0.3 px against ~0.16 px rms), so it has a bias of its own:
+  over ground with nothing on it the increments come out ~0.4 % short (a two-sided cut has no such
+  bias but leaves the roofs: +0.77 % over the same city; tests/unit/test_vo_scale.py). Over a city
+  the two nearly cancel; the estimator learns what is left from the fixes.
 
 Per frame: the NED increment, its covariance, inlier and tracked counts, and a named reason when
 there is no increment: ``first_frame`` (no earlier frame to compare with), ``too_little_texture``
