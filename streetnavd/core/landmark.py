@@ -187,16 +187,10 @@ class LandmarkFix:
         return np.array([self.north_m, self.east_m])
 
 
-def _second_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
-                 candidates: int = 8) -> float:
-    """Highest *separate* peak of the correlation surface besides the main one (-1 if none);
-    see :func:`_separate_peak`."""
-    return _separate_peak(res, iy, ix, exclusion_px, valley, candidates)[0]
-
-
-def _separate_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
-                   candidates: int = 8) -> tuple[float, int, int]:
-    """Highest *separate* peak besides the main one: (value, row, column), value -1 if none.
+def separate_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
+                  candidates: int = 8) -> tuple[float, int, int]:
+    """Highest *separate* peak of a correlation surface besides the main one at (iy, ix):
+    (value, row, column), value -1 if there is none. Used in flight and by planning's scores.
 
     A separate peak is a local maximum outside ``exclusion_px`` of the main peak with a valley
     between them: somewhere on the straight path from the main peak the correlation drops below
@@ -532,7 +526,7 @@ class LandmarkMatcher:
         iy, ix = peak
         if ix in (0, res.shape[1] - 1) or iy in (0, res.shape[0] - 1):
             return LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=psi, score=score, **common)
-        second, iy2, ix2 = _separate_peak(res, iy, ix, cfg.peak_exclusion_px)
+        second, iy2, ix2 = separate_peak(res, iy, ix, cfg.peak_exclusion_px)
         scores = {"score": score, "second_score": second}
         if score < cfg.min_score - cfg.refine_max_gain:  # refinement cannot lift it over the bar
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from streetnavd.core.borders import BorderConfig, TemplateModel, angle_diff_rad, extract_borders
+from streetnavd.core.landmark import separate_peak
 from streetnavd.core.raster import GeoRaster, crop_north_up
 from streetnavd.planning.street_width import WidthMeasurement, measure_width, street_directions_rad
 
@@ -103,26 +104,6 @@ def _ramp(value: float, zero: float, full: float) -> float:
     return float(min(1.0, max(0.0, (value - zero) / (full - zero))))
 
 
-def separate_second_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: float = 0.9,
-                         candidates: int = 8) -> float:
-    """Best local maximum of a correlation surface outside ``exclusion_px`` of the main peak that a
-    valley (below ``valley`` times its value) separates from it; -1 when there is none."""
-    local_max = cv2.compare(res, cv2.dilate(res, np.ones((3, 3), np.uint8)), cv2.CMP_GE)
-    local_max[max(0, iy - exclusion_px): iy + exclusion_px + 1, max(0, ix - exclusion_px): ix + exclusion_px + 1] = 0
-    ys, xs = np.nonzero(local_max)
-    if ys.size == 0:
-        return -1.0
-    vals = res[ys, xs]
-    for k in np.argsort(-vals)[:candidates]:
-        y, x, v = int(ys[k]), int(xs[k]), float(vals[k])
-        n = max(abs(y - iy), abs(x - ix)) + 1
-        py = np.rint(np.linspace(iy, y, n)).astype(int)
-        px = np.rint(np.linspace(ix, x, n)).astype(int)
-        if float(res[py, px].min()) < valley * v:
-            return v
-    return -1.0
-
-
 def correlation_scores(gray: np.ndarray, raster: GeoRaster, north_m: float, east_m: float,
                        template: np.ndarray, config: ScoreConfig) -> tuple[float, float]:
     """(second-peak ratio, NCC on the ring ``ring_m`` from the peak) of the template over its surroundings."""
@@ -135,7 +116,7 @@ def correlation_scores(gray: np.ndarray, raster: GeoRaster, north_m: float, east
     main = float(res[iy, ix])
     if not main > 0:
         return 1.0, 1.0
-    second = separate_second_peak(res, iy, ix, max(1, round(config.peak_exclusion_m / g)))
+    second = separate_peak(res, iy, ix, max(1, round(config.peak_exclusion_m / g)))[0]
     ring_px = config.ring_m / g
     ang = np.linspace(0.0, 2 * math.pi, 32, endpoint=False)
     ry = np.clip(np.rint(iy + ring_px * np.sin(ang)).astype(int), 0, res.shape[0] - 1)

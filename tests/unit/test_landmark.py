@@ -24,7 +24,7 @@ from streetnavd.core.landmark import (
     SCALE_IMPLAUSIBLE,
     LandmarkConfig,
     LandmarkMatcher,
-    _second_peak,
+    separate_peak,
 )
 from streetnavd.core.vision_geometry import level_from_cam
 from streetnavd.sim import city
@@ -305,9 +305,9 @@ def test_second_peak_needs_a_valley():
 
     one = bump(20, 20, 1.0, 6.0)  # a broad single peak: its shoulders are not a second peak
     ripple = one + 0.01 * np.sin(xx * 1.7).astype(np.float32)
-    assert _second_peak(ripple, 20, 20, 4) < 0.8
+    assert separate_peak(ripple, 20, 20, 4)[0] < 0.8
     two = np.maximum(bump(20, 10, 1.0, 2.0), bump(20, 30, 0.9, 2.0))
-    assert _second_peak(two, 20, 10, 4) == pytest.approx(0.9, abs=1e-3)
+    assert separate_peak(two, 20, 10, 4)[0] == pytest.approx(0.9, abs=1e-3)
 
 
 def test_fixes_along_the_flight_with_alignment_reuse_and_look_alikes_after_it(paper, setup):
