@@ -21,7 +21,7 @@ from streetnavd.sim.preview import contact_sheet, world_preview
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.sensors import AhrsErrorConfig, AhrsModel, BaroErrorConfig, BaroModel
-from streetnavd.sim.trajectory import FlightProfile, TruthSample, fly_waypoints
+from streetnavd.sim.trajectory import TruthSample, fly_mission
 
 
 @dataclass
@@ -63,12 +63,7 @@ def run_flyover(
     """Render the scripted flight; with ``out_dir`` write the recording, contact sheet and preview."""
     t_wall = time.perf_counter()
     m = scenario.mission
-    g = m.guidance
-    profile = FlightProfile(cruise_speed_m_s=g.cruise_speed_m_s, min_speed_m_s=g.min_speed_m_s,
-                            thr1_m=g.thr1_m, thr2_m=g.thr2_m)
-    truth = fly_waypoints([(w.north_m, w.east_m) for w in m.waypoints], altitude_m or m.altitude_m,
-                          (m.start_north_m, m.start_east_m), m.start_yaw_rad, rate_hz=50.0, profile=profile,
-                          seed=seed)
+    truth = fly_mission(m, rate_hz=50.0, seed=seed, altitude_m=altitude_m)
     renderer = Renderer(scenario.world, camera, seed=seed + 1)
     tel = _TelemetryModel(np.random.default_rng(seed + 2))
     writer = RecordingWriter(out_dir, camera, m) if out_dir is not None else None

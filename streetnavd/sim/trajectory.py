@@ -118,6 +118,17 @@ def fly_waypoints(
     return out
 
 
+def fly_mission(mission, rate_hz: float, seed: int = 0, altitude_m: float | None = None) -> list[TruthSample]:
+    """The mission's path (start, then its waypoints) flown on a script with its guidance speeds
+    and thresholds; ``altitude_m`` overrides the mission height."""
+    g = mission.guidance
+    profile = FlightProfile(cruise_speed_m_s=g.cruise_speed_m_s, min_speed_m_s=g.min_speed_m_s,
+                            thr1_m=g.thr1_m, thr2_m=g.thr2_m)
+    return fly_waypoints([(w.north_m, w.east_m) for w in mission.waypoints], altitude_m or mission.altitude_m,
+                         (mission.start_north_m, mission.start_east_m), mission.start_yaw_rad, rate_hz=rate_hz,
+                         profile=profile, seed=seed)
+
+
 def straight_segment(
     start_ne: tuple[float, float], heading_rad: float, speed_m_s: float, n: int, rate_hz: float,
     altitude_m: float = 100.0, vibration_deg: float = 7.0, yaw_rate_rad_s: float = 0.0, seed: int = 0,

@@ -18,7 +18,7 @@ from streetnavd.core.vo import VisualOdometry, VoConfig
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import RELIEF_STD_M, terrain_for
-from streetnavd.sim.trajectory import FlightProfile, TruthSample, fly_waypoints
+from streetnavd.sim.trajectory import TruthSample, fly_mission
 
 
 @dataclass(frozen=True)
@@ -47,17 +47,14 @@ def scripted_frames(scenario: Scenario, camera: CameraModel, seed: int, flat: bo
     """Render the scenario's path; returns the frames and the leg end points (start first).
 
     ``no_buildings`` empties the world's height map in place (the caller's world is changed)."""
-    m, g = scenario.mission, scenario.mission.guidance
+    m = scenario.mission
     if no_buildings:
         scenario.world.height_dm[:] = 0
     terrain = terrain_for(scenario.world.config.seed, (m.start_north_m, m.start_east_m),
                           std_m=0.0 if flat else RELIEF_STD_M)
-    profile = FlightProfile(cruise_speed_m_s=g.cruise_speed_m_s, min_speed_m_s=g.min_speed_m_s,
-                            thr1_m=g.thr1_m, thr2_m=g.thr2_m)
     points = [(m.start_north_m, m.start_east_m)] + [(w.north_m, w.east_m) for w in m.waypoints]
     n_legs = len(points) - 1 if max_legs is None else min(max_legs, len(points) - 1)
-    truth = fly_waypoints(points[1:], m.altitude_m, points[0], m.start_yaw_rad, rate_hz=rate_hz, profile=profile,
-                          seed=seed)
+    truth = fly_mission(m, rate_hz=rate_hz, seed=seed)
     renderer = Renderer(scenario.world, camera, seed=seed + 1, terrain=terrain)
     frames: list[ScriptedFrame] = []
     leg = 0
