@@ -24,6 +24,10 @@ camera:
   calibration: null                  # camera.yaml (width, height, fx, fy, cx, cy[, dist]); required
                                      # for opencv and folder; sim uses the built-in camera model
   sim_seed: 0                        # sim: which synthetic city to render (truth from SIM_STATE/SIMSTATE)
+  latency_ms: 0                      # exposure -> arrival of a frame (frames are stamped on arrival); the
+                                     # starting value: with estimate_latency the daemon measures it
+  estimate_latency: true             # measure the camera latency from the images (vibration against the
+                                     # attitude); used once its std is under 2 ms
 
 mission: null                        # mission file; null: state_dir/mission.yaml
 

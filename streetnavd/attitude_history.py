@@ -104,7 +104,7 @@ class AttitudeHistory:
 
     def at(self, t_s: float) -> AttitudeSample | None:
         """The attitude at ``t_s`` (yaw wrapped to [-pi, pi]), or None before the first sample."""
-        samples = self._samples
+        samples = tuple(self._samples)  # a copy: the link's thread may append meanwhile
         if not samples:
             return None
         last = samples[-1]
@@ -129,3 +129,37 @@ class AttitudeHistory:
                               a.roll_rate_rad_s + w * (b.roll_rate_rad_s - a.roll_rate_rad_s),
                               a.pitch_rate_rad_s + w * (b.pitch_rate_rad_s - a.pitch_rate_rad_s),
                               a.yaw_rate_rad_s + w * (b.yaw_rate_rad_s - a.yaw_rate_rad_s))
+
+    def at_many(self, t_s: np.ndarray, smooth: int = 0) -> np.ndarray | None:
+        """:meth:`at` for an array of times: (n, 3) roll, pitch, yaw (yaw unwrapped), or None.
+
+        Interpolated between samples, held before the first, extrapolated with the newest rates
+        past the last (at most ``max_extrapolation_s``), as :meth:`at` does. ``smooth`` = 1 or 2:
+        through the samples filtered by a zero-phase binomial kernel, (1 2 1)/4 or (1 4 6 4 1)/16,
+        so that the AHRS's white noise is about as large between samples as at them (linear
+        interpolation alone halves its variance half-way between samples: a ripple at the sample
+        period in anything that compares attitudes over a range of times).
+        """
+        samples = tuple(self._samples)  # a copy: the link's thread may append meanwhile
+        if not samples:
+            return None
+        t = np.asarray(t_s, dtype=np.float64)
+        # Only the samples the times need (and two either side for the filter): a walk back.
+        i, t_lo = len(samples) - 1, float(t.min())
+        while i > 0 and samples[i].t_s > t_lo:
+            i -= 1
+        samples = samples[max(0, i - smooth):]
+        ts = np.fromiter((s.t_s for s in samples), float, len(samples))
+        rpy = np.array([(s.roll_rad, s.pitch_rad, s.yaw_rad) for s in samples])
+        rpy[:, 2] = np.unwrap(rpy[:, 2])
+        if smooth > 0 and len(rpy) > 2 * smooth:
+            kernel = np.array([1.0, 2.0, 1.0]) / 4.0 if smooth == 1 else np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+            h = len(kernel) // 2
+            padded = np.concatenate([np.repeat(rpy[:1], h, axis=0), rpy, np.repeat(rpy[-1:], h, axis=0)])
+            rpy = sum(w * padded[j:j + len(rpy)] for j, w in enumerate(kernel))
+        out = np.stack([np.interp(t, ts, rpy[:, k]) for k in range(3)], axis=-1)
+        last = samples[-1]
+        dt = np.clip(t - last.t_s, 0.0, self.max_extrapolation_s)[..., None]
+        ahead = (t > last.t_s)[..., None]
+        rates = np.array([last.roll_rate_rad_s, last.pitch_rate_rad_s, last.yaw_rate_rad_s])
+        return np.where(ahead, rpy[-1] + dt * rates, out)

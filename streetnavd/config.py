@@ -82,6 +82,10 @@ class CameraConfig:
     fps: float = 20.0
     calibration: Path | None = None
     sim_seed: int = 0  # camera.source sim: which synthetic city to render
+    #: Exposure to stamp (ms): frames are stamped when they arrive. The starting value; with
+    #: ``estimate_latency`` the daemon measures it from the images (core/time_offset.py).
+    latency_ms: float = 0.0
+    estimate_latency: bool = True
 
 
 @dataclass(frozen=True)
@@ -188,7 +192,7 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     cam = CameraConfig()
     if "camera" in top:
         c = chk.mapping(top["camera"], "camera", set(), {"source", "device", "folder", "fps", "calibration",
-                                                         "sim_seed"})
+                                                         "sim_seed", "latency_ms", "estimate_latency"})
         if c is not None:
             vals = {}
             if "source" in c and (s := chk.string(c["source"], "camera.source", choices=CAMERA_SOURCES)):
@@ -207,6 +211,12 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                 vals["calibration"] = path_of(c["calibration"], "camera.calibration")
             if "sim_seed" in c and (v := chk.number(c["sim_seed"], "camera.sim_seed", minimum=0)) is not None:
                 vals["sim_seed"] = int(v)
+            if "latency_ms" in c and (v := chk.number(c["latency_ms"], "camera.latency_ms", minimum=-40.0,
+                                                      maximum=250.0)) is not None:
+                vals["latency_ms"] = float(v)
+            if "estimate_latency" in c and (b := chk.boolean(c["estimate_latency"],
+                                                             "camera.estimate_latency")) is not None:
+                vals["estimate_latency"] = b
             cam = CameraConfig(**vals)
             if cam.source == "folder" and cam.folder is None:
                 chk.error("camera.folder", "is required with camera.source: folder")

@@ -41,8 +41,10 @@ import numpy as np
 
 from streetnavd.camera.health import FrameHealth, FrameHealthConfig, FrameVerdict
 from streetnavd.camera.sources import Frame
+from streetnavd.core.geometry import CameraModel
 from streetnavd.core.guidance import Setpoint
 from streetnavd.core.navigator import NavResult
+from streetnavd.core.time_offset import TimeOffsetEstimator
 from streetnavd.log import get_logger
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.mission import Mission
@@ -80,6 +82,13 @@ class CoreSettings:
     camera_fail_action: str = "loiter"  # loiter | land | rtl
     camera_recover_frames: int = 3
     frame_health: FrameHealthConfig = field(default_factory=FrameHealthConfig)
+    #: Exposure to stamp of a frame (s): the configured value, or the start of the measured one.
+    camera_latency_s: float = 0.0
+    #: Measure the latency from the images (streetnavd.core.time_offset) and use it once trusted.
+    estimate_camera_latency: bool = True
+    #: The navigator waits for that (when it would start: climbing past vo_start_alt_m, or the
+    #: mission) at most this long, then starts with the configured latency and a warning.
+    camera_latency_wait_s: float = 10.0
 
 
 def safety_settings(safety: Any) -> dict[str, Any]:
@@ -100,6 +109,8 @@ def safety_settings(safety: Any) -> dict[str, Any]:
 class CoreCounters:
     frames: int = 0
     frames_without_telemetry: int = 0
+    frames_waiting_for_camera_timing: int = 0  # the navigator waited for the camera's latency
+    frames_out_of_order: int = 0  # exposure time not after the last one's (the latency jumped)
     estimates_sent: int = 0
     setpoints_sent: int = 0
     setpoints_withheld: int = 0  # a setpoint was due but the autopilot was not GUIDED+armed
@@ -147,6 +158,13 @@ class DaemonCore:
         self.health = FrameHealth(getattr(cam, "width_px", None), getattr(cam, "height_px", None),
                                   settings.frame_health)
         self._verdict: FrameVerdict | None = None  # of the frame process_frame just checked
+        #: The camera's latency, measured from the images (None: the configured one is used).
+        self.camera_timing = (TimeOffsetEstimator(cam, initial_latency_s=settings.camera_latency_s)
+                              if settings.estimate_camera_latency and isinstance(cam, CameraModel) else None)
+        #: Exposure time of the frame process_frame just took (its stamp less the latency).
+        self.last_exposure_s: float | None = None
+        self._timing_wait_since_s: float | None = None
+        self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self._last_frame_s: float | None = None
         #: Why the camera is failing now (a health verdict or "no_frames"), or None.
         self.camera_fault: str | None = None
@@ -388,8 +406,20 @@ class DaemonCore:
     # ---- frames ---------------------------------------------------------------------------------
 
     def process_frame(self, frame: Frame) -> NavResult | None:
-        """Run the navigator on a frame (pure computation; the asyncio runner calls it in a thread)."""
-        att = self.link.attitude_at(frame.t_s)
+        """Run the navigator on a frame (pure computation; the asyncio runner calls it in a thread).
+
+        The frame was exposed ``camera latency`` before its stamp: the attitude, the navigator's
+        time and the estimate sent all refer to that instant (:meth:`exposure_time_s`).
+        """
+        timing = self.camera_timing
+        if timing is not None and self.link.state.alt_m is not None:
+            was = timing.trusted
+            timing.observe(frame.image, frame.t_s, self._smoothed_attitudes)
+            if timing.trusted and not was:
+                log.info("camera_latency_measured", latency_ms=round(timing.latency_s * 1e3, 1),
+                         std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1))
+        t_exp = self.last_exposure_s = self.exposure_time_s(frame)
+        att = self.link.attitude_at(t_exp)
         alt = self.link.state.alt_m
         if att is None or alt is None:
             self.counters.frames_without_telemetry += 1
@@ -400,15 +430,46 @@ class DaemonCore:
                         and alt >= self.s.vo_start_alt_m)
             if not (flying_mission or climbing):
                 return None
+            if not self._camera_timing_ready(frame.t_s):
+                self.counters.frames_waiting_for_camera_timing += 1
+                return None
             self._nav_started = True
             self._calibrate_heading()
         verdict = self.health.check(frame.image)
         self._verdict = verdict
         if not verdict.usable:
             return None  # never navigate on a broken or repeated frame
+        if self._last_nav_exposure_s is not None and t_exp <= self._last_nav_exposure_s:
+            # The measured latency grew by more than a frame interval (it was first trusted
+            # after the navigator started): this frame would go back in time. Skip it.
+            self.counters.frames_out_of_order += 1
+            return None
+        self._last_nav_exposure_s = t_exp
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
-        args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, frame.t_s)
+        args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, t_exp)
         return self.navigator.step(*args) if flying_mission else self.navigator.step(*args, fly=False)
+
+    def _camera_timing_ready(self, now_s: float) -> bool:
+        """May the navigator start? Not on attitudes a latency off: wait (at most
+        ``camera_latency_wait_s``) until the measured latency is trusted."""
+        timing = self.camera_timing
+        if timing is None or timing.trusted:
+            return True
+        if self._timing_wait_since_s is None:
+            self._timing_wait_since_s = now_s
+        if now_s - self._timing_wait_since_s < self.s.camera_latency_wait_s:
+            return False
+        log.warning("camera_latency_not_measured", waited_s=round(now_s - self._timing_wait_since_s, 1),
+                    using_ms=round(timing.latency_s * 1e3, 1), pairs=timing.pairs)
+        return True
+
+    def _smoothed_attitudes(self, t_s):
+        return self.link.attitudes_at(t_s, smooth=self.camera_timing.config.attitude_smoothing)
+
+    def exposure_time_s(self, frame: Frame) -> float:
+        """When ``frame`` was exposed: its stamp less the measured (or configured) latency."""
+        latency = self.camera_timing.latency_s if self.camera_timing is not None else self.s.camera_latency_s
+        return frame.t_s - latency
 
     def publish(self, frame: Frame, result: NavResult | None, now_s: float, frame_ms: float | None = None,
                 truth_ned: tuple[float, float, float] | None = None) -> None:
@@ -425,8 +486,9 @@ class DaemonCore:
             if self.flight_log is not None:
                 self.flight_log.write(result, frame_ms, truth_ned)
             return
-        att = self.link.attitude_at(frame.t_s)
-        self.link.send_estimate(int(frame.t_s * 1e6), result.reported_north_m, result.reported_east_m,
+        t_exp = self.exposure_time_s(frame)
+        att = self.link.attitude_at(t_exp)
+        self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, att.yaw_rad, result.cov_ne_m2)
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint

@@ -58,6 +58,12 @@ class SimOptions:
     #: The camera renders with a model slightly off the calibrated one the navigator is given
     #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
     calibration_error: bool = True
+    #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
+    #: as from a real capture pipeline (sensor readout, driver and ISP buffers, decoding). None:
+    #: drawn per seed from ``camera_latency_range_s``; 0: frames stamped at their exposure.
+    camera_latency_s: float | None = None
+    camera_latency_range_s: tuple[float, float] = (0.03, 0.12)
+    camera_latency_jitter_s: float = 0.003  # plus up to this much (uniform) per frame
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
@@ -105,7 +111,11 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         tr = ap.truth()
         return tr.t_s, tr.pose, tr.velocity_ned_m_s
 
-    cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz)
+    latency_s = opts.camera_latency_s
+    if latency_s is None:
+        latency_s = float(np.random.default_rng([opts.seed, 9002]).uniform(*opts.camera_latency_range_s))
+    sim_cam = cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz, latency_s=latency_s,
+                                    jitter_s=opts.camera_latency_jitter_s if latency_s > 0 else 0.0, seed=opts.seed)
     if opts.camera_faults:
         from streetnavd.camera.faulty import FaultyCameraSource
 
@@ -137,22 +147,27 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 r = core.process_frame(frame)
                 ms = (time.perf_counter() - t0) * 1e3
                 tr = ap.truth()
-                core.publish(frame, r, t, ms, (tr.pose.north_m, tr.pose.east_m, tr.pose.down_m))
+                # The estimate is of the vehicle when the frame was exposed: truth then.
+                exposure = sim_cam.exposure_of(frame)
+                pose_exp = exposure[1] if exposure is not None else tr.pose
+                core.publish(frame, r, t, ms, (pose_exp.north_m, pose_exp.east_m, pose_exp.down_m))
                 if writer is not None and r is not None and writer.n_frames == 0:
                     for sample in core.ground_samples:  # the heading calibration's input, for replay
                         writer.add_telemetry(TelemetrySample(*sample))
+                t_exp = core.last_exposure_s if core.last_exposure_s is not None else frame.t_s
                 if writer is not None and r is not None:
                     # The recording keeps exactly what the navigator was given, so a replay of it
-                    # reproduces this flight's estimates (telemetry rows at the frame times).
-                    writer.add_frame(frame.t_s, frame.image)
-                    writer.add_truth(frame.t_s, tr.pose)
-                    writer.add_telemetry(TelemetrySample(frame.t_s, *core.last_inputs))
+                    # reproduces this flight's estimates (telemetry rows at the frame times, which
+                    # are the exposure times the daemon worked out).
+                    writer.add_frame(t_exp, frame.image)
+                    writer.add_truth(t_exp, pose_exp)
+                    writer.add_telemetry(TelemetrySample(t_exp, *core.last_inputs))
                 if r is not None:
                     if mission_start_t is None and r.flying:
                         mission_start_t = t
-                    ev.add(FrameRecord(t, (r.north_m, r.east_m), (tr.pose.north_m, tr.pose.east_m), r.mode,
+                    ev.add(FrameRecord(t_exp, (r.north_m, r.east_m), (pose_exp.north_m, pose_exp.east_m), r.mode,
                                        r.fix_applied, ms, climb=not r.flying,
-                                       fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, tr.pose)))
+                                       fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp)))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)
@@ -213,6 +228,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
         camera_calibration_error=calibration_error_report(camera, lens),
+        camera_latency_true_ms=round(latency_s * 1e3, 2),
+        **(core.camera_timing.report() if core.camera_timing is not None else {}),
     )
     return result
 

@@ -318,6 +318,10 @@ class VehicleLink:
         """AHRS attitude at ``t_s``: interpolated, or extrapolated with the rates past the newest."""
         return self._attitude.at(t_s)
 
+    def attitudes_at(self, t_s, smooth: int = 0):
+        """:meth:`attitude_at` for an array of times: (n, 3) roll, pitch, yaw in rad, or None."""
+        return self._attitude.at_many(t_s, smooth)
+
     # ---- sending --------------------------------------------------------------------------------
 
     def _on_send(self, msg) -> None:

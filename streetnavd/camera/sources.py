@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -238,27 +239,54 @@ class SimCameraSource(_RenderedCamera):
     """Renders a frame of the simulated city from the truth provider when one is due.
 
     ``truth`` returns (t_s, pose, velocity_ned) of the simulated vehicle; only the renderer sees
-    it. Frames are produced at ``fps`` on the simulation clock.
+    it. Frames are exposed at ``fps`` on the simulation clock and, like a real capture
+    pipeline's, reach the caller ``latency_s`` later (plus up to ``jitter_s``), stamped with
+    their arrival time as :class:`OpenCvSource` stamps them. The exposure's time and true pose
+    stay here (:meth:`exposure_of`, for the simulator's evaluation), not in the frame.
     """
 
-    def __init__(self, renderer, truth: Callable[[], tuple], fps: float = 20.0):
+    def __init__(self, renderer, truth: Callable[[], tuple], fps: float = 20.0, latency_s: float = 0.0,
+                 jitter_s: float = 0.0, seed: int = 0):
         super().__init__(renderer)
         self.truth = truth
         self.period_s = 1.0 / fps
+        self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self._rng = np.random.default_rng([seed, 4242])
         self._next_t: float | None = None
+        self._in_flight: deque[tuple[float, Frame, float, object]] = deque()  # (arrival, frame, exposure, pose)
+        self._exposures: dict[int, tuple[float, object]] = {}
 
     def latest(self) -> Frame | None:
         t_s, pose, vel = self.truth()
-        if -pose.down_m < self.MIN_ALT_M:
+        self._expose(t_s, pose, vel)
+        newest = None
+        while self._in_flight and self._in_flight[0][0] <= t_s + 1e-9:
+            newest = self._in_flight.popleft()  # the newest arrived frame wins, as in LatestSlot
+        if newest is None:
             return None
+        arrival, frame, t_exp, pose_exp = newest
+        self._exposures = {frame.index: (t_exp, pose_exp)}
+        return Frame(frame.image, arrival, frame.index)
+
+    def exposure_of(self, frame: Frame) -> tuple[float, object] | None:
+        """(time, true pose) of the exposure of the frame :meth:`latest` returned last."""
+        return self._exposures.get(frame.index)
+
+    def _expose(self, t_s: float, pose, vel) -> None:
+        if -pose.down_m < self.MIN_ALT_M:
+            return
         if self._next_t is None:
             self._next_t = t_s
         if t_s + 1e-9 < self._next_t:
-            return None
+            return
         self._next_t += self.period_s
         if self._next_t < t_s:  # fell behind: skip, as a real camera would not queue
             self._next_t = t_s + self.period_s
-        return self._frame(pose, t_s, vel)
+        frame = self._frame(pose, t_s, vel)
+        if frame is not None:
+            delay = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0)
+            self._in_flight.append((t_s + delay, frame, t_s, pose))
 
 
 class SimStateCameraSource(_RenderedCamera):

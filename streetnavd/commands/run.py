@@ -186,6 +186,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
                                 auto_takeoff=cfg.flight.auto_takeoff,
                                 takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
                                 on_complete=cfg.flight.on_complete or mission.guidance.on_complete,
+                                camera_latency_s=cfg.camera.latency_ms / 1000.0,
+                                estimate_camera_latency=cfg.camera.estimate_latency,
                                 **safety_settings(cfg.safety))
         core = DaemonCore(mission, Navigator(mission, camera), link, settings, services.flight_log)
         log.info("daemon_start", mavlink=cfg.mavlink.url, mission=str(mission_path),

@@ -45,6 +45,19 @@ def rotation_ned_from_body(roll_rad: float, pitch_rad: float, yaw_rad: float) ->
     )
 
 
+def rotations_ned_from_body(rpy_rad: np.ndarray) -> np.ndarray:
+    """Many :func:`rotation_ned_from_body` at once: ``rpy_rad`` (n, 3) -> (n, 3, 3)."""
+    rpy = np.asarray(rpy_rad, dtype=np.float64).reshape(-1, 3)
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    r = np.empty((len(rpy), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = -sp, cp * sr, cp * cr
+    return r
+
+
 def euler_from_rotation(r_ned_from_body: np.ndarray) -> tuple[float, float, float]:
     """Inverse of :func:`rotation_ned_from_body`: returns (roll_rad, pitch_rad, yaw_rad)."""
     r = r_ned_from_body

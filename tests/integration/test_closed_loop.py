@@ -78,6 +78,20 @@ def test_every_accepted_fix_is_logged_and_measured_against_truth(flight):
     assert rep["fix_error_m"]["p95"] < 1.5
 
 
+def test_the_camera_latency_is_measured_from_the_images(flight):
+    """Frames reach the daemon 30-120 ms after their exposure (seed 0: 111.6 ms, plus 0-3 ms of
+    jitter), stamped on arrival; nothing is configured: the daemon measures the latency from the
+    vibration in the images and uses it (core/time_offset.py)."""
+    rep = flight[0].report
+    true_ms = rep["camera_latency_true_ms"] + 1.5  # the jitter's mean
+    assert 30.0 <= rep["camera_latency_true_ms"] <= 120.0
+    assert abs(rep["camera_latency_ms"] - true_ms) < 3.0, rep
+    assert rep["camera_latency_used_ms"] == rep["camera_latency_ms"]
+    assert rep["camera_latency_std_ms"] < 5.0
+    # Truth is taken at the exposure: the climb's error would be metres with the stamps as given.
+    assert rep["climb"]["rms_error_m"] < 1.2
+
+
 def test_track_csv_is_the_documented_format(flight):
     _, out = flight
     with open(out / "log" / "track.csv", newline="") as fh:

@@ -35,21 +35,27 @@ def _f(rows, key):
     return np.array([float(r[key]) if r[key] != "" else math.nan for r in rows])
 
 
+def _arrival_s(res, rows):
+    """When each logged frame reached the daemon: the fog is on the frames that arrive in FOG_S,
+    rows are stamped with the exposure, the camera's latency earlier (core/time_offset.py)."""
+    return _f(rows, "t_s") + res.report["camera_latency_used_ms"] / 1000.0
+
+
 def test_fog_is_a_vo_failure_not_a_camera_failure(foggy):
     res, rows = foggy
     nav = res.report["navigation"]
     assert nav["vo_lost_events"] == 1
     assert nav["longest_vo_outage_s"] == pytest.approx(FOG_S[1] - FOG_S[0], abs=0.2)
     assert res.report["daemon"].get("camera_failures", 0) == 0
-    t, ok = _f(rows, "t_s"), _f(rows, "vo_ok")
-    during = (t > FOG_S[0] + 0.1) & (t < FOG_S[1])
+    t, ok = _arrival_s(res, rows), _f(rows, "vo_ok")
+    during = (t > FOG_S[0] + 0.1) & (t < FOG_S[1] - 0.005)
     assert during.sum() >= 70 and not ok[during].any()  # every fog frame failed VO, with a reason
     assert all(rows[i]["vo_reason"] for i in np.flatnonzero(during))
 
 
 def test_the_vehicle_holds_during_the_outage_and_flies_on_after(foggy):
-    _, rows = foggy
-    t = _f(rows, "t_s")
+    res, rows = foggy
+    t = _arrival_s(res, rows)
     n, e = _f(rows, "truth_north_m"), _f(rows, "truth_east_m")
     speed = np.hypot(np.gradient(n, t), np.gradient(e, t))
     cmd = np.hypot(_f(rows, "vn_cmd_m_s"), _f(rows, "ve_cmd_m_s"))
@@ -64,8 +70,8 @@ def test_the_vehicle_holds_during_the_outage_and_flies_on_after(foggy):
 
 
 def test_no_jump_and_a_bounded_error_through_the_outage(foggy):
-    _, rows = foggy
-    t = _f(rows, "t_s")
+    res, rows = foggy
+    t = _arrival_s(res, rows)
     rep_n, rep_e = _f(rows, "reported_north_m"), _f(rows, "reported_east_m")
     err = _f(rows, "error_m")
     window = (t > FOG_S[0] - 1.0) & (t < FOG_S[1] + 3.0)

@@ -29,6 +29,13 @@ def test_paths_resolve_relative_to_the_file(tmp_path):
     assert cfg.mavlink.url == "serial:/dev/serial0:921600"
 
 
+def test_camera_latency_keys(tmp_path):
+    cfg = load_config(_write(tmp_path, "camera: {latency_ms: 85, estimate_latency: false}\n"))
+    assert cfg.camera.latency_ms == 85.0 and cfg.camera.estimate_latency is False
+    default = load_config(_write(tmp_path, ""))
+    assert default.camera.latency_ms == 0.0 and default.camera.estimate_latency is True
+
+
 @pytest.mark.parametrize(("text", "field", "message"), [
     ("mavlink: {url: 'udp://1.2.3.4:5'}\n", "mavlink.url", "SCHEME:HOST:PORT"),
     ("mavlink: {url: 'serial:/dev/ttyS0'}\n", "mavlink.url", "serial:DEVICE:BAUD"),
@@ -38,6 +45,8 @@ def test_paths_resolve_relative_to_the_file(tmp_path):
     ("mavlink: {signing: {require: true}}\n", "mavlink.signing.require", "needs mavlink.signing.key_file"),
     ("camera: {source: usb}\n", "camera.source", "must be one of"),
     ("camera: {source: folder}\n", "camera.folder", "is required"),
+    ("camera: {latency_ms: 900}\n", "camera.latency_ms", "at most 250"),
+    ("camera: {estimate_latency: 1}\n", "camera.estimate_latency", "true or false"),
     ("flight: {auto_takeoff: 'yes'}\n", "flight.auto_takeoff", "true or false"),
     ("flight: {camera_fail_action: crash}\n", "flight.camera_fail_action", "must be one of"),
     ("logging: {level: loud}\n", "logging.level", "must be one of"),

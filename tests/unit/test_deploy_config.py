@@ -32,7 +32,8 @@ def test_documented_defaults_are_the_defaults():
     assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
                                     "heartbeat_timeout_s", "signing"}
-    assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed"}
+    assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed", "latency_ms",
+                                   "estimate_latency"}
     assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete"}
     assert set(data["safety"]) == set(SAFETY_KEYS)
 

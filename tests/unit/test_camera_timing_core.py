@@ -1,0 +1,86 @@
+"""DaemonCore and the camera's latency: the navigator is given exposure times, waits (bounded) for
+a measured latency, and never gets a frame that goes back in time."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from streetnavd.camera.sources import Frame
+from streetnavd.core.geometry import CameraModel
+from streetnavd.daemon import PHASE_MISSION, CoreSettings, DaemonCore
+from streetnavd.mavlink.constants import CopterMode
+from streetnavd.mission import Mission, Origin, Waypoint
+from tests.unit.test_safety_core import H, Nav, RecordingLink, W
+
+
+class TimedNav(Nav):
+    camera = CameraModel.default(W, H)
+
+    def __init__(self):
+        super().__init__()
+        self.times = []
+
+    def step(self, image, roll, pitch, yaw, alt, t):
+        self.times.append(t)
+        return super().step(image, roll, pitch, yaw, alt, t)
+
+
+class LevelLink(RecordingLink):
+    """A vehicle that does not vibrate: the latency cannot be measured."""
+
+    def attitudes_at(self, t, smooth=0):
+        return np.zeros((len(t), 3))
+
+
+def _core(**settings):
+    mission = Mission(name="m", altitude_m=50.0, waypoints=(Waypoint("a", 300.0, 0.0),),
+                      origin=Origin(56.0, 84.0, 100.0))
+    link = LevelLink()
+    link.state.custom_mode = int(CopterMode.GUIDED)
+    link.state.armed = True
+    link.state.alt_m = 50.0
+    core = DaemonCore(mission, TimedNav(), link, CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
+    core.tick(0.0)
+    assert core.phase == PHASE_MISSION
+    return core, link
+
+
+def _frames(core, n, start=1):
+    rng = np.random.default_rng(0)
+    for k in range(start, start + n):
+        core.tick(0.05 * k)
+        fr = Frame(rng.integers(40, 200, (H, W), dtype=np.uint8), 0.05 * k, k)
+        core.publish(fr, core.process_frame(fr), 0.05 * k)
+
+
+def test_without_a_measured_latency_the_navigator_waits_then_starts_on_the_configured_one():
+    core, _ = _core(camera_latency_s=0.08, camera_latency_wait_s=3.0)
+    _frames(core, 100)  # 5 s of frames that give no latency
+    nav = core.navigator
+    assert core.camera_timing is not None and not core.camera_timing.trusted
+    waited = core.counters.frames_waiting_for_camera_timing
+    assert waited == 60  # 3 s at 20 Hz
+    assert len(nav.times) == 100 - waited
+    # The navigator's times are the exposures: the stamps less the configured 80 ms.
+    assert np.allclose(nav.times, 0.05 * np.arange(waited + 1, 101) - 0.08)
+
+
+def test_with_estimation_off_the_configured_latency_is_used_at_once():
+    core, _ = _core(camera_latency_s=0.05, estimate_camera_latency=False)
+    _frames(core, 20)
+    assert core.camera_timing is None
+    assert core.counters.frames_waiting_for_camera_timing == 0
+    assert np.allclose(core.navigator.times, 0.05 * np.arange(1, 21) - 0.05)
+
+
+def test_a_frame_that_would_go_back_in_time_is_skipped():
+    core, _ = _core(camera_latency_s=0.0, camera_latency_wait_s=0.0)
+    _frames(core, 10)
+    core.camera_timing._trusted_s = 0.12  # the latency measured only now, 120 ms: a jump of 2.4 frames
+    _frames(core, 10, start=11)
+    times = core.navigator.times
+    assert core.counters.frames_out_of_order == 2  # 0.55 - 0.12 and 0.60 - 0.12 are before 0.50
+    assert all(b > a for a, b in itertools.pairwise(times))
+    assert times[10] == 0.05 * 13 - 0.12
