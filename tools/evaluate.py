@@ -81,6 +81,8 @@ def main() -> int:
                      "vo_only_complete": vo["mission_complete"], "frame_ms_p50": lm["frame_ms_p50"],
                      "frame_ms_p99": lm["frame_ms_p99"], "sim_wall_s": lm["sim_wall_s"],
                      "fix_error_p50_m": lm.get("fix_error_m", {}).get("p50"),
+                     "camera_latency_true_ms": lm.get("camera_latency_true_ms"),
+                     "camera_latency_ms": lm.get("camera_latency_ms"),
                      **{k: lm.get("attitude_error_budget", {}).get(k) for k in ("tilt_rms_m", "rest_rms_m",
                                                                                  "rest_max_m")}})
 
@@ -110,19 +112,20 @@ def main() -> int:
     summary["targets_met"] = ok
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
-             "| AHRS tilt rms m | rest rms / max m | VO-only max m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['mission_complete']} | {r['rms_error_m']} | {r['max_error_m']} | "
                      f"{r['rms_error_near_landmarks_m']} | {r['final_error_m']} | {r['fixes_accepted']}/"
                      f"{r['fixes_rejected']} | {r['fix_error_p50_m']} | {r['tilt_rms_m']} | "
-                     f"{r['rest_rms_m']} / {r['rest_max_m']} | {r['vo_only_max_error_m']} |")
+                     f"{r['rest_rms_m']} / {r['rest_max_m']} | {r['vo_only_max_error_m']} | "
+                     f"{r['camera_latency_true_ms']} / {r['camera_latency_ms']} |")
     med, worst = summary["median"], summary["worst"]
     lines.append(f"| **median** | | {med['rms_error_m']} | {med['max_error_m']} | "
                  f"{med['rms_error_near_landmarks_m']} | | | {med.get('fix_error_p50_m')} | {med.get('tilt_rms_m')} | "
-                 f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med['vo_only_max_error_m']} |")
+                 f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med['vo_only_max_error_m']} | |")
     lines.append(f"| **worst** | {summary['all_complete']} | {worst['rms_error_m']} | {worst['max_error_m']} | "
-                 f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) |")
+                 f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) | |")
     lines.append(f"\nSeeds beating the paper (near-landmark rms < 1.4 m and max < 2.8 m): "
                  f"{summary['seeds_beating_paper']}/{len(rows)}.")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
