@@ -411,13 +411,7 @@ class DaemonCore:
         The frame was exposed ``camera latency`` before its stamp: the attitude, the navigator's
         time and the estimate sent all refer to that instant (:meth:`exposure_time_s`).
         """
-        timing = self.camera_timing
-        if timing is not None and self.link.state.alt_m is not None:
-            was = timing.trusted
-            timing.observe(frame.image, frame.t_s, self._smoothed_attitudes)
-            if timing.trusted and not was:
-                log.info("camera_latency_measured", latency_ms=round(timing.latency_s * 1e3, 1),
-                         std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1))
+        self._measure_camera_latency(frame)
         t_exp = self.last_exposure_s = self.exposure_time_s(frame)
         att = self.link.attitude_at(t_exp)
         alt = self.link.state.alt_m
@@ -448,6 +442,16 @@ class DaemonCore:
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
         args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, t_exp)
         return self.navigator.step(*args) if flying_mission else self.navigator.step(*args, fly=False)
+
+    def _measure_camera_latency(self, frame: Frame) -> None:
+        timing = self.camera_timing
+        if timing is None or self.link.state.alt_m is None:
+            return
+        was = timing.trusted
+        timing.observe(frame.image, frame.t_s, self._smoothed_attitudes)
+        if timing.trusted and not was:
+            log.info("camera_latency_measured", latency_ms=round(timing.latency_s * 1e3, 1),
+                     std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1))
 
     def _camera_timing_ready(self, now_s: float) -> bool:
         """May the navigator start? Not on attitudes a latency off: wait (at most

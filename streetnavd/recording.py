@@ -327,9 +327,12 @@ class Recording:
         yaw = float(np.interp(t_s, tr[:, 0], np.unwrap(tr[:, 6])))
         return Pose(*vals, yaw_rad=math.remainder(yaw, 2 * math.pi))
 
-    def frames(self) -> Iterator[RecordedFrame]:
+    def frames(self, latency_s: float = 0.0) -> Iterator[RecordedFrame]:
+        """The frames in time order; ``latency_s``: their times are that much after the exposure
+        (telemetry, truth and the frame's time are then those of the exposure)."""
         for i, (t, rel) in enumerate(self._frame_rows):
-            yield RecordedFrame(i, t, self.dir / rel, self.telemetry.at(t), self.truth_at(t))
+            t_exp = t - latency_s
+            yield RecordedFrame(i, t_exp, self.dir / rel, self.telemetry.at(t_exp), self.truth_at(t_exp))
 
 
 def _read_frames_csv(path: Path) -> list[tuple[float, str]]:

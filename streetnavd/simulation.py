@@ -9,6 +9,7 @@ never sees the truth; only the renderer and the evaluator do.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -64,6 +65,9 @@ class SimOptions:
     camera_latency_s: float | None = None
     camera_latency_range_s: tuple[float, float] = (0.03, 0.12)
     camera_latency_jitter_s: float = 0.003  # plus up to this much (uniform) per frame
+    #: The AHRS's wandering roll/pitch bias (sim/sensors.py). False only to measure what it costs
+    #: (tools/evaluate.py --no-ahrs-tilt-bias): no camera measurement can remove it.
+    ahrs_tilt_bias: bool = True
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
@@ -96,6 +100,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         start_yaw_rad=mission.start_yaw_rad + align_err_rad,
         unix_time_at_start_s=1_700_000_000.0 + opts.seed,
     )
+    if not opts.ahrs_tilt_bias:
+        ap_cfg = dataclasses.replace(ap_cfg, ahrs=dataclasses.replace(ap_cfg.ahrs, roll_pitch_bias_std_rad=0.0))
     ap = FakeAutopilot(ap_cfg, links=["udpin:127.0.0.1:0"], clock=clock, signing_key=opts.signing_key,
                        require_signing=opts.signing_key is not None)
     port = ap.link_ports()[0]

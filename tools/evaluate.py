@@ -33,7 +33,7 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
-def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False) -> dict:
+def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True) -> dict:
     tag = "landmarks" if use_landmarks else "vo_only"
     path = Path(out_dir) / f"seed{seed:02d}-{tag}.json"
     if resume and path.is_file():  # a finished run of an interrupted evaluation is kept
@@ -45,7 +45,7 @@ def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False) -> d
     from streetnavd.simulation import SimOptions, run_simulation
 
     scenario = build_scenario("paper", seed)
-    res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks))
+    res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias))
     path.write_text(json.dumps(res.report, indent=2) + "\n")
     return res.report
 
@@ -56,13 +56,17 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("out/evaluation"))
     ap.add_argument("--resume", action="store_true", help="keep the reports of runs already in --out")
+    ap.add_argument("--no-ahrs-tilt-bias", action="store_true",
+                    help="diagnostic: fly without the AHRS's roll/pitch bias (what the navigator does apart from "
+                         "the error no camera measurement removes); not the targets' scenario")
     args = ap.parse_args()
     seeds = parse_seeds(args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     jobs = [(s, lm) for s in seeds for lm in (True, False)]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume) for job in jobs}
+        futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume, not args.no_ahrs_tilt_bias)
+                   for job in jobs}
         results = {}
         for job, fut in futures.items():
             results[job] = fut.result()
@@ -91,6 +95,7 @@ def main() -> int:
 
     summary = {
         "seeds": seeds,
+        "ahrs_tilt_bias": not args.no_ahrs_tilt_bias,
         "all_complete": all(r["mission_complete"] for r in rows),
         "median": {k: round(statistics.median(col(k)), 4)
                    for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m", "vo_only_max_error_m",

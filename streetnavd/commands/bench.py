@@ -70,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"bench {report['size']}, {report['frames']} frames ({report['landmark_frames']} within "
               f"{NEAR_M:.0f} m of a landmark), {report['threads']} thread")
-        for stage in ("vo", "landmark", "frame", "street"):
-            print(f"  {stage:9s} p50 {report[f'{stage}_ms_p50']:7.2f} ms   p99 {report[f'{stage}_ms_p99']:7.2f} ms")
+        for stage in ("camera_timing", "vo", "landmark", "frame", "street"):
+            print(f"  {stage:13s} p50 {report[f'{stage}_ms_p50']:7.2f} ms   p99 {report[f'{stage}_ms_p99']:7.2f} ms")
         print(f"  VO increments {report['vo_ok_frames']}/{report['frames']}, landmark fixes accepted "
               f"{report['landmark_fixes_accepted']}/{report['landmark_frames']}, street headings "
               f"{report['street_heading_frames']}/{report['frames']}")
@@ -83,9 +83,11 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
     import cv2
     import numpy as np
 
+    from streetnavd.attitude_history import AttitudeHistory
     from streetnavd.core.geometry import CameraModel
     from streetnavd.core.landmark import LandmarkMatcher
     from streetnavd.core.street_heading import StreetHeadingMeter
+    from streetnavd.core.time_offset import TimeOffsetEstimator
     from streetnavd.core.vo import VisualOdometry
     from streetnavd.sim.render import Renderer
     from streetnavd.sim.trajectory import fly_waypoints
@@ -119,7 +121,9 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
     cov = np.eye(2) * 4.0
     vo = VisualOdometry(cam)
     street = StreetHeadingMeter(cam, mission.street_map) if mission.street_map is not None else None
-    vo_ms, lm_ms, frame_ms, street_ms = [], [], [], []
+    timing = TimeOffsetEstimator(cam)  # the daemon's camera-latency measurement, on every frame
+    history = AttitudeHistory()
+    vo_ms, lm_ms, frame_ms, street_ms, timing_ms = [], [], [], [], []
     vo_ok = lm_tried = lm_accepted = street_ok = 0
     t_offset = samples[0].t_s
     if profiler is not None:
@@ -129,13 +133,17 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
         roll, pitch = p.roll_rad + bias_rp, p.pitch_rad + bias_rp
         yaw, alt = p.yaw_rad + bias_yaw, p.alt_m + bias_alt
         t_s = k / RATE_HZ + t_offset  # monotonic even where the sample list wraps around
+        history.add(t_s, roll, pitch, yaw)
+        tt = time.perf_counter()
+        timing.observe(img, t_s, lambda t: history.at_many(t, timing.config.attitude_smoothing))
         t0 = time.perf_counter()
+        timing_ms.append(1e3 * (t0 - tt))
         r = vo.step(img, roll, pitch, yaw, alt, t_s)
         t1 = time.perf_counter()
         vo_ms.append(1e3 * (t1 - t0))
         vo_ok += r.ok
         i, d = nearest(s)
-        total = t1 - t0
+        total = t1 - tt
         if d < NEAR_M:
             e = rng.normal(0.0, 1.5, 2)
             t2 = time.perf_counter()
@@ -169,6 +177,8 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
         "street_ms_p50": _percentile(street_ms, 50),
         "street_ms_p99": _percentile(street_ms, 99),
         "street_heading_frames": street_ok,
+        "camera_timing_ms_p50": _percentile(timing_ms, 50),
+        "camera_timing_ms_p99": _percentile(timing_ms, 99),
         "vo_ok_frames": vo_ok,
         "threads": cv2.getNumThreads(),
     }

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -24,6 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="track.csv to write")
     parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
     parser.add_argument("--no-landmarks", action="store_true", help="VO only (the baseline)")
+    parser.add_argument("--camera-latency-ms", default="0", metavar="MS|auto",
+                        help="the frames' times are this much after their exposure (0: frames.csv has exposure "
+                             "times, as a sim recording does); auto: measure it from the images first, as the "
+                             "daemon does (core/time_offset.py)")
     parser.add_argument("--advance", choices=("closest_approach", "thr2"), default="closest_approach",
                         help="how a waypoint is passed: at its closest approach (default: the recorded aircraft "
                              "flew its own path) or by d < thr2 as in the closed loop (to reproduce a sim run)")
@@ -39,12 +44,27 @@ def run(args: argparse.Namespace) -> int:
     from streetnavd.recording import Recording
 
     cv2.setNumThreads(1)
+    latency_arg = str(args.camera_latency_ms).strip().lower()
+    if latency_arg != "auto":
+        try:
+            latency_s = float(latency_arg) / 1000.0
+        except ValueError:
+            print(f"replay: --camera-latency-ms must be a number of ms or auto, not {args.camera_latency_ms!r}",
+                  file=sys.stderr)
+            return 2
     rec = Recording(args.dir, telemetry_path=args.telemetry, mission_path=args.mission)
     mission = rec.mission()
+    timing = None
+    if latency_arg == "auto":
+        timing = measure_latency(rec)
+        latency_s = timing.latency_s
+        print(f"camera latency measured: {latency_s * 1e3:.1f} ms"
+              + (f" (std {timing.std_s * 1e3:.1f} ms)" if timing.std_s is not None else "")
+              + ("" if timing.trusted else " - NOT trusted (too little vibration?): 0 used"))
     nav = Navigator(mission, rec.camera, NavConfig(use_landmarks=not args.no_landmarks, advance=args.advance))
     ev = Evaluator([(w.north_m, w.east_m) for w in mission.waypoints if w.landmark is not None],
                    mission.guidance.thr1_m)
-    first_t = next(iter(rec.frames())).t_s if len(rec) else 0.0
+    first_t = next(iter(rec.frames(latency_s))).t_s if len(rec) else 0.0
     offset = nav.calibrate_heading(rec.telemetry.ground_yaws_before(first_t))
     if offset is not None:
         print(f"heading calibrated on the ground: AHRS offset {math.degrees(offset):.2f} deg")
@@ -52,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     t_wall = time.perf_counter()
     passed = []
     with FlightLog(args.out) as log:
-        for frame in rec.frames():
+        for frame in rec.frames(latency_s):
             img = frame.image()
             tel = frame.telemetry
             t0 = time.perf_counter()
@@ -78,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         vo_failures=dict(nav.vo_failures),
         navigation=nav.health_report(),
         sim_wall_s=round(time.perf_counter() - t_wall, 3),
+        **(timing.report() if timing is not None else {"camera_latency_used_ms": round(latency_s * 1e3, 2)}),
     )
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
@@ -88,3 +109,22 @@ def run(args: argparse.Namespace) -> int:
     print("replay:", ", ".join(f"{k}={v}" for k, v in summary.items()))
     print(f"track: {args.out}")
     return 0 if nav.complete else 1
+
+
+def measure_latency(rec):
+    """The camera latency of a recording, measured over all its frames as the daemon does in flight:
+    the telemetry reaches the attitude history up to each frame's time, the frame goes to the
+    estimator (core/time_offset.py)."""
+    from streetnavd.attitude_history import AttitudeHistory
+    from streetnavd.core.time_offset import TimeOffsetEstimator
+
+    tel = rec.telemetry
+    history = AttitudeHistory(maxlen=512)
+    timing = TimeOffsetEstimator(rec.camera)
+    k = 0
+    for frame in rec.frames():
+        while k < tel.t_s.size and tel.t_s[k] <= frame.t_s:
+            history.add(float(tel.t_s[k]), float(tel.roll[k]), float(tel.pitch[k]), float(tel.yaw_raw[k]))
+            k += 1
+        timing.observe(frame.image(), frame.t_s, lambda t: history.at_many(t, timing.config.attitude_smoothing))
+    return timing

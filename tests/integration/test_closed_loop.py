@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -118,3 +119,31 @@ def test_replay_of_the_recording_reproduces_the_in_loop_track(flight, tmp_path):
     assert [a["fix"] for a in loop] == [b["fix"] for b in rep]
     r = json.loads(report.read_text())
     assert r["mission_complete"] is True and r["rms_error_m"] is not None
+
+
+def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, tmp_path):
+    """A recording whose frames are stamped 80 ms after their exposure (as a script around
+    VideoCapture.read would stamp them): ``--camera-latency-ms auto`` measures it and the replay is
+    as good as over the exposure-stamped original; taken as exposure times, it is not."""
+    _, out = flight
+    rec, late = out / "rec", tmp_path / "late"
+    shutil.copytree(rec, late, ignore=shutil.ignore_patterns("frames"))
+    rows = _rows(rec / "frames.csv")[:500]  # the climb and the start of the first leg
+    with open(late / "frames.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "file"])
+        for r in rows:
+            w.writerow([f"{float(r['t_s']) + 0.08:.6f}", str(rec / r["file"])])
+    errors = {}
+    for label, latency in (("auto", "auto"), ("as stamped", "0")):
+        report = tmp_path / f"{label}.json"
+        main(["replay", str(late), "--camera-latency-ms", latency, "--advance", "thr2",
+              "--out", str(tmp_path / f"{label}.csv"), "--report", str(report)])
+        errors[label] = json.loads(report.read_text())
+    auto = errors["auto"]
+    assert auto["camera_latency_ms"] == pytest.approx(80.0, abs=3.0)
+    assert auto["camera_latency_used_ms"] == auto["camera_latency_ms"]
+    # Against the in-loop track over the same frames (exposure-stamped): the same, within noise.
+    loop = np.array([float(r["error_m"]) for r in _rows(out / "log" / "track.diagnostics.csv")[:500]])
+    assert auto["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(loop**2))), abs=0.15)
+    assert errors["as stamped"]["rms_error_m"] > 2.0 * auto["rms_error_m"]

@@ -29,10 +29,11 @@ def test_bench_report_has_the_documented_keys(paper):
     assert report["size"] == "200x160" and report["frames"] == 12
     assert report["threads"] == 1
     assert report["landmark_frames"] > 0  # the timed frames start at the first landmark
-    for stage in ("vo", "landmark", "frame", "street"):
+    for stage in ("camera_timing", "vo", "landmark", "frame", "street"):
         p50, p99 = report[f"{stage}_ms_p50"], report[f"{stage}_ms_p99"]
         assert 0 < p50 <= p99
-    assert report["frame_ms_p50"] >= report["vo_ms_p50"]  # a frame is VO plus, near landmarks, the matcher
+    # A frame is the latency measurement and VO plus, near landmarks, the matcher.
+    assert report["frame_ms_p50"] >= report["vo_ms_p50"]
     assert 0 <= report["street_heading_frames"] <= 12  # the paper scenario's mission has a street map
 
 

@@ -43,6 +43,11 @@ def test_bad_camera_size_is_a_usage_error():
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
 
 
+def test_bad_replay_latency_is_a_usage_error(tmp_path):
+    r = _run("replay", str(tmp_path), "--camera-latency-ms", "fast", "--out", str(tmp_path / "t.csv"))
+    assert r.returncode == 2 and "must be a number of ms or auto" in r.stderr
+
+
 def test_sim_flyover_writes_a_replayable_recording(tmp_path):
     out = tmp_path / "rec"
     report = tmp_path / "report.json"
