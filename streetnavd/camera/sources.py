@@ -8,6 +8,7 @@ through ``cv2.VideoCapture``; the simulated camera renders from the simulator's 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -18,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from streetnavd.attitude_history import euler_rates
 from streetnavd.errors import InputError
 from streetnavd.log import get_logger
 
@@ -335,8 +337,6 @@ class SimStateCameraSource(_RenderedCamera):
                         (float(msg.vn), float(msg.ve), float(msg.vd)))
 
     def _set_truth(self, now_s: float, lat_deg: float, lon_deg: float, down_m: float, att, vel) -> None:
-        import math
-
         from streetnavd.core.geometry import Pose
         from streetnavd.mission import geodetic_to_ned
 
@@ -346,7 +346,10 @@ class SimStateCameraSource(_RenderedCamera):
             return
         n, e = geodetic_to_ned(lat_deg, lon_deg, self.origin)
         pose = Pose(n, e, down_m, float(att.roll), float(att.pitch), float(att.yaw))
-        self._truth = (now_s, pose, vel)
+        rates = tuple(float(getattr(att, k, 0.0)) for k in ("xgyro", "ygyro", "zgyro"))
+        if not all(math.isfinite(v) for v in rates):
+            rates = (0.0, 0.0, 0.0)
+        self._truth = (now_s, pose, vel, euler_rates(pose.roll_rad, pose.pitch_rad, *rates))
         self.truth_messages += 1
 
     def latest(self) -> Frame | None:
@@ -360,8 +363,12 @@ class SimStateCameraSource(_RenderedCamera):
         self._next_t = max(self._next_t + self.period_s, now)
         from dataclasses import replace
 
-        t_recv, pose, vel = self._truth
+        t_recv, pose, vel, rates = self._truth
+        # Moved forward to the frame time, attitude too: under vibration the airframe turns tens
+        # of degrees a second, and a truth message up to a period old would be a timing jitter
+        # that no real camera has.
         dt = max(0.0, min(0.2, now - t_recv))
         pose = replace(pose, north_m=pose.north_m + vel[0] * dt, east_m=pose.east_m + vel[1] * dt,
-                       down_m=pose.down_m + vel[2] * dt)
+                       down_m=pose.down_m + vel[2] * dt, roll_rad=pose.roll_rad + rates[0] * dt,
+                       pitch_rad=pose.pitch_rad + rates[1] * dt, yaw_rad=pose.yaw_rad + rates[2] * dt)
         return self._frame(pose, now, vel)

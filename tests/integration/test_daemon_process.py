@@ -7,6 +7,7 @@ reads the vehicle's true position from a second link of the fake autopilot.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import socket
@@ -108,5 +109,11 @@ def test_daemon_flies_a_short_mission_against_the_fake_autopilot_process(paper, 
         if "gcs" in locals():
             gcs.close()
     assert daemon.returncode == 0, errors["daemon"][-3000:]
+    # The daemon measured its camera's latency from the frames (in its frame thread, on ATTITUDE
+    # over UDP): the sim camera renders the SIM_STATE truth moved to the frame time, so what is
+    # left is the link's and the loop's delay, ~10 ms (measured 9.5).
+    events = [json.loads(line) for line in errors["daemon"].splitlines() if line.startswith("{")]
+    measured = [e for e in events if e.get("event") == "camera_latency_measured"]
+    assert measured and -5.0 <= measured[0]["latency_ms"] <= 40.0, measured
     tracks = list((tmp_path / "logs").glob("*/track.csv"))
     assert tracks and tracks[0].read_text().count("\n") > 50
