@@ -45,6 +45,7 @@ from streetnavd.core.geometry import CameraModel
 from streetnavd.core.guidance import Setpoint
 from streetnavd.core.navigator import NavResult
 from streetnavd.core.time_offset import TimeOffsetEstimator
+from streetnavd.estimate_delay import EstimateDelayCheck
 from streetnavd.log import get_logger
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.mission import Mission
@@ -165,6 +166,8 @@ class DaemonCore:
         self.last_exposure_s: float | None = None
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
+        self.delay_check = EstimateDelayCheck()
+        self._processing_ms = 0.0  # a running mean of the frame processing time
         self._last_frame_s: float | None = None
         #: Why the camera is failing now (a health verdict or "no_frames"), or None.
         self.camera_fault: str | None = None
@@ -206,6 +209,7 @@ class DaemonCore:
             link.request_streams()
             self._streams_requested = True
         self._maybe_send_origin(now_s)
+        self._check_estimate_delay(now_s)
         if self.phase == PHASE_WAIT_LINK:
             self.phase = PHASE_READY
         self._fly(now_s)
@@ -453,6 +457,21 @@ class DaemonCore:
             log.info("camera_latency_measured", latency_ms=round(timing.latency_s * 1e3, 1),
                      std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1))
 
+    def _check_estimate_delay(self, now_s: float) -> None:
+        """Once the latency is known: is the autopilot's EKF told the estimate is that late?"""
+        timing = self.camera_timing
+        if timing is not None and not timing.trusted:
+            return
+        latency_s = timing.latency_s if timing is not None else self.s.camera_latency_s
+        st = self.link.state
+        ask, mismatch = self.delay_check.step(now_s, st.autopilot_type, st.params, latency_s, self._processing_ms)
+        if ask is not None:
+            self.link.request_param(ask)
+        if mismatch is not None:
+            log.warning("estimate_delay_mismatch", **mismatch,
+                        hint=f"set {mismatch['param']} to {mismatch['recommended_ms']:.0f} (camera latency + "
+                             "processing) so that the EKF fuses the estimate at its time")
+
     def _camera_timing_ready(self, now_s: float) -> bool:
         """May the navigator start? Not on attitudes a latency off: wait (at most
         ``camera_latency_wait_s``) until the measured latency is trusted."""
@@ -479,6 +498,8 @@ class DaemonCore:
                 truth_ned: tuple[float, float, float] | None = None) -> None:
         """Send what a processed frame produced: the estimate now; the setpoint at the resend rate."""
         self.counters.frames += 1
+        if frame_ms is not None:
+            self._processing_ms += 0.05 * (frame_ms - self._processing_ms)
         verdict, self._verdict = self._verdict, None
         self._on_frame_checked(verdict, now_s)
         # Sent while the link is lost too (it may be lost one way only), never before it was up.

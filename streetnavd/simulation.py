@@ -235,6 +235,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
         camera_calibration_error=calibration_error_report(camera, lens),
         camera_latency_true_ms=round(latency_s * 1e3, 2),
+        estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
     )
     return result

@@ -75,6 +75,8 @@ class AutopilotState:
     handler_errors: int = 0  # messages that made our handling (or a listener) raise: counted, skipped
     #: Largest time_boot_ms seen since the last boot (any message that carries it).
     boot_ms_high: int | None = None
+    autopilot_type: int | None = None  # HEARTBEAT.autopilot (3 ArduPilot, 12 PX4)
+    params: dict = field(default_factory=dict)  # PARAM_VALUE answers: name -> value
 
     @property
     def mode_name(self) -> str:
@@ -269,6 +271,7 @@ class VehicleLink:
             if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
                 return  # another companion or a GCS: not the autopilot
             st.system_id = src
+            st.autopilot_type = int(msg.autopilot)
             st.last_heartbeat_s = now_s
             st.custom_mode = int(msg.custom_mode)
             st.armed = bool(msg.base_mode & BaseMode.SAFETY_ARMED)
@@ -292,6 +295,9 @@ class VehicleLink:
             st.acks.append((now_s, int(msg.command), int(msg.result)))
         elif kind == "STATUSTEXT":
             st.statustext.append((now_s, str(msg.text)))
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+            st.params[name.rstrip("\x00")] = float(msg.param_value)
 
     def _boot_clock(self, boot_ms: int, now_s: float) -> None:
         """A time_boot_ms more than a second behind where the autopilot's clock should be by now
@@ -353,6 +359,11 @@ class VehicleLink:
                      p6: float = 0, p7: float = 0) -> None:
         self.mav.command_long_send(self.system_id, 1, int(command), 0, p1, p2, p3, p4, p5, p6, p7)
         self._count("COMMAND_LONG")
+
+    def request_param(self, name: str) -> None:
+        """PARAM_REQUEST_READ by name; the answer (PARAM_VALUE) lands in ``state.params``."""
+        self.mav.param_request_read_send(self.system_id, 1, name.encode(), -1)
+        self._count("PARAM_REQUEST_READ")
 
     def set_mode(self, mode: CopterMode) -> None:
         self.command_long(MavCmd.DO_SET_MODE, 1, int(mode))

@@ -18,8 +18,13 @@ online); here it is measured online from what the vibration does to the picture:
   one frame pair to the next does not, and is near zero only at the right ``L`` (a wrong one
   leaves ``f * angular acceleration * error * dt``, about a pixel per 10 ms of error);
 - the sum of the truncated squares of those changes over a window of frames is least at the
-  latency; a parabola through the grid's least three gives it between grid points, its
-  curvature gives the standard deviation. Until that is small the configured latency is used.
+  latency; a parabola fitted over the least grid point and four either side gives it between
+  grid points, its curvature the standard deviation. Until that is small the configured latency
+  is used;
+- a pair is compared one frame later, when the history holds the attitude past its stamp for
+  every candidate (no extrapolation), and through AHRS samples smoothed by (1 2 1)/4 (with linear
+  interpolation alone the white noise is half as large between samples as at them: a ripple at
+  the 20 ms sample period that pulled the minimum by 3-4 ms).
 
 Pure computation: images, times and an attitude lookup in, an estimate out.
 """

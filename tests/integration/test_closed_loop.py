@@ -91,6 +91,11 @@ def test_the_camera_latency_is_measured_from_the_images(flight):
     assert rep["camera_latency_std_ms"] < 5.0
     # Truth is taken at the exposure: the climb's error would be metres with the stamps as given.
     assert rep["climb"]["rms_error_m"] < 1.2
+    # The fake autopilot (ArduPilot) answers VISO_DELAY_MS = 10: the daemon says it should be the
+    # latency plus the processing.
+    delay = rep["estimate_delay"]
+    assert delay["param"] == "VISO_DELAY_MS" and delay["value_ms"] == 10.0 and delay["mismatch"] is True
+    assert rep["camera_latency_ms"] < delay["recommended_ms"] < rep["camera_latency_ms"] + 30.0
 
 
 def test_track_csv_is_the_documented_format(flight):
