@@ -134,8 +134,9 @@ class AttitudeHistory:
         """:meth:`at` for an array of times: (n, 3) roll, pitch, yaw (yaw unwrapped), or None.
 
         Interpolated between samples, held before the first, extrapolated with the newest rates
-        past the last (at most ``max_extrapolation_s``), as :meth:`at` does. ``smooth`` = 1 or 2:
-        through the samples filtered by a zero-phase binomial kernel, (1 2 1)/4 or (1 4 6 4 1)/16,
+        past the last (at most ``max_extrapolation_s``), as :meth:`at` does. ``smooth`` = k > 0:
+        through the samples filtered by the zero-phase binomial kernel of width 2k + 1 ((1 2 1)/4,
+        (1 4 6 4 1)/16, ...),
         so that the AHRS's white noise is about as large between samples as at them (linear
         interpolation alone halves its variance half-way between samples: a ripple at the sample
         period in anything that compares attitudes over a range of times).
@@ -144,7 +145,7 @@ class AttitudeHistory:
         if not samples:
             return None
         t = np.asarray(t_s, dtype=np.float64)
-        # Only the samples the times need (and two either side for the filter): a walk back.
+        # Only the samples the times need (and ``smooth`` more for the filter): a walk back.
         i, t_lo = len(samples) - 1, float(t.min())
         while i > 0 and samples[i].t_s > t_lo:
             i -= 1
@@ -153,9 +154,8 @@ class AttitudeHistory:
         rpy = np.array([(s.roll_rad, s.pitch_rad, s.yaw_rad) for s in samples])
         rpy[:, 2] = np.unwrap(rpy[:, 2])
         if smooth > 0 and len(rpy) > 2 * smooth:
-            kernel = np.array([1.0, 2.0, 1.0]) / 4.0 if smooth == 1 else np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
-            h = len(kernel) // 2
-            padded = np.concatenate([np.repeat(rpy[:1], h, axis=0), rpy, np.repeat(rpy[-1:], h, axis=0)])
+            kernel = np.array([math.comb(2 * smooth, j) for j in range(2 * smooth + 1)]) / 4.0**smooth
+            padded = np.concatenate([np.repeat(rpy[:1], smooth, axis=0), rpy, np.repeat(rpy[-1:], smooth, axis=0)])
             rpy = sum(w * padded[j:j + len(rpy)] for j, w in enumerate(kernel))
         out = np.stack([np.interp(t, ts, rpy[:, k]) for k in range(3)], axis=-1)
         last = samples[-1]

@@ -162,8 +162,6 @@ class DaemonCore:
         #: The camera's latency, measured from the images (None: the configured one is used).
         self.camera_timing = (TimeOffsetEstimator(cam, initial_latency_s=settings.camera_latency_s)
                               if settings.estimate_camera_latency and isinstance(cam, CameraModel) else None)
-        #: Exposure time of the frame process_frame just took (its stamp less the latency).
-        self.last_exposure_s: float | None = None
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self.delay_check = EstimateDelayCheck()
@@ -416,7 +414,7 @@ class DaemonCore:
         time and the estimate sent all refer to that instant (:meth:`exposure_time_s`).
         """
         self._measure_camera_latency(frame)
-        t_exp = self.last_exposure_s = self.exposure_time_s(frame)
+        t_exp = self.exposure_time_s(frame)
         att = self.link.attitude_at(t_exp)
         alt = self.link.state.alt_m
         if att is None or alt is None:

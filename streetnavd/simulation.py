@@ -160,7 +160,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 if writer is not None and r is not None and writer.n_frames == 0:
                     for sample in core.ground_samples:  # the heading calibration's input, for replay
                         writer.add_telemetry(TelemetrySample(*sample))
-                t_exp = core.last_exposure_s if core.last_exposure_s is not None else frame.t_s
+                t_exp = core.exposure_time_s(frame)
                 if writer is not None and r is not None:
                     # The recording keeps exactly what the navigator was given, so a replay of it
                     # reproduces this flight's estimates (telemetry rows at the frame times, which

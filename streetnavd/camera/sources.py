@@ -257,7 +257,7 @@ class SimCameraSource(_RenderedCamera):
         self._rng = np.random.default_rng([seed, 4242])
         self._next_t: float | None = None
         self._in_flight: deque[tuple[float, Frame, float, object]] = deque()  # (arrival, frame, exposure, pose)
-        self._exposures: dict[int, tuple[float, object]] = {}
+        self._last_exposure: tuple[int, float, object] | None = None  # (index, time, pose)
 
     def latest(self) -> Frame | None:
         t_s, pose, vel = self.truth()
@@ -268,12 +268,13 @@ class SimCameraSource(_RenderedCamera):
         if newest is None:
             return None
         arrival, frame, t_exp, pose_exp = newest
-        self._exposures = {frame.index: (t_exp, pose_exp)}
+        self._last_exposure = (frame.index, t_exp, pose_exp)
         return Frame(frame.image, arrival, frame.index)
 
     def exposure_of(self, frame: Frame) -> tuple[float, object] | None:
         """(time, true pose) of the exposure of the frame :meth:`latest` returned last."""
-        return self._exposures.get(frame.index)
+        last = self._last_exposure
+        return (last[1], last[2]) if last is not None and last[0] == frame.index else None
 
     def _expose(self, t_s: float, pose, vel) -> None:
         if -pose.down_m < self.MIN_ALT_M:

@@ -9,10 +9,7 @@ import numpy as np
 
 from streetnavd.camera.sources import Frame
 from streetnavd.core.geometry import CameraModel
-from streetnavd.daemon import PHASE_MISSION, CoreSettings, DaemonCore
-from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
-from tests.unit.test_safety_core import H, Nav, RecordingLink, W
+from tests.unit.test_safety_core import H, Nav, RecordingLink, W, _flying
 
 
 class TimedNav(Nav):
@@ -35,16 +32,7 @@ class LevelLink(RecordingLink):
 
 
 def _core(**settings):
-    mission = Mission(name="m", altitude_m=50.0, waypoints=(Waypoint("a", 300.0, 0.0),),
-                      origin=Origin(56.0, 84.0, 100.0))
-    link = LevelLink()
-    link.state.custom_mode = int(CopterMode.GUIDED)
-    link.state.armed = True
-    link.state.alt_m = 50.0
-    core = DaemonCore(mission, TimedNav(), link, CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
-    core.tick(0.0)
-    assert core.phase == PHASE_MISSION
-    return core, link
+    return _flying(TimedNav(), LevelLink(), **settings)
 
 
 def _frames(core, n, start=1):

@@ -37,14 +37,16 @@ class RecordingLink(ScriptedLink):
         self.calls.append((self.now, ("setpoint", sp.vn_m_s, sp.ve_m_s, sp.yaw_rad)))
 
 
-def _flying(**settings):
+def _flying(nav=None, link=None, **settings):
+    """A core in the mission phase: GUIDED, armed, at 50 m (``nav``, ``link``: instead of the stubs)."""
     mission = Mission(name="m", altitude_m=50.0, waypoints=(Waypoint("a", 300.0, 0.0),),
                       origin=Origin(56.0, 84.0, 100.0))
-    link = RecordingLink()
+    link = RecordingLink() if link is None else link
     link.state.custom_mode = int(CopterMode.GUIDED)
     link.state.armed = True
     link.state.alt_m = 50.0
-    core = DaemonCore(mission, Nav(), link, CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
+    core = DaemonCore(mission, Nav() if nav is None else nav, link,
+                      CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
     core.tick(0.0)
     assert core.phase == PHASE_MISSION
     return core, link
