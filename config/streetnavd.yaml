@@ -27,7 +27,7 @@ camera:
   latency_ms: 0                      # exposure -> arrival of a frame (frames are stamped on arrival); the
                                      # starting value: with estimate_latency the daemon measures it
   estimate_latency: true             # measure the camera latency from the images (vibration against the
-                                     # attitude); used once its std is under 2 ms
+                                     # attitude); used once its std is under 8 ms
 
 mission: null                        # mission file; null: state_dir/mission.yaml
 

@@ -85,6 +85,12 @@ class AttitudeHistory:
     def clear(self) -> None:
         self._samples.clear()
 
+    @property
+    def newest_t_s(self) -> float | None:
+        """Time of the newest sample (the caller's clock), or None before the first."""
+        samples = self._samples
+        return samples[-1].t_s if samples else None
+
     def add(self, recv_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float,
             body_rates_rad_s: tuple[float, float, float] | None = None, boot_s: float | None = None) -> None:
         """One ATTITUDE message received at ``recv_s`` (with its ``time_boot_ms`` / 1000 if known)."""

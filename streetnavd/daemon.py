@@ -25,6 +25,11 @@ Failure behaviour (README "Failure behaviour"; keys in the config's ``safety`` s
   ``camera_fail_timeout_s`` the daemon asks the autopilot for ``camera_fail_action`` (LOITER, LAND
   or RTL). When ``camera_recover_frames`` good frames in a row arrive it navigates again (a mode
   it changed itself stays as it is: returning to GUIDED is the pilot's decision).
+- *restart in flight* (armed and above ``airborne_alt_m`` when the autopilot is first heard):
+  the position is unknown, so nothing goes out (phase ``airborne_start``) until a disarm.
+- *stale telemetry* (no ATTITUDE for ``attitude_max_age_s`` before a frame's exposure, or no
+  height for ``altitude_max_age_s``): the frame is not navigated; the stream requests are
+  repeated every ``stream_retry_s`` while no ATTITUDE comes.
 """
 
 from __future__ import annotations
@@ -57,6 +62,9 @@ PHASE_READY = "ready"  # link up, estimate streaming, waiting for the pilot or a
 PHASE_TAKEOFF = "takeoff"
 PHASE_MISSION = "mission"
 PHASE_COMPLETE = "complete"
+#: The daemon came up with the vehicle already in the air (a restart in flight): it does not know
+#: where the vehicle is, so it sends no estimate and no setpoint until the vehicle is disarmed.
+PHASE_AIRBORNE_START = "airborne_start"
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,15 @@ class CoreSettings:
     #: The navigator waits for that (when it would start: climbing past vo_start_alt_m, or the
     #: mission) at most this long, then starts with the configured latency and a warning.
     camera_latency_wait_s: float = 10.0
+    #: A frame is navigated only on telemetry this fresh: the newest ATTITUDE sample at most
+    #: ``attitude_max_age_s`` before the exposure, the height at most ``altitude_max_age_s``
+    #: before the frame (a link that fails in the receive direction must not freeze them).
+    attitude_max_age_s: float = 0.5
+    altitude_max_age_s: float = 1.5
+    #: No ATTITUDE this long after the stream requests: they are sent again.
+    stream_retry_s: float = 3.0
+    #: Armed and this high when the daemon first hears the autopilot: a start in flight.
+    airborne_alt_m: float = 2.0
 
 
 def safety_settings(safety: Any) -> dict[str, Any]:
@@ -110,6 +127,7 @@ def safety_settings(safety: Any) -> dict[str, Any]:
 class CoreCounters:
     frames: int = 0
     frames_without_telemetry: int = 0
+    frames_stale_telemetry: int = 0  # attitude or height too old for the frame (see CoreSettings)
     frames_waiting_for_camera_timing: int = 0  # the navigator waited for the camera's latency
     frames_out_of_order: int = 0  # exposure time not after the last one's (the latency jumped)
     estimates_sent: int = 0
@@ -147,6 +165,9 @@ class DaemonCore:
         self._last_setpoint_s: float | None = None
         self._origin_sent_s: float | None = None
         self._streams_requested = False
+        self._streams_requested_s = -math.inf
+        self._stale_logged = False
+        self._result_stale = False  # the last processed frame's telemetry was stale
         self._connected = False
         self._reboots_seen = 0
         self._last_cmd_s: float = -math.inf
@@ -203,18 +224,51 @@ class DaemonCore:
             self._origin_sent_s = None
             self._streams_requested = False
             log.warning("autopilot_rebooted")
-        if not self._streams_requested:
-            link.request_streams()
-            self._streams_requested = True
+        self._request_streams(now_s)
         self._maybe_send_origin(now_s)
         self._check_estimate_delay(now_s)
-        if self.phase == PHASE_WAIT_LINK:
-            self.phase = PHASE_READY
+        if self.phase == PHASE_WAIT_LINK and not (link.state.armed and link.state.alt_m is None):
+            # (armed: the height tells a restart in flight from a start on the ground; wait for it)
+            self.phase = PHASE_AIRBORNE_START if self._airborne_at_start() else PHASE_READY
+        if self.phase == PHASE_AIRBORNE_START:
+            self._wait_for_landing()
+            return
         self._fly(now_s)
         if not self._nav_started:
             self._observe_ground_heading(now_s)
             self._send_static_estimate(now_s)
         self._resend_setpoint(now_s)
+
+    def _request_streams(self, now_s: float) -> None:
+        """The telemetry streams, once per link-up or reboot; again while no ATTITUDE comes."""
+        newest = getattr(self.link, "attitude_newest_s", lambda: None)()
+        retry = (self._streams_requested and now_s - self._streams_requested_s >= self.s.stream_retry_s
+                 and (newest is None or now_s - newest >= self.s.stream_retry_s))
+        if not self._streams_requested or retry:
+            if retry:
+                self.counters.extra["stream_requests_repeated"] = self.counters.extra.get(
+                    "stream_requests_repeated", 0) + 1
+            self.link.request_streams()
+            self._streams_requested = True
+            self._streams_requested_s = now_s
+
+    def _airborne_at_start(self) -> bool:
+        """Is the vehicle flying the first time we hear it (the daemon restarted in flight)?
+
+        Then the position is unknown: the start point would be a wrong estimate, possibly
+        hundreds of metres off, fused with confidence. Nothing goes out until it is disarmed.
+        """
+        st = self.link.state
+        if not st.armed or st.alt_m is None or st.alt_m < self.s.airborne_alt_m:
+            return False
+        log.error("started_in_flight", alt_m=round(st.alt_m, 1), mode=st.mode_name,
+                  action="no estimate and no setpoint until the vehicle is disarmed; the pilot has it")
+        return True
+
+    def _wait_for_landing(self) -> None:
+        if not self.link.state.armed:
+            self.phase = PHASE_READY  # landed and disarmed: a flight from the start point may begin
+            log.info("airborne_start_cleared", reason="disarmed")
 
     def _watch_takeover(self) -> None:
         st = self.link.state
@@ -231,6 +285,8 @@ class DaemonCore:
                 log.warning("pilot_takeover", mode=st.mode_name, resume_on_guided=self.s.resume_on_guided)
         elif not self._was_guided and guided and self.phase in (PHASE_MISSION, PHASE_COMPLETE):
             log.info("guided_again", resuming=not self.held_off)
+        if guided and not self._was_guided:
+            self._camera_action_mode = None  # back in GUIDED: the mode we set for a camera failure is over
         self._was_guided = guided
 
     def resume(self) -> None:
@@ -240,7 +296,8 @@ class DaemonCore:
     # ---- camera failure -------------------------------------------------------------------------
 
     def _camera_watched(self) -> bool:
-        return self._nav_started and self.phase in (PHASE_MISSION, PHASE_COMPLETE)
+        # From the navigator's start on (in the climb too): its frames are the estimate.
+        return self._nav_started
 
     def _set_camera_fault(self, reason: str, now_s: float) -> None:
         self._good_run = 0
@@ -341,8 +398,15 @@ class DaemonCore:
             self.phase = PHASE_COMPLETE
             log.info("mission_complete", on_complete=self.s.on_complete)
         if self.phase == PHASE_COMPLETE and self.s.on_complete == "land" and not self._complete_action_done:
-            self.link.set_mode(CopterMode.LAND)
-            self._complete_action_done = True
+            if st.custom_mode == CopterMode.LAND or not st.armed:
+                self._complete_action_done = True
+                log.info("landing", mode=st.mode_name, armed=st.armed)
+            elif not st.guided:
+                self._complete_action_done = True  # the pilot has it: not ours to change
+                log.warning("landing_skipped", mode=st.mode_name)
+            elif now_s - self._last_cmd_s >= self.s.command_retry_s:
+                self._last_cmd_s = now_s  # again until the heartbeat says LAND (a command can be lost)
+                self.link.set_mode(CopterMode.LAND)
 
     def _observe_ground_heading(self, now_s: float) -> None:
         """Average the AHRS heading while the vehicle sits at the start, before take-off."""
@@ -413,15 +477,25 @@ class DaemonCore:
         The frame was exposed ``camera latency`` before its stamp: the attitude, the navigator's
         time and the estimate sent all refer to that instant (:meth:`exposure_time_s`).
         """
-        self._measure_camera_latency(frame)
+        # Checked on every frame: the latency measurement must not see a frozen or blank frame
+        # (no shift, a confident "no rotation") either.
+        verdict = self.health.check(frame.image)
+        if verdict.usable:
+            self._measure_camera_latency(frame)
         t_exp = self.exposure_time_s(frame)
         att = self.link.attitude_at(t_exp)
         alt = self.link.state.alt_m
         if att is None or alt is None:
             self.counters.frames_without_telemetry += 1
             return None
+        stale = self._telemetry_stale(frame.t_s, t_exp)
+        if stale:
+            self.counters.frames_stale_telemetry += 1
+        self._result_stale = stale
         flying_mission = self.phase in (PHASE_MISSION, PHASE_COMPLETE)
         if not self._nav_started:
+            if stale:
+                return None  # never start on old attitude or height
             climbing = (self.phase in (PHASE_READY, PHASE_TAKEOFF) and self.link.state.armed
                         and alt >= self.s.vo_start_alt_m)
             if not (flying_mission or climbing):
@@ -431,7 +505,6 @@ class DaemonCore:
                 return None
             self._nav_started = True
             self._calibrate_heading()
-        verdict = self.health.check(frame.image)
         self._verdict = verdict
         if not verdict.usable:
             return None  # never navigate on a broken or repeated frame
@@ -443,7 +516,25 @@ class DaemonCore:
         self._last_nav_exposure_s = t_exp
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
         args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, t_exp)
-        return self.navigator.step(*args) if flying_mission else self.navigator.step(*args, fly=False)
+        # On stale telemetry VO alone goes on (fly=False: no fix, no waypoint): read on a frozen
+        # attitude, the camera's rotation comes out as motion, but the increments telescope, so
+        # the error is the attitude's change since the freeze and goes when fresh samples come.
+        # Such a result is never sent (publish); a fix on it would stay wrong.
+        return self.navigator.step(*args) if flying_mission and not stale else self.navigator.step(*args, fly=False)
+
+    def _telemetry_stale(self, frame_s: float, exposure_s: float) -> bool:
+        newest = getattr(self.link, "attitude_newest_s", lambda: None)()
+        alt_t = getattr(self.link.state, "alt_t_s", None)
+        att_age = exposure_s - newest if newest is not None else 0.0
+        alt_age = frame_s - alt_t if alt_t is not None else 0.0
+        stale = att_age > self.s.attitude_max_age_s or alt_age > self.s.altitude_max_age_s
+        if stale and not self._stale_logged:
+            log.warning("telemetry_stale", attitude_age_s=round(att_age, 3), altitude_age_s=round(alt_age, 3),
+                        hint="frames are not navigated on old attitude or height; is the link receiving?")
+        elif not stale and self._stale_logged:
+            log.info("telemetry_fresh")
+        self._stale_logged = stale
+        return stale
 
     def _measure_camera_latency(self, frame: Frame) -> None:
         timing = self.camera_timing
@@ -487,6 +578,11 @@ class DaemonCore:
     def _smoothed_attitudes(self, t_s):
         return self.link.attitudes_at(t_s, smooth=self.camera_timing.config.attitude_smoothing)
 
+    @property
+    def navigator_running(self) -> bool:
+        """Has the navigator started (climbing past ``vo_start_alt_m``, or the mission)?"""
+        return self._nav_started
+
     def exposure_time_s(self, frame: Frame) -> float:
         """When ``frame`` was exposed: its stamp less the measured (or configured) latency."""
         latency = self.camera_timing.latency_s if self.camera_timing is not None else self.s.camera_latency_s
@@ -504,7 +600,8 @@ class DaemonCore:
         if result is None or self.link.state.last_heartbeat_s is None:
             return
         self.last_result = result
-        if self.camera_fault is not None:  # recovering: the navigator runs, nothing goes out yet
+        if self.camera_fault is not None or self._result_stale:
+            # recovering, or computed on stale telemetry: the navigator runs, nothing goes out
             self.counters.estimates_withheld += 1
             if self.flight_log is not None:
                 self.flight_log.write(result, frame_ms, truth_ned)
@@ -539,7 +636,7 @@ class DaemonCore:
     def stop_commanding(self) -> None:
         """Shutdown: one zero-velocity setpoint (if we were flying), then silence."""
         st = self.link.state
-        if self._setpoint is not None and st.guided and st.armed:
+        if self._setpoint is not None and st.guided and st.armed and not self.held_off:
             self.link.send_setpoint(Setpoint.hold(self._setpoint.yaw_rad), 0)
         self._setpoint = None
 
@@ -556,7 +653,7 @@ class DaemonCore:
         """The link's counts of bad input (malformed, non-finite, unsigned, handler errors) and reconnects."""
         st = self.link.state
         out = {k: int(getattr(st, k, 0)) for k in ("bad_data", "bad_values", "signature_rejections",
-                                                   "handler_errors")}
+                                                   "handler_errors", "foreign_component")}
         out["reconnects"] = int(getattr(self.link, "reconnects", 0))
         return out
 

@@ -22,6 +22,11 @@ class Series:
     east_m: np.ndarray
 
 
+def require_matplotlib() -> None:
+    """Raise the InputError now, before a long flight whose plots could not be drawn."""
+    _plt()
+
+
 def _plt():
     try:
         import matplotlib

@@ -27,8 +27,11 @@ import yaml
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.errors import InputError
+from streetnavd.log import get_logger
 from streetnavd.mission import Mission, write_mission, write_street_map
 from streetnavd.schema import Checker, load_yaml_file
+
+_log = get_logger("streetnavd.recording")
 
 FRAMES_HEADER = ["t_s", "file"]
 TELEMETRY_HEADER = ["t_s", "roll_rad", "pitch_rad", "yaw_rad", "alt_m"]
@@ -51,11 +54,16 @@ class RecordedFrame:
     path: Path
     telemetry: TelemetrySample  # interpolated to the frame time
     truth: Pose | None
+    #: (width, height) that camera.yaml gives, checked against the image.
+    size_wh: tuple[int, int] | None = None
 
     def image(self) -> np.ndarray:
         img = cv2.imread(str(self.path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise InputError(f"{self.path}: not a readable image")
+        if self.size_wh is not None and (img.shape[1], img.shape[0]) != tuple(self.size_wh):
+            raise InputError(f"{self.path}: {img.shape[1]}x{img.shape[0]} px, but camera.yaml says "
+                             f"{self.size_wh[0]}x{self.size_wh[1]}")
         return img
 
 
@@ -69,7 +77,15 @@ class RecordingWriter:
     def __init__(self, directory: Path, camera: CameraModel, mission: Mission | None = None,
                  with_truth: bool = True, image_ext: str = ".png"):
         self.dir = Path(directory)
-        (self.dir / "frames").mkdir(parents=True, exist_ok=True)
+        frames_dir = self.dir / "frames"
+        frames_dir.mkdir(parents=True, exist_ok=True)
+        # A recording written here before: its frame images would sit beside the new frames.csv
+        # (a folder of 2231 images under a 280-row index). The new recording replaces it whole.
+        stale = [f for f in frames_dir.iterdir() if f.is_file() and f.suffix.lower() in (".png", ".jpg", ".jpeg")]
+        if stale:
+            _log.warning("recording_replaced", dir=str(self.dir), old_frames=len(stale))
+            for f in stale:
+                f.unlink()
         self.image_ext = image_ext
         self._frames = (self.dir / "frames.csv").open("w", newline="")
         self._frames_w = csv.writer(self._frames)
@@ -332,7 +348,8 @@ class Recording:
         (telemetry, truth and the frame's time are then those of the exposure)."""
         for i, (t, rel) in enumerate(self._frame_rows):
             t_exp = t - latency_s
-            yield RecordedFrame(i, t_exp, self.dir / rel, self.telemetry.at(t_exp), self.truth_at(t_exp))
+            yield RecordedFrame(i, t_exp, self.dir / rel, self.telemetry.at(t_exp), self.truth_at(t_exp),
+                                (self.camera.width_px, self.camera.height_px))
 
 
 def _read_frames_csv(path: Path) -> list[tuple[float, str]]:

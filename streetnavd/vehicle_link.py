@@ -51,6 +51,14 @@ _BOOT_CLOCK_MESSAGES = frozenset({"SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_IN
 MAV_STATE_ACTIVE = 4
 #: Messages we ask the autopilot for, and at which rate (Hz).
 STREAMS_HZ = {"ATTITUDE": 50.0, "GLOBAL_POSITION_INT": 10.0, "SYSTEM_TIME": 1.0, "LOCAL_POSITION_NED": 10.0}
+#: The autopilot's component (MAV_COMP_ID_AUTOPILOT1): its telemetry is the only one believed; a
+#: gimbal or another companion on the same system id sends ATTITUDE of its own.
+AUTOPILOT_COMPONENT = 1
+#: ALTITUDE (PX4 streams it; GLOBAL_POSITION_INT only while its global position is valid) gives
+#: the height when GLOBAL_POSITION_INT has not come for this long.
+ALTITUDE_FALLBACK_S = 1.0
+#: Messages taken from any component of the vehicle's system (the GCS shows every STATUSTEXT).
+_ANY_COMPONENT = frozenset({"HEARTBEAT", "STATUSTEXT"})
 
 
 @dataclass
@@ -72,6 +80,7 @@ class AutopilotState:
     bad_data: int = 0
     signature_rejections: int = 0
     bad_values: int = 0  # well-formed messages with NaN/inf where numbers belong: dropped
+    foreign_component: int = 0  # telemetry from a component other than the autopilot: ignored
     handler_errors: int = 0  # messages that made our handling (or a listener) raise: counted, skipped
     #: Largest time_boot_ms seen since the last boot (any message that carries it).
     boot_ms_high: int | None = None
@@ -116,6 +125,8 @@ class VehicleLink:
         self._tcp_dead = False
         self._next_reconnect_s = -math.inf
         self._last_rx_s: float | None = None
+        self._gpi_t_s: float | None = None  # last GLOBAL_POSITION_INT
+        self._connected_at_s = -math.inf  # the current TCP connection was opened then
         self.reconnects = 0
         self.reconnect_failures = 0
         self.conn = _open(url, system_id, component_id)
@@ -159,6 +170,8 @@ class VehicleLink:
             return
         hb = self.state.last_heartbeat_s
         silent_since = hb if hb is not None else self._last_rx_s
+        if silent_since is not None:
+            silent_since = max(silent_since, self._connected_at_s)  # a new connection gets its window
         if silent_since is not None and now_s - silent_since > self.tcp_silence_reconnect_s:
             self._tcp_dead = True
         if not self._tcp_dead or now_s < self._next_reconnect_s:
@@ -178,9 +191,7 @@ class VehicleLink:
         conn.mav.set_send_callback(self._on_send)
         self.conn, self.mav = conn, conn.mav
         self._tcp_dead = False
-        self._last_rx_s = now_s
-        if hb is not None:
-            self.state.last_heartbeat_s = min(hb, now_s)
+        self._last_rx_s = self._connected_at_s = now_s
         self.reconnects += 1
 
     # ---- receiving ------------------------------------------------------------------------------
@@ -257,6 +268,9 @@ class VehicleLink:
         src = msg.get_srcSystem()
         if src != self.system_id:
             return
+        if kind not in _ANY_COMPONENT and msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+            st.foreign_component += 1
+            return
         if kind in _FLOAT_FIELDS and not all(math.isfinite(getattr(msg, f)) for f in _FLOAT_FIELDS[kind]):
             st.bad_values += 1
             return
@@ -265,10 +279,10 @@ class VehicleLink:
             st.bad_values += 1  # not an angle: a corrupt or forged message
             return
         boot_ms = getattr(msg, "time_boot_ms", None) if kind in _BOOT_CLOCK_MESSAGES else None
-        if boot_ms is not None and msg.get_srcComponent() == 1:
+        if boot_ms is not None:
             self._boot_clock(int(boot_ms), now_s)
         if kind == "HEARTBEAT":
-            if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != 1:
+            if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
                 return  # another companion or a GCS: not the autopilot
             st.system_id = src
             st.autopilot_type = int(msg.autopilot)
@@ -276,13 +290,13 @@ class VehicleLink:
             st.custom_mode = int(msg.custom_mode)
             st.armed = bool(msg.base_mode & BaseMode.SAFETY_ARMED)
         elif kind == "ATTITUDE":
-            boot_s = int(msg.time_boot_ms) / 1000.0 if msg.get_srcComponent() == 1 else None
             self._attitude.add(now_s, float(msg.roll), float(msg.pitch), float(msg.yaw),
-                               (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)), boot_s)
+                               (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+                               int(msg.time_boot_ms) / 1000.0)
         elif kind == "GLOBAL_POSITION_INT":
             st.alt_m = msg.relative_alt / 1000.0
-            st.alt_t_s = now_s
-        elif kind == "ALTITUDE" and st.alt_m is None:
+            st.alt_t_s = self._gpi_t_s = now_s
+        elif kind == "ALTITUDE" and (self._gpi_t_s is None or now_s - self._gpi_t_s > ALTITUDE_FALLBACK_S):
             st.alt_m = float(msg.altitude_relative)
             st.alt_t_s = now_s
         elif kind == "SYSTEM_TIME":
@@ -323,6 +337,10 @@ class VehicleLink:
     def attitude_at(self, t_s: float) -> AttitudeSample | None:
         """AHRS attitude at ``t_s``: interpolated, or extrapolated with the rates past the newest."""
         return self._attitude.at(t_s)
+
+    def attitude_newest_s(self) -> float | None:
+        """When the newest ATTITUDE sample was taken (this clock), or None before the first."""
+        return self._attitude.newest_t_s
 
     def attitudes_at(self, t_s, smooth: int = 0):
         """:meth:`attitude_at` for an array of times: (n, 3) roll, pitch, yaw in rad, or None."""

@@ -20,7 +20,7 @@ import math
 import sys
 import time
 
-from streetnavd.commands.common import size_wxh
+from streetnavd.commands.common import seed, size_wxh
 
 NAME = "bench"
 HELP = "per-stage timing of the vision pipeline on rendered frames (one thread)"
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=size_wxh, default=(300, 300), metavar="WxH",
                         help="camera image size (default 300x300; focal length 500 px)")
     parser.add_argument("--frames", type=int, default=200, help="frames to time (default 200)")
-    parser.add_argument("--seed", type=int, default=0, help="world and scenario seed")
+    parser.add_argument("--seed", type=seed, default=0, help="world and scenario seed")
     parser.add_argument("--json", action="store_true", help="print one JSON object (FORMATS.md section 6)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="also profile the timed loop (cProfile) and print its top N functions to stderr")

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import re
+from pathlib import Path
 
 
 def size_wxh(text: str) -> tuple[int, int]:
@@ -25,3 +27,53 @@ def positive_float(text: str) -> float:
     if not v > 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
     return v
+
+
+def seed(text: str) -> int:
+    """A random seed: an integer 0..2**32-1 (numpy's generators refuse negative ones)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"a seed is 0..4294967295, got {text!r}")
+    return v
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+def output_file(text: str) -> Path:
+    """A file to write: not an existing directory; its folder is created when the file is written."""
+    p = Path(text)
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory; give a file name (e.g. {p / 'out'}...)")
+    _creatable(p.parent, text)
+    return p
+
+
+def output_dir(text: str) -> Path:
+    """A directory to write into: not an existing file."""
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+    _creatable(p, text)
+    return p
+
+
+def _creatable(folder: Path, text: str) -> None:
+    """The nearest existing ancestor of ``folder`` must be a writable directory."""
+    q = folder
+    while not q.exists() and q != q.parent:
+        q = q.parent
+    if not q.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {q} is not a directory")
+    if not os.access(q, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {q} is not writable")

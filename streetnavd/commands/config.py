@@ -51,9 +51,11 @@ def check(path: Path, strict: bool = False) -> int:
     for field_path, ref in refs.items():
         if ref is not None and not ref.exists():
             (problems if strict else notes).append(f"{field_path}: {ref} does not exist here")
+    if cfg.camera.source in ("opencv", "folder") and cfg.camera.calibration is None:
+        # Not a file that may be elsewhere: ``run`` refuses this config, so the check does too.
+        problems.append(f"camera.calibration: is required for camera.source {cfg.camera.source} (your camera.yaml, "
+                        "FORMATS.md section 3)")
     if strict:
-        if cfg.camera.source in ("opencv", "folder") and cfg.camera.calibration is None:
-            problems.append(f"camera.calibration: is required for camera.source {cfg.camera.source}")
         loaders = []
         if cfg.mission is not None and cfg.mission.exists():
             from streetnavd.mission import load_mission

@@ -12,6 +12,7 @@ import math
 import signal
 import threading
 
+from streetnavd.commands.common import positive_float, seed
 from streetnavd.errors import InputError
 
 NAME = "fake-autopilot"
@@ -38,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(hashed with sha256 like MAVProxy)")
     parser.add_argument("--require-signing", action="store_true",
                         help="reject unsigned or badly signed messages (needs --signing-key)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random error and gust (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of every random error and gust (default 0)")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", default="56.4690,84.9480,120.0",
                         help="geodetic point (deg, deg, m AMSL) of the truth NED origin where the vehicle boots")
     parser.add_argument("--start", metavar="N,E,YAW_DEG", default="0,0,0",
@@ -55,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ArduPilot parameter at boot, e.g. GUID_TIMEOUT=3; repeatable")
     parser.add_argument("--fault", action="append", default=[], metavar="T:ACTION",
                         help="scheduled fault at T s: reboot, mode=NAME, gps=on|off, drop=S, delay=MS, loss=F")
-    parser.add_argument("--duration-s", type=float, default=None,
+    parser.add_argument("--duration-s", type=positive_float, default=None,
                         help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
 
 
@@ -79,6 +80,8 @@ def _pairs(items: list[str], option: str) -> dict[str, float]:
             out[name.strip().upper()] = float(value)
         except ValueError:
             raise InputError(f"{option} {item!r}: value is not a number") from None
+        if not math.isfinite(out[name.strip().upper()]):
+            raise InputError(f"{option} {item!r}: value is not finite")
     return out
 
 
@@ -100,6 +103,8 @@ def build_config(args: argparse.Namespace):
     if not 0.0 <= args.vibration_deg < 30.0:
         raise InputError("--vibration-deg must be in [0, 30)")
     rates = _pairs(args.rate, "--rate")
+    if any(hz < 0 for hz in rates.values()):
+        raise InputError("--rate: a rate is >= 0 Hz (0 turns the message off)")
     unknown = sorted(set(rates) - set(DEFAULT_RATES_HZ))
     if unknown:
         raise InputError(f"--rate: unknown message(s) {', '.join(unknown)} (one of {', '.join(DEFAULT_RATES_HZ)})")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from streetnavd.commands.common import positive_float
+from streetnavd.commands.common import output_dir, positive_float
 
 NAME = "landmark"
 HELP = "landmark templates + mission from an orthophoto (make)"
@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--mission-in", type=Path, default=None, metavar="FILE",
                    help="base mission (e.g. from 'mission import'): its origin, altitude, start and guidance are "
                    "kept, its waypoints are used when --waypoints is not given")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--out", type=output_dir, required=True, metavar="DIR")
     p.add_argument("--gsd-m-px", type=positive_float, default=None, help="PNG/JPEG: metres per pixel")
     p.add_argument("--origin-px", type=_pair, default=None, metavar="COL,ROW",
                    help="PNG/JPEG: pixel of NED (0, 0) (default: the top-left pixel)")

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from streetnavd.commands.common import positive_float
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("show", help="print the running daemon's active mission")
@@ -15,7 +17,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     fmt = p.add_mutually_exclusive_group()
     fmt.add_argument("--yaml", action="store_true", help="print the mission as a mission file (YAML)")
     fmt.add_argument("--json", action="store_true", help="print the daemon's whole answer (JSON)")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="seconds to wait for the daemon")
+    p.add_argument("--timeout", type=positive_float, default=10.0, metavar="S", help="seconds to wait for the daemon")
     return p
 
 

@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from streetnavd.commands.common import positive_float
+
 #: Daemon refusals that mean "your input is bad" (exit 2) rather than "not now" (exit 1).
 _INPUT_CODES = ("invalid_mission", "bad_request", "too_large")
 
@@ -26,7 +28,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--push", action="store_true", help="also push the waypoints to the autopilot (mission protocol)")
     p.add_argument("--by-path", action="store_true",
                    help="send only the file's path; the daemon reads it (and its templates) itself")
-    p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="seconds to wait for the daemon")
+    p.add_argument("--timeout", type=positive_float, default=30.0, metavar="S", help="seconds to wait for the daemon")
     return p
 
 

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from streetnavd.commands.common import output_file
+
 NAME = "replay"
 HELP = "run the navigator over a recorded flight; write track.csv and a report"
 
@@ -22,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", type=Path, help="recorded-flight directory")
     parser.add_argument("--telemetry", type=Path, default=None, help="telemetry CSV or MAVLink .tlog")
     parser.add_argument("--mission", type=Path, default=None, help="mission file (default: DIR/mission.yaml)")
-    parser.add_argument("--out", type=Path, required=True, help="track.csv to write")
-    parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
+    parser.add_argument("--out", type=output_file, required=True, help="track.csv to write")
+    parser.add_argument("--report", type=output_file, default=None, help="JSON report to write")
     parser.add_argument("--no-landmarks", action="store_true", help="VO only (the baseline)")
     parser.add_argument("--camera-latency-ms", default="0", metavar="MS|auto",
                         help="the frames' times are this much after their exposure (0: frames.csv has exposure "
@@ -49,8 +51,10 @@ def run(args: argparse.Namespace) -> int:
         try:
             latency_s = float(latency_arg) / 1000.0
         except ValueError:
-            print(f"replay: --camera-latency-ms must be a number of ms or auto, not {args.camera_latency_ms!r}",
-                  file=sys.stderr)
+            latency_s = math.nan
+        if not -1.0 <= latency_s <= 5.0:  # (NaN fails this too)
+            print(f"replay: --camera-latency-ms must be auto or a number of ms in -1000..5000, not "
+                  f"{args.camera_latency_ms!r}", file=sys.stderr)
             return 2
     rec = Recording(args.dir, telemetry_path=args.telemetry, mission_path=args.mission)
     mission = rec.mission()

@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from streetnavd.commands.common import positive_float, size_wxh
+from streetnavd.commands.common import output_dir, output_file, positive_float, seed, size_wxh
 
 NAME = "sim"
 HELP = "closed-loop flight: fake autopilot + simulated camera + the daemon, with a report"
@@ -28,16 +28,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", type=Path, default=None, metavar="FILE",
                         help="fly this mission file over the seeded world instead of the scenario's "
                         "(e.g. from 'landmark make' on 'world' output; docs/planning.md)")
-    parser.add_argument("--seed", type=int, default=0, help="world, vehicle and noise seed (default: 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="world, vehicle and noise seed (default: 0)")
     parser.add_argument("--no-landmarks", action="store_true", help="VO only: the baseline")
     parser.add_argument("--altitude-m", type=positive_float, default=None, help="flight height (default: 100)")
     parser.add_argument("--camera", type=size_wxh, default=(300, 300), metavar="WxH", help="frame size (300x300)")
     parser.add_argument("--frame-rate-hz", type=positive_float, default=20.0, help="camera rate (default: 20)")
-    parser.add_argument("--report", type=Path, default=None, metavar="FILE", help="write the JSON report")
-    parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--report", type=output_file, default=None, metavar="FILE", help="write the JSON report")
+    parser.add_argument("--plots", type=output_dir, default=None, metavar="DIR",
                         help="write Figures 7-10 (also flies the VO-only baseline for comparison)")
-    parser.add_argument("--record", type=Path, default=None, metavar="DIR", help="write the recorded-flight format")
-    parser.add_argument("--log-dir", type=Path, default=None, metavar="DIR", help="write track.csv + diagnostics")
+    parser.add_argument("--record", type=output_dir, default=None, metavar="DIR",
+                        help="write the recorded-flight format")
+    parser.add_argument("--log-dir", type=output_dir, default=None, metavar="DIR", help="write track.csv + diagnostics")
     parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
     parser.add_argument("--max-time-s", type=positive_float, default=400.0, help="give up after this much sim time")
     parser.add_argument("--flyover", action="store_true",
@@ -55,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
 
         args.signing_key_bytes = load_signing_key(args.signing_key)
 
+    if getattr(args, "plots", None) is not None:
+        from streetnavd.plots import require_matplotlib
+
+        require_matplotlib()
     if args.mission is not None:
         scenario = _mission_scenario(args)
     else:

@@ -11,17 +11,16 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-from streetnavd.commands.common import positive_float
+from streetnavd.commands.common import output_dir, positive_float, seed
 
 NAME = "world"
 HELP = "write the synthetic city: orthophoto, height map, street metadata, preview, scenario mission"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR")
+    parser.add_argument("--seed", type=seed, default=0)
+    parser.add_argument("--out", type=output_dir, required=True, metavar="DIR")
     parser.add_argument("--scenario", default="paper", help="also write this scenario's mission and templates")
     parser.add_argument("--full-ortho", action="store_true",
                         help="also write the full-resolution orthophoto (0.1 m/px, large) and height map")

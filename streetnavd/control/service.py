@@ -37,13 +37,13 @@ from streetnavd.control.protocol import (
 )
 from streetnavd.control.push import MissionPush, PushError, mission_items
 from streetnavd.control.store import MissionStore, StoredMission
-from streetnavd.daemon import PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, PHASE_WAIT_LINK
+from streetnavd.daemon import PHASE_AIRBORNE_START, PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, PHASE_WAIT_LINK
 from streetnavd.log import get_logger
 from streetnavd.mission import Mission, mission_to_dict
 
 log = get_logger("streetnavd.control")
 
-FLYING_PHASES = (PHASE_TAKEOFF, PHASE_MISSION)
+FLYING_PHASES = (PHASE_TAKEOFF, PHASE_MISSION, PHASE_AIRBORNE_START)
 #: Phases in which the navigator has not run yet: a new mission can replace the active one.
 SWITCHABLE_PHASES = (PHASE_WAIT_LINK, PHASE_READY)
 PUSH_TIMEOUT_S = 15.0
@@ -100,6 +100,9 @@ class ControlService:
     def why_not_active(self, mission: Mission) -> str | None:
         """``None`` when ``mission`` can replace the active one now, else why not."""
         core = self.core
+        if core.navigator_running:
+            return ("the navigator is running (the vehicle is climbing or flying the active mission): the stored "
+                    "mission becomes active at the next start of the daemon")
         if core.phase not in SWITCHABLE_PHASES:
             return (f"the daemon is in phase {core.phase} (the navigator has run): the stored mission becomes "
                     "active at the next start of the daemon")

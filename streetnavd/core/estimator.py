@@ -45,6 +45,11 @@ class EstimatorConfig:
     #: a few decimetres that does not accumulate. The state follows the VO track through a
     #: constant-velocity predictor, taking this share of the difference per frame (1 = raw VO).
     vo_track_gain: float = 0.3
+    #: Frames further apart than this are a gap (refused, or none came; the daemon holds the
+    #: vehicle after CoreSettings.camera_timeout_s, also 0.5 s): the velocity from before it is
+    #: not extrapolated over it. VO's increment spans the gap and is taken as it is; dead
+    #: reckoning coasts at most this long (the covariance grows for all of it).
+    max_extrapolation_s: float = 0.5
     #: VO's scale error, learnt from the fixes: what the image scale gets wrong between
     #: landmarks (the relief under the track against the barometer, the camera's focal length
     #: against its calibration, and what is left of roof points that VO keeps, which made the
@@ -96,10 +101,18 @@ class PositionEstimator:
         d = np.asarray(delta_ne_m, dtype=np.float64)[:2] / (1.0 + self.vo_scale_error)
         self._since_fix_ne = self._since_fix_ne + d
         self._vo_track = self._vo_track + d
-        self._remember(t_s, d)
-        # Constant-velocity prediction pulled toward the VO track (see vo_track_gain).
-        predicted = self.position_ne + self.velocity_ne_m_s * dt
-        new = predicted + self.config.vo_track_gain * (self._vo_track - predicted)
+        if dt > self.config.max_extrapolation_s:
+            # A gap: what the vehicle did meanwhile (a hold, a turn) is in the increment, not in
+            # the velocity from before it. Follow the increment; restart the velocity from it.
+            new = self.position_ne + d
+            self._history.clear()
+            self.velocity_ne_m_s = d / dt
+            self._remember(t_s, d)
+        else:
+            self._remember(t_s, d)
+            # Constant-velocity prediction pulled toward the VO track (see vo_track_gain).
+            predicted = self.position_ne + self.velocity_ne_m_s * dt
+            new = predicted + self.config.vo_track_gain * (self._vo_track - predicted)
         step = new - self.position_ne
         self.north_m, self.east_m = float(new[0]), float(new[1])
         dist = float(np.hypot(step[0], step[1]))
@@ -118,13 +131,15 @@ class PositionEstimator:
         the autopilot flies it (a stop ramp is then followed as it is flown).
         """
         dt = self._dt(t_s)
+        # Over a gap (no frames: the daemon held the vehicle) coast no further than a short stop.
+        dt_move = min(dt, self.config.max_extrapolation_s)
         if commanded_ne_m_s is not None:
             v = self.velocity_ne_m_s if self._dr_velocity is None else self._dr_velocity
-            alpha = 1.0 - math.exp(-dt / response_tau_s) if response_tau_s > 0 else 1.0
+            alpha = 1.0 - math.exp(-dt_move / response_tau_s) if response_tau_s > 0 else 1.0
             self._dr_velocity = v + (np.asarray(commanded_ne_m_s, dtype=np.float64) - v) * alpha
-            d = self._dr_velocity * dt
+            d = self._dr_velocity * dt_move
         else:
-            d = self.velocity_ne_m_s * dt * velocity_scale
+            d = self.velocity_ne_m_s * dt_move * velocity_scale
         self.north_m += float(d[0])
         self.east_m += float(d[1])
         self._vo_track = self._vo_track + d

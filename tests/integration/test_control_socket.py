@@ -326,3 +326,16 @@ def test_after_the_mission_or_with_another_origin_an_upload_is_stored_for_the_ne
     assert "not active yet: its origin differs" in out
     assert d.core.mission is active  # the autopilot's EKF origin cannot move under the running daemon
     assert load_mission(state / "mission.yaml").origin.lat_deg == 56.47
+
+
+def test_an_upload_during_a_hand_flown_climb_waits_for_the_next_start(world, capsys):
+    # Phase "ready" (the pilot climbs by hand, GUIDED comes later) but the navigator already runs
+    # on VO above vo_start_alt_m: a new mission would restart it at the start point, mid-air.
+    d, sock = world["daemon"], world["sock"]
+    active = d.core.mission
+    d.in_loop(lambda: setattr(d.core, "_nav_started", True))
+    d.set_phase("ready")
+    assert main(["mission", "upload", str(world["b"]), "--socket", str(sock)]) == 0
+    assert "not active yet: the navigator is running" in capsys.readouterr().out
+    d.set_phase("ready")  # the main loop's ticks do not switch it either
+    assert d.core.mission is active

@@ -38,7 +38,7 @@ class ScriptedNav:
         self.steps = 0
         self.camera = SimpleNamespace(width_px=CAMERA_SIZE[0], height_px=CAMERA_SIZE[1])
 
-    def step(self, image, roll, pitch, yaw, alt_m, t_s):
+    def step(self, image, roll, pitch, yaw, alt_m, t_s, fly=True):
         self.steps += 1
         n = 0.1 * self.steps
         return NavResult(t_s=t_s, mode="vo", waypoint_index=0, north_m=n, east_m=0.0, down_m=-alt_m, yaw_rad=yaw,
@@ -134,21 +134,25 @@ def test_auto_takeoff_never_switches_a_pilot_flown_vehicle_back_to_guided(bench_
 # ------------------------------------------------------------------------------------------ 2. link
 
 
-def test_link_loss_stops_setpoints_keeps_estimating_and_recovers(bench_factory):
+def test_link_loss_stops_setpoints_stops_estimating_on_stale_attitude_and_recovers(bench_factory):
     bench = bench_factory()
     fly(bench)
     core, ap = bench.core, bench.ap
     t0 = ap.t_s
     ap.drop_link(6.0)  # both directions, 6 s
-    bench.run(3.1)  # heartbeat timeout 3 s
+    steps_0, est_0 = core.navigator.steps, core.counters.estimates_sent
+    bench.run(0.4)  # within attitude_max_age_s (0.5 s) the frames are still navigated and sent ...
+    assert core.navigator.steps - steps_0 >= 6 and core.counters.estimates_sent - est_0 >= 6
+    assert ap.counters()["link_dropped_in"] >= 6  # (to the socket: lost in the outage)
+    bench.run(3.1 - 0.4)  # heartbeat timeout 3 s
     assert core.counters.link_losses == 1
     sent_lost, est_lost, steps_lost = core.counters.setpoints_sent, core.counters.estimates_sent, core.navigator.steps
-    dropped_in = ap.counters()["link_dropped_in"]
     bench.run(2.8)  # still inside the outage
     assert core.counters.setpoints_sent == sent_lost  # no setpoints while the link is down
-    assert core.navigator.steps - steps_lost >= 50  # 20 Hz camera: the navigator keeps estimating
-    assert core.counters.estimates_sent - est_lost >= 50  # and the estimates keep going out...
-    assert ap.counters()["link_dropped_in"] - dropped_in >= 50  # ...to the socket (lost in the outage)
+    # ... and then no estimate: VO on a frozen attitude reads the vehicle's rotation as motion
+    # (1 deg is 1.7 m at 100 m), wrong with confidence. It still runs (VO only), to keep track.
+    assert core.counters.estimates_sent == est_lost and core.counters.frames_stale_telemetry >= 50
+    assert core.navigator.steps - steps_lost >= 50
     bench.run(2.0)
     t_end = t0 + 6.0
     back = received(bench, t_end)
@@ -193,12 +197,15 @@ def test_tcp_link_reconnects_after_the_connection_dies_and_after_the_autopilot_r
     assert bench.core.counters.link_losses == 0
     # The autopilot process dies and a new one listens on the same port: connection refused for a
     # while, then reconnected; its boot clock starts again, so the origin goes out again.
+    # Down for longer than the link's silence limit (6 s): the new connection must still get its
+    # own window to hear a heartbeat, not be torn down at once for the old silence.
     port = bench.port
     bench.ap.close()
-    bench.run(2.5)
+    bench.run(7.0)
     assert bench.link.reconnect_failures >= 2
     bench.ap = FakeAutopilot(bench.ap.config, links=[f"tcpin:127.0.0.1:{port}"], clock=bench.clock)
     assert bench.run(15.0, until=lambda b: b.ap.counters()["origin_set"] >= 1 and b.ap.knowledge().position_valid)
+    bench.run(3.0)
     assert bench.link.reconnects == 2
     assert bench.core.counters.reboots_seen == 1
 

@@ -44,8 +44,23 @@ def test_bad_camera_size_is_a_usage_error():
 
 
 def test_bad_replay_latency_is_a_usage_error(tmp_path):
-    r = _run("replay", str(tmp_path), "--camera-latency-ms", "fast", "--out", str(tmp_path / "t.csv"))
-    assert r.returncode == 2 and "must be a number of ms or auto" in r.stderr
+    for bad in ("fast", "nan", "inf", "-5000", "1e6"):
+        r = _run("replay", str(tmp_path), "--camera-latency-ms", bad, "--out", str(tmp_path / "t.csv"))
+        assert r.returncode == 2 and "must be auto or a number of ms in -1000..5000" in r.stderr, bad
+
+
+def test_bad_seeds_and_output_paths_are_usage_errors(tmp_path):
+    a_file = tmp_path / "f.txt"
+    a_file.write_text("x")
+    for args, says in ((("sim", "--seed", "-1"), "a seed is 0..4294967295"),
+                       (("bench", "--seed", "x"), "not an integer"),
+                       (("replay", str(tmp_path), "--out", str(tmp_path)), "is a directory"),
+                       (("replay", str(tmp_path), "--out", str(a_file / "t.csv")), "is not a directory"),
+                       (("sim", "--record", str(a_file)), "exists and is not a directory"),
+                       (("fake-autopilot", "--duration-s", "-1"), "must be a positive number"),
+                       (("mission", "show", "--timeout", "-1"), "must be a positive number")):
+        r = _run(*args)
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
 
 
 def test_sim_flyover_writes_a_replayable_recording(tmp_path):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from streetnavd.core.guidance import Setpoint
 from streetnavd.daemon import PHASE_COMPLETE, PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, CoreSettings, DaemonCore
 from streetnavd.mavlink.constants import CopterMode
@@ -106,6 +104,7 @@ def test_auto_takeoff_sequence_then_mission_when_high_enough():
 
 def _flying_core():
     core, link = _core()
+    core.tick(-0.05)  # up on the ground first (else this is a start in flight)
     link.state.custom_mode = int(CopterMode.GUIDED)
     link.state.armed = True
     link.state.alt_m = 100.0
@@ -152,13 +151,16 @@ def test_link_loss_stops_setpoints_and_is_counted():
     assert sent_after == []
 
 
-def test_completion_with_land_sets_land_mode_once():
+def test_completion_with_land_asks_for_land_until_the_autopilot_is_in_it():
     core, link = _flying_core()
     core.s = CoreSettings(on_complete="land", setpoint_rate_hz=10.0)
     core.navigator.complete = True
-    for k in range(1, 40):
+    for k in range(1, 40):  # the first command is lost: the heartbeat still says GUIDED
         core.tick(k * 0.05)
     assert core.phase == PHASE_COMPLETE
-    assert _names(link).count("mode:LAND") == 1
+    assert _names(link).count("mode:LAND") == 2  # asked again after command_retry_s (1.5 s)
+    link.state.custom_mode = int(CopterMode.LAND)
+    for k in range(40, 200):
+        core.tick(k * 0.05)
+    assert _names(link).count("mode:LAND") == 2  # in LAND: never again
     assert "setpoint" not in _names(link, since=0.06)
-    assert np.isfinite(core.counters.setpoints_sent)

@@ -18,10 +18,23 @@ def test_the_four_configs_are_there():
     assert {p.name for p in CONFIGS} >= {"streetnavd.yaml", "raspberry-pi.yaml", "sitl.yaml", "sim.yaml"}
 
 
-@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [p for p in CONFIGS if p.name != "streetnavd.yaml"], ids=lambda p: p.name)
 def test_shipped_configs_pass_config_check(path, capsys):
     assert main(["config", "check", str(path)]) == 0, capsys.readouterr().err
     assert f"{path}: ok" in capsys.readouterr().out
+
+
+def test_the_reference_config_is_refused_until_it_names_a_calibration(tmp_path, capsys):
+    # streetnavd.yaml lists the defaults; run refuses it (opencv needs camera.calibration), so
+    # the check does too, saying what to fill in. With a calibration it passes.
+    ref = ROOT / "config" / "streetnavd.yaml"
+    assert main(["config", "check", str(ref)]) == 2
+    err = capsys.readouterr().err
+    assert "1 error(s)" in err and "camera.calibration: is required for camera.source opencv" in err
+    filled = tmp_path / "streetnavd.yaml"
+    filled.write_text(ref.read_text().replace("calibration: null", "calibration: /etc/streetnavd/camera.yaml"))
+    assert main(["config", "check", str(filled)]) == 0
+    assert f"{filled}: ok" in capsys.readouterr().out
 
 
 def test_documented_defaults_are_the_defaults():

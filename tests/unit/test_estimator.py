@@ -146,3 +146,36 @@ def test_vo_scale_is_not_learnt_from_short_travel_or_dead_reckoning():
             est.predict_dead_reckoning(0.05 * k + 0.01)
     est.update_fix(64.0, 0.0, np.eye(2) * 0.25)
     assert est.scale_measurements == 0 and est.vo_scale_error == 0.0
+
+
+def _cruise(est, frames=60, step_m=0.5, dt_s=0.05):
+    for k in range(frames):  # 10 m/s north at 20 Hz
+        est.predict_vo(np.array([step_m, 0.0, 0.0]), np.eye(3) * 1e-4, t_s=dt_s * k)
+    return dt_s * (frames - 1)
+
+
+def test_a_frame_gap_is_not_extrapolated_at_the_old_velocity():
+    # Frames refused for 5 s while the daemon held the vehicle: VO's increment over the gap
+    # says it moved 0.3 m (it braked). The estimate must follow that, not 10 m/s x 5 s.
+    est = PositionEstimator(0.0, 0.0)
+    t = _cruise(est)
+    before = est.position_ne.copy()
+    vo_track = before[0] + 0.3
+    est.predict_vo(np.array([0.3, 0.0, 0.0]), np.eye(3) * 1e-4, t_s=t + 5.0)
+    assert est.position_ne[0] - before[0] == pytest.approx(0.3, abs=0.05)
+    for k in range(1, 4):  # hovering afterwards: no leftover of the old velocity
+        est.predict_vo(np.zeros(3), np.eye(3) * 1e-4, t_s=t + 5.0 + 0.05 * k)
+    assert est.position_ne[0] == pytest.approx(vo_track, abs=0.1)
+
+
+def test_dead_reckoning_over_a_gap_coasts_no_further_than_a_stop():
+    for commanded in (None, (10.0, 0.0)):
+        est = PositionEstimator(0.0, 0.0)
+        t = _cruise(est)
+        before = est.position_ne.copy()
+        sigma_before = est.sigma_m
+        est.predict_dead_reckoning(t + 5.0, commanded_ne_m_s=commanded)
+        moved = est.position_ne[0] - before[0]
+        assert 0.0 < moved <= 10.0 * est.config.max_extrapolation_s + 1e-9
+        # ... but it admits the whole gap: 4 m^2/s x 5 s.
+        assert est.sigma_m**2 >= sigma_before**2 + 0.9 * est.config.dead_reckoning_noise_m2_s * 5.0

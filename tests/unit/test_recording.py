@@ -121,3 +121,21 @@ def test_the_take_off_template_is_copied_beside_the_mission(tmp_path, paper):
     assert mission.start_landmark.template_path.parent == (out / "landmarks").resolve()
     assert np.array_equal(mission.start_landmark.template, paper.mission.start_landmark.template)
     assert len(list((out / "landmarks").iterdir())) == paper.mission.landmark_count + 1
+
+
+def test_a_new_recording_replaces_the_old_ones_frames(tmp_path):
+    cam = CameraModel.default(32, 32)
+    out = tmp_path / "rec"
+    with RecordingWriter(out, cam) as w:
+        for k in range(12):
+            w.add_frame(1.0 + 0.1 * k, np.full((32, 32), k, np.uint8))
+    out = _write_small(tmp_path, cam)  # 5 frames into the same directory
+    assert len(list((out / "frames").iterdir())) == 5 == len(Recording(out))
+
+
+def test_frames_of_another_size_than_camera_yaml_are_a_clear_error(tmp_path):
+    out = _write_small(tmp_path, CameraModel.default(32, 32))
+    (out / "camera.yaml").write_text((out / "camera.yaml").read_text().replace("width: 32", "width: 64"))
+    frame = next(iter(Recording(out).frames()))
+    with pytest.raises(InputError, match="32x32 px, but camera.yaml says 64x32"):
+        frame.image()

@@ -25,7 +25,7 @@ class Nav:
     def __init__(self):
         self.images = []
 
-    def step(self, image, roll, pitch, yaw, alt, t):
+    def step(self, image, roll, pitch, yaw, alt, t, fly=True):
         self.images.append(image)
         return NavResult(t_s=t, mode="vo", waypoint_index=0, north_m=0.0, east_m=0.0, down_m=-alt, yaw_rad=yaw,
                          cov_ne_m2=np.eye(2), reported_north_m=0.0, reported_east_m=0.0, setpoint=SP,
@@ -42,11 +42,13 @@ def _flying(nav=None, link=None, **settings):
     mission = Mission(name="m", altitude_m=50.0, waypoints=(Waypoint("a", 300.0, 0.0),),
                       origin=Origin(56.0, 84.0, 100.0))
     link = RecordingLink() if link is None else link
+    core = DaemonCore(mission, Nav() if nav is None else nav, link,
+                      CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
+    link.state.alt_m = 0.0
+    core.tick(-0.05)  # the daemon was up on the ground (else this is a start in flight)
     link.state.custom_mode = int(CopterMode.GUIDED)
     link.state.armed = True
     link.state.alt_m = 50.0
-    core = DaemonCore(mission, Nav() if nav is None else nav, link,
-                      CoreSettings(setpoint_rate_hz=20.0, takeoff_alt_m=50.0, **settings))
     core.tick(0.0)
     assert core.phase == PHASE_MISSION
     return core, link

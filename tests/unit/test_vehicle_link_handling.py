@@ -1,0 +1,58 @@
+"""VehicleLink folds messages into its state: only the autopilot component's telemetry counts;
+ALTITUDE stands in for GLOBAL_POSITION_INT (PX4 without a global position)."""
+
+from __future__ import annotations
+
+import pytest
+
+from streetnavd.mavlink.connection import dialect_module
+from streetnavd.vehicle_link import VehicleLink
+
+
+@pytest.fixture
+def link():
+    lk = VehicleLink("udpin:127.0.0.1:0")
+    yield lk
+    lk.conn.close()
+
+
+def _msg(component: int, build):
+    d = dialect_module()
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=component)
+    msg = build(mav)
+    msg.pack(mav)  # sets the header (source system and component)
+    return msg
+
+
+def _attitude(component, t_ms, roll):
+    return _msg(component, lambda m: m.attitude_encode(t_ms, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def _gpi(component, rel_alt_m):
+    return _msg(component, lambda m: m.global_position_int_encode(0, 0, 0, 0, round(rel_alt_m * 1000), 0, 0, 0, 0))
+
+
+def _altitude(component, rel_alt_m):
+    return _msg(component, lambda m: m.altitude_encode(0, 0.0, 0.0, 0.0, rel_alt_m, 0.0, 0.0))
+
+
+def test_a_gimbals_attitude_and_height_are_ignored(link):
+    link._handle(_attitude(1, 1000, 0.10), 1.0)
+    link._handle(_attitude(154, 1010, 0.90), 1.01)  # MAV_COMP_ID_GIMBAL on the same system id
+    link._handle(_gpi(1, 50.0), 1.02)
+    link._handle(_gpi(154, 3.0), 1.03)
+    assert link.attitude_at(1.0).roll_rad == pytest.approx(0.10)
+    assert len(link._attitude) == 1
+    assert link.state.alt_m == pytest.approx(50.0)
+    assert link.state.foreign_component == 2
+
+
+def test_altitude_is_followed_while_global_position_int_is_missing(link):
+    for k, alt in enumerate((0.2, 30.0, 80.0)):  # PX4 climbing before its global position is valid
+        link._handle(_altitude(1, alt), 1.0 + k)
+        assert link.state.alt_m == pytest.approx(alt)
+    link._handle(_gpi(1, 81.0), 4.0)
+    link._handle(_altitude(1, 79.0), 4.5)  # GLOBAL_POSITION_INT is fresh: it wins
+    assert link.state.alt_m == pytest.approx(81.0)
+    link._handle(_altitude(1, 78.0), 5.6)  # ... until it has been gone for a second
+    assert link.state.alt_m == pytest.approx(78.0) and link.state.alt_t_s == 5.6
