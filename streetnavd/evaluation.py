@@ -64,6 +64,12 @@ class Evaluator:
         out: dict = {"frames": len(self.records)}
         if mission:
             out["flight_time_s"] = round(mission[-1].t_s - mission[0].t_s, 3)
+            # Flown, not planned (that is mission_path_length_m): the truth's track where there
+            # is truth, else the estimate's.
+            known = all(r.truth_ne is not None for r in mission)
+            track = np.array([r.truth_ne if known else r.est_ne for r in mission], dtype=np.float64)
+            out["path_length_m"] = round(float(np.hypot(*np.diff(track, axis=0).T).sum()), 3) if len(track) > 1 else 0.0
+            out["path_length_source"] = "truth" if known else "estimate"
         if err.size:
             near = self.near_landmark_mask()
             out["rms_error_m"] = _r(float(np.sqrt(np.mean(err**2))))

@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from streetnavd.core.navigator import NavConfig, Navigator
+    from streetnavd.daemon import CoreSettings
     from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
     from streetnavd.flightlog import FlightLog
     from streetnavd.progress import Progress
@@ -75,6 +76,10 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress("replay")
     t_wall = time.perf_counter()
     passed = []
+    # The climb is reported apart, as sim does: frames before the height first reaches the
+    # daemon's mission start (CoreSettings.nav_start_alt_fraction of the mission height).
+    start_alt_m = CoreSettings().nav_start_alt_fraction * mission.altitude_m
+    climbing = True
     with FlightLog(args.out) as log:
         for frame in rec.frames(latency_s):
             img = frame.image()
@@ -84,8 +89,9 @@ def run(args: argparse.Namespace) -> int:
             ms = (time.perf_counter() - t0) * 1e3
             truth = None if frame.truth is None else (frame.truth.north_m, frame.truth.east_m, frame.truth.down_m)
             log.write(r, ms, truth)
+            climbing = climbing and tel.alt_m < start_alt_m
             ev.add(FrameRecord(frame.t_s, (r.north_m, r.east_m), None if truth is None else truth[:2], r.mode,
-                               r.fix_applied, ms, fix_ne=fix_ne_of(r)))
+                               r.fix_applied, ms, climb=climbing, fix_ne=fix_ne_of(r)))
             if r.passed_waypoint:
                 passed.append(r.passed_waypoint)
             progress(frame.index + 1, len(rec))
@@ -93,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     rejected = sum(sum(s.rejected.values()) for s in nav.landmark_stats)
     report = ev.report(
         mission_complete=nav.complete,
-        path_length_m=round(mission.path_length_m, 3),
+        mission_path_length_m=round(mission.path_length_m, 3),
         landmark_fixes_accepted=accepted,
         landmark_fixes_rejected=rejected,
         waypoints_passed=passed,

@@ -124,6 +124,10 @@ def test_replay_of_the_recording_reproduces_the_in_loop_track(flight, tmp_path):
     assert [a["fix"] for a in loop] == [b["fix"] for b in rep]
     r = json.loads(report.read_text())
     assert r["mission_complete"] is True and r["rms_error_m"] is not None
+    # The climb is kept apart as in the loop (there: until the mission phase; here: until the
+    # height reaches it), so the two reports speak of the same frames, within a frame or two.
+    assert abs(r["climb"]["frames"] - flight[0].report["climb"]["frames"]) <= 3
+    assert r["rms_error_m"] == pytest.approx(flight[0].report["rms_error_m"], abs=0.01)
 
 
 def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, tmp_path):
@@ -148,7 +152,12 @@ def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, t
     auto = errors["auto"]
     assert auto["camera_latency_ms"] == pytest.approx(80.0, abs=3.0)
     assert auto["camera_latency_used_ms"] == auto["camera_latency_ms"]
+
+    def rms(diagnostics):  # over every frame, the climb too (the reports keep it apart)
+        e = np.array([float(r["error_m"]) for r in _rows(diagnostics)[:500]])
+        return float(np.sqrt(np.mean(e**2)))
+
     # Against the in-loop track over the same frames (exposure-stamped): the same, within noise.
-    loop = np.array([float(r["error_m"]) for r in _rows(out / "log" / "track.diagnostics.csv")[:500]])
-    assert auto["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(loop**2))), abs=0.15)
-    assert errors["as stamped"]["rms_error_m"] > 2.0 * auto["rms_error_m"]
+    loop = rms(out / "log" / "track.diagnostics.csv")
+    assert rms(tmp_path / "auto.diagnostics.csv") == pytest.approx(loop, abs=0.15)
+    assert rms(tmp_path / "as stamped.diagnostics.csv") > 2.0 * rms(tmp_path / "auto.diagnostics.csv")

@@ -43,3 +43,14 @@ def test_no_truth_no_fix_errors():
     ev = Evaluator(landmark_points_ne=[], thr1_m=20.0)
     ev.add(FrameRecord(0.0, (0.0, 0.0), None, "landmark", True, 1.0, fix_ne=(1.0, 1.0)))
     assert ev.report()["fix_error_m"] == {"count": 0}
+
+
+def test_path_length_is_the_flown_one_from_truth_else_from_the_estimate():
+    r = _ev().report()
+    assert r["path_length_m"] == pytest.approx(100.0) and r["path_length_source"] == "truth"  # climb left out
+    ev = Evaluator(landmark_points_ne=[], thr1_m=20.0)
+    for k, (n, e) in enumerate(((0.0, 0.0), (3.0, 4.0), (3.0, 10.0))):
+        ev.add(FrameRecord(float(k), (n, e), None, "vo", False, 1.0))
+    r = ev.report(mission_path_length_m=50.0)
+    assert r["path_length_m"] == pytest.approx(11.0) and r["path_length_source"] == "estimate"
+    assert r["mission_path_length_m"] == 50.0
