@@ -27,6 +27,9 @@ from streetnavd.schema import Checker, load_yaml_file
 
 #: Template sides below this many pixels cannot hold two borders of a street and a texture.
 MIN_TEMPLATE_PX = 16
+#: Waypoints farther than this from the origin are refused: the mission frame is a flat local
+#: NED plane (and no multicopter flies a 50 km mission on one battery).
+MAX_RANGE_M = 50_000.0
 
 
 @dataclass(frozen=True)
@@ -268,8 +271,9 @@ def _parse_waypoint(
         for key in ("north_m", "east_m"):
             if key not in w:
                 chk.error(f"{path}.{key}", "is required with " + ("east_m" if key == "north_m" else "north_m"))
-        north = chk.number(w["north_m"], f"{path}.north_m") if "north_m" in w else None
-        east = chk.number(w["east_m"], f"{path}.east_m") if "east_m" in w else None
+        lim = MAX_RANGE_M
+        north = chk.number(w["north_m"], f"{path}.north_m", minimum=-lim, maximum=lim) if "north_m" in w else None
+        east = chk.number(w["east_m"], f"{path}.east_m", minimum=-lim, maximum=lim) if "east_m" in w else None
     elif has_geo:
         for key in ("lat_deg", "lon_deg"):
             if key not in w:
@@ -281,6 +285,9 @@ def _parse_waypoint(
                 chk.error(f"{path}.lat_deg", "lat/lon waypoints need a mission origin (origin.lat_deg/lon_deg)")
         elif lat is not None and lon is not None:
             north, east = geodetic_to_ned(lat, lon, origin)
+            if math.hypot(north, east) > MAX_RANGE_M:
+                chk.error(f"{path}.lat_deg", f"is {math.hypot(north, east) / 1000:.0f} km from the origin (at most "
+                                             f"{MAX_RANGE_M / 1000:.0f} km: the local NED frame is flat)")
     else:
         chk.error(path, "needs a position: north_m/east_m or lat_deg/lon_deg")
 

@@ -51,6 +51,10 @@ def load_yaml_file(path: Path) -> Any:
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        if mark is not None:  # name the file and the place, not pyyaml's "<unicode string>"
+            what = " ".join(str(x) for x in (getattr(exc, "context", None), getattr(exc, "problem", None)) if x)
+            raise InputError(f"{path}:{mark.line + 1}:{mark.column + 1}: not valid YAML: {what}") from None
         raise InputError(f"{path}: not valid YAML: {exc}") from None
 
 

@@ -52,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{path}: not a QGroundControl .plan or .waypoints file")
     altitude = args.altitude_m if args.altitude_m is not None else imported.altitude_m
     if not altitude > 0:
+        if args.altitude_m is not None:
+            raise InputError(f"--altitude-m {altitude:g}: the flight height above home must be positive")
         raise InputError(f"{path}: flight height {altitude:g} m above home; give --altitude-m")
     data: dict = {
         "name": args.name or path.stem,

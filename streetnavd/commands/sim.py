@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
     parser.add_argument("--max-time-s", type=positive_float, default=400.0, help="give up after this much sim time")
     parser.add_argument("--flyover", action="store_true",
-                        help="scripted fly-over only: render and record, no navigator")
+                        help="scripted fly-over only: render and record (into --record DIR, default "
+                             "out/flyover-SCENARIO-seedN), no navigator")
     parser.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                         help="MAVLink 2 signing key file (mode 600): both ends sign and require signatures")
 

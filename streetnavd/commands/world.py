@@ -60,5 +60,9 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise InputError(f"--ortho-gsd-m-px: {exc}") from None
         print("wrote " + ", ".join(str(p) for p in written.files))
-        print("landmark make: streetnavd landmark make " + " ".join(written.landmark_make_args) + " ...")
+        if not any(p.suffix == ".tif" for p in written.files):
+            print("no orthophoto.tif: writing GeoTIFFs needs rasterio (pip install 'streetnavd[geo]'); "
+                  "landmark make reads the PNG with its .json sidecar instead")
+        print("landmark make: streetnavd landmark make " + " ".join(written.landmark_make_args)
+              + " --mission-in MISSION.yaml --out DIR")
     return 0

@@ -67,13 +67,18 @@ class StreetMap:
         if not isinstance(data, dict) or not isinstance(data.get("streets"), list):
             raise ValueError(f"{where}: needs a list 'streets'")
         out = []
+        keys = ("north0_m", "east0_m", "north1_m", "east1_m", "width_m")
         for i, s in enumerate(data["streets"]):
-            try:
-                seg = StreetSegment(str(s["name"]), float(s["north0_m"]), float(s["east0_m"]),
-                                    float(s["north1_m"]), float(s["east1_m"]), float(s["width_m"]))
-            except (KeyError, TypeError, ValueError):
+            if not isinstance(s, dict) or "name" not in s or any(k not in s for k in keys):
                 raise ValueError(f"{where}: streets[{i}]: needs name, north0_m, east0_m, north1_m, east1_m "
-                                 "and width_m") from None
+                                 "and width_m")
+            nums = {}
+            for k in keys:
+                try:
+                    nums[k] = float(s[k])
+                except (TypeError, ValueError):
+                    raise ValueError(f"{where}: streets[{i}].{k}: not a number: {s[k]!r}") from None
+            seg = StreetSegment(str(s["name"]), *(nums[k] for k in keys))
             vals = (seg.north0_m, seg.east0_m, seg.north1_m, seg.east1_m, seg.width_m)
             if not all(math.isfinite(v) for v in vals) or seg.width_m <= 0:
                 raise ValueError(f"{where}: streets[{i}]: coordinates must be finite and width_m positive")

@@ -57,10 +57,12 @@ def parse_link_url(url: str) -> LinkUrl:
         )
     parts = text.split(":")
     if len(parts) != 3:
-        raise InputError(f"link URL {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}")
+        raise InputError(f"link URL {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}, "
+                         "or serial:DEVICE:BAUD")
     scheme, host, port_text = parts
     if scheme not in SCHEMES:
-        raise InputError(f"link URL {url!r}: unknown scheme {scheme!r} (one of {', '.join(SCHEMES)})")
+        raise InputError(f"link URL {url!r}: unknown scheme {scheme!r} (one of {', '.join(SCHEMES)}, or "
+                         "serial:DEVICE:BAUD)")
     if not host:
         raise InputError(f"link URL {url!r}: missing host")
     try:

@@ -148,7 +148,8 @@ def make_landmarks(opts: MakeOptions, say: Say = _stderr) -> MakeResult:
             if not ortho.covers(n, e, margin):
                 raise InputError(f"{opts.waypoints_csv or opts.base_mission}: line {p.line}: waypoint {p.name} "
                                  f"(N {n:.1f}, E {e:.1f}) is not inside the orthophoto with {margin:.0f} m around it")
-            s = score_point(ortho.gray, r, n, e, p.street_width_m, cfg)
+            s = score_point(ortho.gray, r, n, e, p.street_width_m, cfg,
+                            width_source="csv" if opts.waypoints_csv is not None else "mission")
             say(f"  [{k}/{len(points)}] {p.name}: {s.describe()}")
             for note in s.notes:
                 say(f"      {note}")
@@ -179,7 +180,7 @@ def _rate_start(opts: MakeOptions, base: Mission | None, ortho: Orthophoto, star
     widths: list[float | None] = [None]
     source = "measured"
     if base is not None and base.start_landmark is not None:
-        widths, source = [base.start_landmark.street_width_m], "csv"
+        widths, source = [base.start_landmark.street_width_m], "mission"
     else:
         # A junction of the street map at the start: rate it with each of its streets' widths.
         near = [j for j in junctions if math.hypot(j.north_m - start[0], j.east_m - start[1]) < 3.0]

@@ -9,6 +9,7 @@ when its grid is rotated (UTM grid convergence) or not square (lat/lon rasters).
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -66,7 +67,10 @@ def load_orthophoto(path: Path, gsd_m_px: float | None = None, origin_px: tuple[
 def _load_plain_image(path: Path, gsd_m_px: float | None, origin_px: tuple[float, float] | None,
                       origin: Origin | None) -> Orthophoto:
     if gsd_m_px is None:
-        raise InputError(f"{path}: a PNG/JPEG orthophoto needs --gsd-m-px (metres per pixel)")
+        gsd_m_px, origin_px, origin = _sidecar(path, origin_px, origin)
+    if gsd_m_px is None:
+        raise InputError(f"{path}: a PNG/JPEG orthophoto needs --gsd-m-px (metres per pixel), or the .json "
+                         "sidecar that streetnavd world writes beside it")
     img = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: not a readable image")
@@ -80,6 +84,26 @@ def _load_plain_image(path: Path, gsd_m_px: float | None, origin_px: tuple[float
     if img.ndim == 3 and img.shape[2] == 4:
         valid = (img[:, :, 3] > 0).astype(np.uint8)
     return Orthophoto(gray, raster, valid, origin, path, tuple(notes))
+
+
+def _sidecar(path: Path, origin_px, origin):
+    """``NAME.json`` beside ``NAME.png`` (streetnavd world): its GSD, the pixel of NED (0, 0) and the
+    WGS84 origin, each unless given on the command line. (None, ...) when there is none."""
+    side = path.with_suffix(".json")
+    if not side.is_file():
+        return None, origin_px, origin
+    try:
+        meta = json.loads(side.read_text())
+        gsd = float(meta["gsd_m_px"])
+        px = origin_px if origin_px is not None else tuple(float(v) for v in meta["origin_px"])
+        o = meta.get("origin")
+        if origin is None and o is not None:
+            origin = Origin(float(o["lat_deg"]), float(o["lon_deg"]), float(o.get("alt_m", 0.0)))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{side}: not an orthophoto sidecar (gsd_m_px, origin_px, origin): {exc}") from None
+    if not (math.isfinite(gsd) and gsd > 0):
+        raise InputError(f"{side}: gsd_m_px must be positive")
+    return gsd, px, origin
 
 
 def _to_gray_u8(img: np.ndarray, where: str) -> tuple[np.ndarray, list[str]]:

@@ -74,7 +74,7 @@ class LandmarkScore:
     total: float
     components: dict[str, float]
     street_width_m: float = float("nan")  # the width the template goes out with
-    width_source: str = "none"  # "csv" | "measured" | "none"
+    width_source: str = "none"  # "csv" | "mission" | "map" | "measured" | "none"
     width_measured_m: float = float("nan")
     width_confident: bool = False
     street_angle_rad: float = float("nan")  # template image angle of the landmark street

@@ -193,3 +193,27 @@ def test_yaml_syntax_problems_name_the_file(mission_dir, text, message):
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         load_mission(tmp_path / "nope.yaml")
+
+
+def test_a_waypoint_tens_of_kilometres_away_is_refused(tmp_path):
+    from streetnavd.errors import ValidationError
+    from streetnavd.mission import load_mission
+
+    for where in ("north_m: 1000000000.0\n    east_m: 0.0", "lat_deg: 57.5\n    lon_deg: 84.948"):
+        f = tmp_path / "far.yaml"
+        f.write_text("name: far\naltitude_m: 100\norigin: {lat_deg: 56.469, lon_deg: 84.948, alt_m: 120}\n"
+                     f"waypoints:\n  - name: a\n    {where}\n")
+        with pytest.raises(ValidationError) as exc:
+            load_mission(f)
+        assert "waypoints[0]" in str(exc.value) and ("at most 50000" in str(exc.value) or "km" in str(exc.value))
+
+
+def test_a_yaml_syntax_error_names_the_file_and_line(tmp_path):
+    from streetnavd.errors import InputError
+    from streetnavd.mission import load_mission
+
+    f = tmp_path / "broken.yaml"
+    f.write_text("name: x\naltitude_m: [1,\n")
+    with pytest.raises(InputError) as exc:
+        load_mission(f)
+    assert str(exc.value).startswith(f"{f}:3:") and "unicode string" not in str(exc.value)

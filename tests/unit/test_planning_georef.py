@@ -124,3 +124,22 @@ def test_orthophoto_errors_name_the_file(tmp_path: Path):
     (tmp_path / "o.bmp").write_bytes(b"x")
     with pytest.raises(InputError, match=r"o\.bmp: unknown orthophoto type"):
         load_orthophoto(tmp_path / "o.bmp")
+
+
+def test_a_png_with_the_world_sidecar_needs_no_georeference_options(tmp_path):
+    import json
+
+    import cv2
+    import numpy as np
+
+    from streetnavd.planning.orthophoto import load_orthophoto
+
+    png = tmp_path / "orthophoto.png"
+    cv2.imwrite(str(png), np.full((40, 60, 3), 128, np.uint8))
+    (tmp_path / "orthophoto.json").write_text(json.dumps(
+        {"gsd_m_px": 0.2, "origin_px": [10.0, 30.0], "width_px": 60, "height_px": 40,
+         "origin": {"lat_deg": 56.469, "lon_deg": 84.948, "alt_m": 120.0}}))
+    o = load_orthophoto(png)
+    assert o.raster.gsd_m_px == 0.2 and o.origin.lat_deg == 56.469
+    assert o.raster.to_pixel(0.0, 0.0) == pytest.approx((10.0, 30.0))
+    assert load_orthophoto(png, gsd_m_px=0.5).raster.gsd_m_px == 0.5  # the command line wins

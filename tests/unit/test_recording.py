@@ -137,5 +137,5 @@ def test_frames_of_another_size_than_camera_yaml_are_a_clear_error(tmp_path):
     out = _write_small(tmp_path, CameraModel.default(32, 32))
     (out / "camera.yaml").write_text((out / "camera.yaml").read_text().replace("width: 32", "width: 64"))
     frame = next(iter(Recording(out).frames()))
-    with pytest.raises(InputError, match="32x32 px, but camera.yaml says 64x32"):
+    with pytest.raises(InputError, match=r"32x32 px, but camera\.yaml says 64x32"):
         frame.image()

@@ -83,3 +83,13 @@ def test_street_map_near_and_validation():
                                     "width_m": 5}]}, "same point")]:
         with pytest.raises(ValueError, match=re.escape(msg)):
             StreetMap.from_data(bad, "m.json")
+
+
+def test_a_bad_street_entry_names_its_field():
+    from streetnavd.core.street_map import StreetMap
+
+    good = {"name": "a", "north0_m": 0, "east0_m": 0, "north1_m": 10, "east1_m": 0, "width_m": 12}
+    with pytest.raises(ValueError, match=r"streets\[1\]\.east1_m: not a number: 'x'"):
+        StreetMap.from_data({"streets": [good, {**good, "east1_m": "x"}]})
+    with pytest.raises(ValueError, match=r"streets\[0\]: needs name"):
+        StreetMap.from_data({"streets": [{k: v for k, v in good.items() if k != "width_m"}]})
