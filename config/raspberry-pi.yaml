@@ -7,13 +7,17 @@ mavlink:
   component_id: 191
   estimate: vision_position_estimate
   setpoint_rate_hz: 15
-  # signing: {key_file: /etc/streetnavd/mavlink.key, require: true}
+  # The key through systemd credentials (the service's transient user cannot read a root-only file;
+  # docs/deployment.md): LoadCredential=mavlink.key:/etc/streetnavd/mavlink.key in a drop-in, then
+  # signing: {key_file: /run/credentials/streetnavd.service/mavlink.key, require: true}
 
 camera:
   source: opencv
-  # A V4L2 camera (USB, or the Pi camera through libcamera's V4L2 compatibility layer).
-  # A GStreamer pipeline also works, e.g.
-  # "libcamerasrc ! video/x-raw,width=640,height=480,framerate=20/1 ! videoconvert ! appsink"
+  # A V4L2 camera: USB (UVC) works as it is. The Pi camera module (CSI) speaks libcamera, which
+  # the pip OpenCV cannot open: run the service through libcamera's V4L2 compatibility layer (a
+  # drop-in with Environment=LD_PRELOAD=/usr/lib/aarch64-linux-gnu/libcamera/v4l2-compat.so, the
+  # library libcamerify preloads; docs/deployment.md). GStreamer pipelines ("libcamerasrc ! ...
+  # ! appsink") need an OpenCV built with GStreamer: the pip wheel has none.
   device: /dev/video0
   fps: 20
   calibration: /etc/streetnavd/camera.yaml   # from your camera calibration (FORMATS.md section 3)

@@ -34,7 +34,8 @@ def configure_logging(level: str = "info", json: bool | None = None, stream=None
             structlog.processors.format_exc_info,
             renderer,
         ],
-        wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelNamesMapping()[level.upper()]),
+        # (getattr, not logging.getLevelNamesMapping: that is Python 3.11+, and 3.10 is supported)
+        wrapper_class=structlog.make_filtering_bound_logger(int(getattr(logging, level.upper()))),
         logger_factory=structlog.PrintLoggerFactory(file=stream),
         cache_logger_on_first_use=False,
     )

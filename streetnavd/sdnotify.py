@@ -136,7 +136,10 @@ class ServiceNotifier:
     - Before ready: ``STATUS=starting: <what we wait for>`` when that changes, and
       ``EXTEND_TIMEOUT_USEC`` while the loop runs, so waiting for an autopilot that boots late is
       fine but a loop that wedges during start-up still hits the start timeout.
-    - ``READY=1`` (with a status) the first tick ``waiting(core, now)`` returns ``None``.
+    - ``READY=1`` (with a status) the first tick ``waiting(core, now)`` returns ``None``, or after
+      ``max_start_wait_s`` of waiting, whichever comes first: multi-user.target waits for the
+      units it wants, so a vehicle whose autopilot is off would otherwise hold the boot (and
+      ``systemctl enable --now``) for ever. The status then says what is still missing.
     - ``WATCHDOG=1`` every quarter of the watchdog period (systemd wants at most half).
     - ``STATUS=`` with ``status(core, now)`` when it changes, at most once per ``status_period_s``.
     - The health file (if any) gets the status line every ``health_period_s``.
@@ -144,7 +147,8 @@ class ServiceNotifier:
 
     def __init__(self, notifier: Notifier, waiting: Callable[[Any, float], str | None],
                  status: Callable[[Any, float], str] | None = None, health_file: Path | None = None,
-                 status_period_s: float = 1.0, health_period_s: float = 1.0, start_extend_s: float = 30.0):
+                 status_period_s: float = 1.0, health_period_s: float = 1.0, start_extend_s: float = 30.0,
+                 max_start_wait_s: float = 30.0):
         self.notifier = notifier
         self.waiting = waiting
         self.status = status or (lambda core, now_s: core.status())
@@ -152,6 +156,8 @@ class ServiceNotifier:
         self.status_period_s = status_period_s
         self.health_period_s = health_period_s
         self.start_extend_s = start_extend_s
+        self.max_start_wait_s = max_start_wait_s
+        self._first_tick_s: float | None = None
         self.watchdog_interval_s = None if notifier.watchdog_s is None else max(0.02, notifier.watchdog_s / 4)
         self.is_ready = False
         self.ready_at_s: float | None = None
@@ -185,6 +191,16 @@ class ServiceNotifier:
 
     def _starting(self, core: Any, now_s: float) -> None:
         wait = self.waiting(core, now_s)
+        if self._first_tick_s is None:
+            self._first_tick_s = now_s
+        if wait is not None and now_s - self._first_tick_s >= self.max_start_wait_s:
+            text = f"running, still {wait}"
+            self.notifier.ready(text)
+            self.is_ready = True
+            self.ready_at_s = now_s
+            self._last_status, self._last_status_s = text, now_s
+            log.warning("service_ready_while_waiting", waited_s=round(now_s - self._first_tick_s, 1), waiting=wait)
+            return
         if wait is None:
             text = self.status(core, now_s)
             self.notifier.ready(text)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,8 @@ class SimOptions:
     record_dir: Path | None = None
     log_dir: Path | None = None
     signing_key: bytes | None = None
+    #: Fake-autopilot parameters at boot by ArduPilot name (e.g. {"EK3_SRC1_YAW": 6}).
+    autopilot_params: Mapping[str, float] = field(default_factory=dict)
     #: Ground relief under the city (streetnavd.sim.terrain): the baro height is not the height
     #: above the ground. False: flat ground.
     terrain: bool = True
@@ -99,6 +102,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         start_north_m=mission.start_north_m, start_east_m=mission.start_east_m,
         start_yaw_rad=mission.start_yaw_rad + align_err_rad,
         unix_time_at_start_s=1_700_000_000.0 + opts.seed,
+        params=dict(opts.autopilot_params),
     )
     if not opts.ahrs_tilt_bias:
         ap_cfg = dataclasses.replace(ap_cfg, ahrs=dataclasses.replace(ap_cfg.ahrs, roll_pitch_bias_std_rad=0.0))
@@ -220,6 +224,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         waypoints_passed=passed,
         final_true_distance_to_last_waypoint_m=round(math.hypot(tr.pose.north_m - last.north_m,
                                                                 tr.pose.east_m - last.east_m), 3),
+        # The autopilot's own heading at the end against the truth (EK3_SRC1_YAW: compass, or ours).
+        autopilot_yaw_error_deg=round(math.degrees(math.remainder(ap.knowledge().yaw_rad - tr.pose.yaw_rad,
+                                                                  math.tau)), 3),
         mission_time_s=None if mission_start_t is None or complete_at is None else round(complete_at -
                                                                                          mission_start_t, 3),
         fixes_per_landmark={w.name: s.accepted for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},

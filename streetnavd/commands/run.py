@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +135,26 @@ def run(args: argparse.Namespace) -> int:
         notifier.close()
 
 
+def wait_for_serial_device(url: str, notifier, log, poll_s: float = 0.5, settle_s: float = 1.0,
+                           exists=os.path.exists, sleep=time.sleep) -> None:
+    """A ``serial:`` link whose device is not there yet (an autopilot on USB, powered later):
+    wait for it rather than exit (systemd would give up after StartLimitBurst restarts). READY=1
+    goes out first, so the boot does not wait with us; the watchdog is fed meanwhile."""
+    if not url.startswith("serial:"):
+        return
+    device = url.split(":")[1]
+    if exists(device):
+        return
+    log.warning("serial_device_missing", device=device,
+                hint="waiting for it (an autopilot on USB that is off or not plugged in?)")
+    notifier.ready(f"running, waiting for the serial device {device}")
+    while not exists(device):
+        notifier.watchdog()
+        sleep(poll_s)
+    sleep(settle_s)  # udev sets the node's group and mode just after it appears
+    log.info("serial_device_present", device=device)
+
+
 def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     import asyncio
     from dataclasses import replace
@@ -171,6 +192,7 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
         from streetnavd.mavlink.signing import load_signing_key
 
         key = load_signing_key(cfg.mavlink.signing.key_file)
+    wait_for_serial_device(cfg.mavlink.url, notifier, log)
     link = VehicleLink(cfg.mavlink.url, cfg.mavlink.system_id, cfg.mavlink.component_id, cfg.mavlink.estimate,
                        signing_key=key, require_signing=cfg.mavlink.signing.require)
     services = None

@@ -161,3 +161,15 @@ def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, t
     loop = rms(out / "log" / "track.diagnostics.csv")
     assert rms(tmp_path / "auto.diagnostics.csv") == pytest.approx(loop, abs=0.15)
     assert rms(tmp_path / "as stamped.diagnostics.csv") > 2.0 * rms(tmp_path / "auto.diagnostics.csv")
+
+
+def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_true_one(paper):
+    """EK3_SRC1_YAW=6: ArduPilot's heading comes from our estimates. Sent back the AHRS's own yaw
+    (as before session 7), the estimate's heading and the autopilot's chased each other: the
+    mission failed (rms 20 m, the autopilot's heading 115 deg off). The navigator's heading (the
+    AHRS's corrected by the fixes and the kerbs) makes the autopilot's right."""
+    res = run_simulation(paper, SimOptions(seed=0, autopilot_params={"EK3_SRC1_YAW": 6}))
+    rep = res.report
+    assert rep["mission_complete"] is True
+    assert rep["rms_error_m"] < 1.0 and rep["max_error_m"] < 2.0
+    assert abs(rep["autopilot_yaw_error_deg"]) < 0.5  # with the compass (EK3_SRC1_YAW=1): 1.1 deg

@@ -175,3 +175,22 @@ def test_health_status_missing_fresh_stale(tmp_path):
     r = subprocess.run([sys.executable, "-m", "streetnavd.sdnotify", "health", str(Path(tmp_path / "none")), "10"],
                        check=False, capture_output=True, timeout=60)
     assert r.returncode == 0
+
+
+def test_ready_after_max_start_wait_even_without_an_autopilot(notify_socket, make_notifier):
+    # The autopilot is off: READY=1 still comes (boot and `systemctl enable --now` must not hang),
+    # with a status that says what is missing; the watchdog runs on.
+    path, sock = notify_socket
+    n = make_notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "2000000"})
+    sn = ServiceNotifier(n, lambda core, now: "waiting for the autopilot heartbeat on serial:/dev/ttyACM0:115200",
+                         max_start_wait_s=30.0)
+    msgs = []
+    t = 0.0
+    while t < 31.0:
+        sn.on_tick(FakeCore(), t)
+        msgs += _drain(sock)
+        t += 0.02
+    ready = [m for m in msgs if m.startswith("READY=1")]
+    assert ready == ["READY=1\nSTATUS=running, still waiting for the autopilot heartbeat on serial:/dev/ttyACM0:115200"]
+    assert sn.is_ready and sn.ready_at_s == pytest.approx(30.0, abs=0.03)
+    assert msgs[-1] == "WATCHDOG=1" or "WATCHDOG=1" in msgs[-5:]
