@@ -268,7 +268,14 @@ class DaemonCore:
     def _wait_for_landing(self) -> None:
         if not self.link.state.armed:
             self.phase = PHASE_READY  # landed and disarmed: a flight from the start point may begin
-            log.info("airborne_start_cleared", reason="disarmed")
+            self.position_restarted("airborne_start_cleared")
+
+    def position_restarted(self, reason: str) -> None:
+        """The estimate starts again somewhere else (MAVLINK.md: a real discontinuity): the
+        estimate's reset_counter goes up, so the EKF re-anchors instead of fusing a jump."""
+        if hasattr(self.link, "reset_counter"):
+            self.link.reset_counter = (self.link.reset_counter + 1) % 256
+        log.info("position_restarted", reason=reason, reset_counter=getattr(self.link, "reset_counter", None))
 
     def _watch_takeover(self) -> None:
         st = self.link.state

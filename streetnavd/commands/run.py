@@ -259,10 +259,14 @@ def _prepare(core, cfg, camera, mission):
     navigator = Navigator(mission, camera)
 
     def switch() -> None:
+        moved = (mission.start_north_m, mission.start_east_m) != (core.mission.start_north_m,
+                                                                 core.mission.start_east_m)
         core.s = replace(core.s, takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
                          on_complete=cfg.flight.on_complete or mission.guidance.on_complete)
         core.mission = mission
         core.navigator = navigator
+        if moved:  # the static estimate (the start point) jumps with it
+            core.position_restarted("mission_switched")
 
     return switch
 

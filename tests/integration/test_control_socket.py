@@ -339,3 +339,19 @@ def test_an_upload_during_a_hand_flown_climb_waits_for_the_next_start(world, cap
     assert "not active yet: the navigator is running" in capsys.readouterr().out
     d.set_phase("ready")  # the main loop's ticks do not switch it either
     assert d.core.mission is active
+
+
+def test_a_mission_from_another_start_point_resets_the_estimate(world, capsys):
+    # On the ground the daemon streams the start point; a mission that starts elsewhere makes it
+    # jump, a real discontinuity: reset_counter goes up (MAVLINK.md). One from the same start: no.
+    d, sock = world["daemon"], world["sock"]
+    before = d.link.reset_counter
+    assert main(["mission", "upload", str(world["b"]), "--socket", str(sock)]) == 0
+    assert d.link.reset_counter == before  # bravo starts where alpha did
+    moved = world["b"].parent / "moved_start.yaml"
+    text = world["b"].read_text()
+    assert "start:" not in text
+    moved.write_text(text + "start: {north_m: 5.0, east_m: -3.0}\n")
+    assert main(["mission", "upload", str(moved), "--socket", str(sock)]) == 0
+    assert "active now" in capsys.readouterr().out
+    assert d.link.reset_counter == before + 1

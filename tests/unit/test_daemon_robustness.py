@@ -55,8 +55,10 @@ def test_a_restart_in_flight_sends_no_estimate_and_no_setpoint_until_disarmed():
     assert core.navigator.images == []  # the navigator never ran: it would start at the start point
     link.state.armed = False
     link.state.alt_m = 0.0
+    link.reset_counter = 0
     _run(core, link, [None] * 10, start_k=101)
     assert core.phase == PHASE_READY
+    assert link.reset_counter == 1  # the estimate starts again: the EKF re-anchors, it does not fuse a jump
     assert _sent(link, 0.05 * 100, "estimate")  # on the ground again: the start point holds
 
 
