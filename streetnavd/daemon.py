@@ -28,8 +28,9 @@ Failure behaviour (README "Failure behaviour"; keys in the config's ``safety`` s
 - *restart in flight* (armed and above ``airborne_alt_m`` when the autopilot is first heard):
   the position is unknown, so nothing goes out (phase ``airborne_start``) until a disarm.
 - *stale telemetry* (no ATTITUDE for ``attitude_max_age_s`` before a frame's exposure, or no
-  height for ``altitude_max_age_s``): the frame is not navigated; the stream requests are
-  repeated every ``stream_retry_s`` while no ATTITUDE comes.
+  height for ``altitude_max_age_s``): VO alone runs on the frame (no fix, no waypoint) and
+  nothing is sent for it; the stream requests are repeated every ``stream_retry_s`` while no
+  ATTITUDE comes.
 """
 
 from __future__ import annotations
@@ -537,7 +538,8 @@ class DaemonCore:
         stale = att_age > self.s.attitude_max_age_s or alt_age > self.s.altitude_max_age_s
         if stale and not self._stale_logged:
             log.warning("telemetry_stale", attitude_age_s=round(att_age, 3), altitude_age_s=round(alt_age, 3),
-                        hint="frames are not navigated on old attitude or height; is the link receiving?")
+                        hint="on old attitude or height only VO runs and no estimate is sent; is the link "
+                             "receiving?")
         elif not stale and self._stale_logged:
             log.info("telemetry_fresh")
         self._stale_logged = stale
