@@ -49,7 +49,7 @@ from streetnavd.camera.health import FrameHealth, FrameHealthConfig, FrameVerdic
 from streetnavd.camera.sources import Frame
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.guidance import Setpoint
-from streetnavd.core.navigator import NavResult
+from streetnavd.core.navigator import NavResult, start_heading_offset_rad
 from streetnavd.core.time_offset import TimeOffsetEstimator
 from streetnavd.estimate_delay import EstimateDelayCheck
 from streetnavd.log import get_logger
@@ -640,8 +640,12 @@ class DaemonCore:
         if att is None or alt is None:
             return
         m = self.mission
+        # The heading too is the start's when the mission gives it (the vehicle was set down facing
+        # it): an autopilot that takes its heading from us (EK3_SRC1_YAW=6) aligns to it, not to
+        # its own compass echoed back.
+        offset = start_heading_offset_rad(m, [smp[3] for smp in self.ground_samples]) or 0.0
         self.link.send_estimate(int(now_s * 1e6), m.start_north_m, m.start_east_m, -alt, att.roll_rad,
-                                att.pitch_rad, att.yaw_rad, np.eye(2) * 0.25)
+                                att.pitch_rad, math.remainder(att.yaw_rad + offset, math.tau), np.eye(2) * 0.25)
         self.counters.estimates_sent += 1
         self._last_static_s = now_s
 

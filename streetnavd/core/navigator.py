@@ -134,6 +134,16 @@ class LandmarkStats:
     heading_only: int = 0  # rejected frames whose heading was learnt (see NavConfig.heading_only_gate_rad)
 
 
+def start_heading_offset_rad(mission: Mission, ground_ahrs_yaws_rad: list[float]) -> float | None:
+    """The AHRS heading offset (add to the AHRS yaw) from headings read at the start, when the
+    mission gives the heading the vehicle was set down with; None otherwise (or < 10 samples)."""
+    if not mission.start_yaw_known or len(ground_ahrs_yaws_rad) < 10:
+        return None
+    s = sum(math.sin(y) for y in ground_ahrs_yaws_rad)
+    c = sum(math.cos(y) for y in ground_ahrs_yaws_rad)
+    return wrap_angle_rad(mission.start_yaw_rad - math.atan2(s, c))
+
+
 class Navigator:
     """Flies ``mission`` from its start; call :meth:`step` once per processed frame."""
 
@@ -384,12 +394,9 @@ class Navigator:
         Only when the mission gives the start heading (the vehicle was set down facing it).
         Returns the offset applied, or None.
         """
-        if not self.mission.start_yaw_known or len(ground_ahrs_yaws_rad) < 10:
-            return None
-        s = sum(math.sin(y) for y in ground_ahrs_yaws_rad)
-        c = sum(math.cos(y) for y in ground_ahrs_yaws_rad)
-        offset = wrap_angle_rad(self.mission.start_yaw_rad - math.atan2(s, c))
-        self.estimator.yaw_offset_rad = offset
+        offset = start_heading_offset_rad(self.mission, ground_ahrs_yaws_rad)
+        if offset is not None:
+            self.estimator.yaw_offset_rad = offset
         return offset
 
     def _should_wait_for_fix(self, wp: Any, t_s: float) -> bool:

@@ -4,6 +4,7 @@ mode after a camera action, shutdown while held off, frames the latency measurem
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from streetnavd.camera.sources import Frame
 from streetnavd.daemon import (
@@ -156,3 +157,36 @@ def test_the_latency_measurement_never_sees_a_refused_frame():
     _run(core, link, [Frame(np.zeros((60, 80), np.uint8), 0.05 * k, k) for k in range(12, 15)], start_k=12)
     assert len(seen) == 5 + 1  # the good frames and the first of the repeats; no copy, no black frame
     assert core.phase == PHASE_MISSION
+
+
+def test_static_estimates_carry_the_missions_start_heading():
+    # The vehicle sits at the start, set down facing 90 deg (the mission says so); its compass
+    # reads 85 deg. An autopilot that takes its heading from our estimates must get 90.
+    import math
+    from dataclasses import replace
+
+    from streetnavd.vehicle_link import AttitudeSample
+
+    class YawLink(TimedLink):
+        def __init__(self):
+            super().__init__()
+            self.yaws = []
+
+        def attitude_at(self, t):
+            return AttitudeSample(t, 0.0, 0.0, math.radians(85.0))
+
+        def send_estimate(self, t_us, n, e, d, roll, pitch, yaw, cov):
+            self.yaws.append(math.degrees(yaw))
+            super().send_estimate()
+
+    link = YawLink()
+    link.state.alt_m = 0.0
+    mission = replace(_mission(), start_yaw_rad=math.radians(90.0), start_yaw_known=True)
+    core = DaemonCore(mission, Nav(), link, CoreSettings(takeoff_alt_m=50.0))
+    _run(core, link, [None] * 40)  # 2 s on the ground
+    assert len(link.yaws) >= 20
+    assert link.yaws[0] == pytest.approx(85.0)  # before 10 samples: the compass as it is
+    assert link.yaws[-1] == pytest.approx(90.0, abs=1e-6)
+    core.mission = replace(mission, start_yaw_known=False)  # no start heading given: the compass
+    _run(core, link, [None] * 5, start_k=41)
+    assert link.yaws[-1] == pytest.approx(85.0)
