@@ -193,21 +193,17 @@ class ServiceNotifier:
         wait = self.waiting(core, now_s)
         if self._first_tick_s is None:
             self._first_tick_s = now_s
-        if wait is not None and now_s - self._first_tick_s >= self.max_start_wait_s:
-            text = f"running, still {wait}"
+        timed_out = wait is not None and now_s - self._first_tick_s >= self.max_start_wait_s
+        if wait is None or timed_out:
+            text = f"running, still {wait}" if timed_out else self.status(core, now_s)
             self.notifier.ready(text)
             self.is_ready = True
             self.ready_at_s = now_s
             self._last_status, self._last_status_s = text, now_s
-            log.warning("service_ready_while_waiting", waited_s=round(now_s - self._first_tick_s, 1), waiting=wait)
-            return
-        if wait is None:
-            text = self.status(core, now_s)
-            self.notifier.ready(text)
-            self.is_ready = True
-            self.ready_at_s = now_s
-            self._last_status, self._last_status_s = text, now_s
-            log.info("service_ready", status=text)
+            if timed_out:
+                log.warning("service_ready_while_waiting", waited_s=round(now_s - self._first_tick_s, 1), waiting=wait)
+            else:
+                log.info("service_ready", status=text)
             return
         if wait != self._last_wait:
             self.notifier.status(f"starting: {wait}")

@@ -40,16 +40,6 @@ def seed(text: str) -> int:
     return v
 
 
-def non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 <= v < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return v
-
-
 def output_file(text: str) -> Path:
     """A file to write: not an existing directory; its folder is created when the file is written."""
     p = Path(text)
