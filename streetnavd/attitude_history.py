@@ -78,6 +78,29 @@ class AttitudeHistory:
         self._samples: deque[AttitudeSample] = deque(maxlen=maxlen)
         self.max_extrapolation_s = max_extrapolation_s
         self.clock = BootClockMap()
+        #: The gyro heading (see :meth:`use_gyro_heading`) at the newest sample, or None: AHRS yaw.
+        self._gyro_yaw_rad: float | None = None
+
+    @property
+    def gyro_heading(self) -> bool:
+        """Is the yaw of the samples the integrated gyro heading (not the autopilot's)?"""
+        return self._gyro_yaw_rad is not None
+
+    def use_gyro_heading(self, anchor_yaw_rad: float) -> None:
+        """From now on a sample's yaw is ``anchor_yaw_rad`` carried forward by the body rates.
+
+        For an autopilot whose heading *is* the one we send (ArduPilot EK3_SRC1_YAW=6): its
+        reported yaw must not be read at all (streetnavd.yaw_source). Only the newest sample is
+        kept, re-headed to the anchor; the yaw of every later one is the trapezoid integral of the
+        Euler yaw rate (from ATTITUDE's rollspeed/pitchspeed/yawspeed, the gyros) between samples.
+        """
+        newest = self._samples[-1] if self._samples else None
+        self._samples.clear()
+        self._gyro_yaw_rad = math.remainder(anchor_yaw_rad, 2 * math.pi)
+        if newest is not None:
+            self._samples.append(AttitudeSample(newest.t_s, newest.roll_rad, newest.pitch_rad, self._gyro_yaw_rad,
+                                                newest.roll_rate_rad_s, newest.pitch_rate_rad_s,
+                                                newest.yaw_rate_rad_s))
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -106,6 +129,12 @@ class AttitudeHistory:
                 self._samples.clear()  # time went back (reboot, clock change): start again
             else:
                 return  # a reordered or repeated datagram: keep the history monotonic
+        if self._gyro_yaw_rad is not None:
+            yaw_rad = self._gyro_yaw_rad
+            if self._samples:  # (none after a reboot: the heading holds across the gap)
+                prev = self._samples[-1]
+                yaw_rad += 0.5 * (prev.yaw_rate_rad_s + rates[2]) * (t - prev.t_s)
+            yaw_rad = self._gyro_yaw_rad = math.remainder(yaw_rad, 2 * math.pi)
         self._samples.append(AttitudeSample(t, roll_rad, pitch_rad, yaw_rad, *rates))
 
     def at(self, t_s: float) -> AttitudeSample | None:

@@ -8,6 +8,7 @@ mavlink:
   estimate: vision_position_estimate   # or odometry
   setpoint_rate_hz: 15
   heartbeat_timeout_s: 3.0
+  yaw_source: auto                 # auto (read EK3_SRC1_YAW / EKF2_EV_CTRL) | compass | external
   signing: {key_file: /etc/streetnavd/mavlink.key, require: false}
 camera:
   source: opencv                   # opencv | folder | sim
@@ -49,6 +50,7 @@ from typing import Any
 
 from streetnavd.errors import ValidationError
 from streetnavd.schema import Checker, load_yaml_file
+from streetnavd.yaw_source import YAW_SOURCE_CHOICES
 
 ESTIMATE_KINDS = ("vision_position_estimate", "odometry")
 CAMERA_SOURCES = ("opencv", "folder", "sim")
@@ -71,6 +73,8 @@ class MavlinkConfig:
     estimate: str = "vision_position_estimate"
     setpoint_rate_hz: float = 15.0
     heartbeat_timeout_s: float = 3.0
+    #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto | compass | external.
+    yaw_source: str = "auto"
     signing: SigningConfig = field(default_factory=SigningConfig)
 
 
@@ -160,7 +164,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     mav = MavlinkConfig()
     if "mavlink" in top:
         m = chk.mapping(top["mavlink"], "mavlink", set(), {"url", "system_id", "component_id", "estimate",
-                                                            "setpoint_rate_hz", "heartbeat_timeout_s", "signing"})
+                                                            "setpoint_rate_hz", "heartbeat_timeout_s", "signing",
+                                                            "yaw_source"})
         if m is not None:
             vals: dict[str, Any] = {}
             if "url" in m and (u := chk.string(m["url"], "mavlink.url")) is not None:
@@ -179,6 +184,9 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
             if "heartbeat_timeout_s" in m and (v := chk.number(m["heartbeat_timeout_s"], "mavlink.heartbeat_timeout_s",
                                                                minimum=0.5, maximum=30.0)) is not None:
                 vals["heartbeat_timeout_s"] = v
+            if "yaw_source" in m and (y := chk.string(m["yaw_source"], "mavlink.yaw_source",
+                                                      choices=YAW_SOURCE_CHOICES)):
+                vals["yaw_source"] = y
             if "signing" in m:
                 sg = chk.mapping(m["signing"], "mavlink.signing", set(), {"key_file", "require"})
                 if sg is not None:

@@ -55,6 +55,7 @@ from streetnavd.estimate_delay import EstimateDelayCheck
 from streetnavd.log import get_logger
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.mission import Mission
+from streetnavd.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
 log = get_logger("streetnavd.daemon")
 
@@ -108,6 +109,9 @@ class CoreSettings:
     stream_retry_s: float = 3.0
     #: Armed and this high when the daemon first hears the autopilot: a start in flight.
     airborne_alt_m: float = 2.0
+    #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto (read EK3_SRC1_YAW /
+    #: EKF2_EV_CTRL), compass, or external (it is ours: our heading never reads its yaw).
+    yaw_source: str = "auto"
 
 
 def safety_settings(safety: Any) -> dict[str, Any]:
@@ -187,6 +191,8 @@ class DaemonCore:
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self.delay_check = EstimateDelayCheck()
+        self.yaw_source = YawSourceCheck(settings.yaw_source, mission.start_yaw_known)
+        self._yaw_source_applied = False
         self._processing_ms = 0.0  # a running mean of the frame processing time
         self._last_frame_s: float | None = None
         #: Why the camera is failing now (a health verdict or "no_frames"), or None.
@@ -228,6 +234,7 @@ class DaemonCore:
         self._request_streams(now_s)
         self._maybe_send_origin(now_s)
         self._check_estimate_delay(now_s)
+        self._check_yaw_source(now_s)
         if self.phase == PHASE_WAIT_LINK and not (link.state.armed and link.state.alt_m is None):
             # (armed: the height tells a restart in flight from a start on the ground; wait for it)
             self.phase = PHASE_AIRBORNE_START if self._airborne_at_start() else PHASE_READY
@@ -388,9 +395,12 @@ class DaemonCore:
         alt = st.alt_m if st.alt_m is not None else 0.0
         if self.phase == PHASE_READY:
             if st.armed and st.guided and alt >= self.s.nav_start_alt_fraction * self.s.takeoff_alt_m:
+                if not self._heading_settled():
+                    return  # refused (logged): the pilot has it
                 self.phase = PHASE_MISSION  # the pilot took off and handed over in GUIDED
                 log.info("mission_start", alt_m=alt)
-            elif self.s.auto_takeoff and self._estimate_streaming() and not (st.armed and not st.guided):
+            elif (self.s.auto_takeoff and self._estimate_streaming() and not (st.armed and not st.guided)
+                  and self.yaw_source.decided and self.yaw_source.refused is None):
                 # (armed in another mode: a pilot flies it; never switch it to GUIDED from here)
                 self._auto_takeoff_step(now_s)
         elif self.phase == PHASE_TAKEOFF:
@@ -511,6 +521,8 @@ class DaemonCore:
             if not self._camera_timing_ready(frame.t_s):
                 self.counters.frames_waiting_for_camera_timing += 1
                 return None
+            if not self._heading_settled():
+                return None  # refused: never navigate on a heading that would run away
             self._nav_started = True
             self._calibrate_heading()
         self._verdict = verdict
@@ -640,14 +652,61 @@ class DaemonCore:
         if att is None or alt is None:
             return
         m = self.mission
-        # The heading too is the start's when the mission gives it (the vehicle was set down facing
-        # it): an autopilot that takes its heading from us (EK3_SRC1_YAW=6) aligns to it, not to
-        # its own compass echoed back.
-        offset = start_heading_offset_rad(m, [smp[3] for smp in self.ground_samples]) or 0.0
         self.link.send_estimate(int(now_s * 1e6), m.start_north_m, m.start_east_m, -alt, att.roll_rad,
-                                att.pitch_rad, math.remainder(att.yaw_rad + offset, math.tau), np.eye(2) * 0.25)
+                                att.pitch_rad, self._ground_heading_rad(att.yaw_rad), np.eye(2) * 0.25)
         self.counters.estimates_sent += 1
         self._last_static_s = now_s
+
+    def _ground_heading_rad(self, att_yaw_rad: float) -> float:
+        """The heading sent while the vehicle sits at the start (streetnavd.yaw_source).
+
+        External (the autopilot's heading is ours): the attitude's yaw is already the gyro heading
+        anchored at the start heading. Not decided yet: the start heading itself when the mission
+        gives it (right under either source). Compass: the AHRS's, calibrated to the start heading
+        when known. Refused: the autopilot's own yaw as it came (no offset: under an external yaw
+        source anything added would be integrated by its EKF, round after round).
+        """
+        ys = self.yaw_source
+        if ys.mode == YAW_EXTERNAL or ys.refused is not None:
+            return att_yaw_rad
+        if ys.mode is None and self.mission.start_yaw_known:
+            return self.mission.start_yaw_rad
+        offset = start_heading_offset_rad(self.mission, [smp[3] for smp in self.ground_samples]) or 0.0
+        return math.remainder(att_yaw_rad + offset, math.tau)
+
+    def _check_yaw_source(self, now_s: float) -> None:
+        st = self.link.state
+        ask = self.yaw_source.step(now_s, st.autopilot_type, st.params)
+        if ask is not None:
+            self.link.request_param(ask)
+        self._apply_yaw_source()
+
+    def _heading_settled(self) -> bool:
+        """The heading mode is needed now (the navigator or the mission starts): decide it if the
+        autopilot has not answered yet, apply it; False when refused."""
+        self.yaw_source.give_up()
+        self._apply_yaw_source()
+        return self.yaw_source.refused is None
+
+    def _apply_yaw_source(self) -> None:
+        ys = self.yaw_source
+        if self._yaw_source_applied or not ys.decided:
+            return
+        self._yaw_source_applied = True
+        if ys.refused is not None:
+            log.error("yaw_source_refused", reason=ys.refused, param=ys.param, value=ys.param_value,
+                      action="no take-off and no mission")
+            return
+        if ys.mode == YAW_EXTERNAL:
+            use = getattr(self.link, "use_gyro_heading", None)
+            if use is not None:
+                use(self.mission.start_yaw_rad)
+            self.ground_samples.clear()  # AHRS yaws: from now on the samples carry the gyro heading
+            if hasattr(self.navigator, "autopilot_heading_is_ours"):
+                self.navigator.autopilot_heading_is_ours = True
+        log.info("yaw_source", mode=ys.mode, basis=ys.basis, param=ys.param, value=ys.param_value,
+                 heading="start heading + gyro + fixes/kerbs/VO" if ys.mode == YAW_EXTERNAL
+                 else "AHRS + learnt offset")
 
     def stop_commanding(self) -> None:
         """Shutdown: one zero-velocity setpoint (if we were flying), then silence."""
@@ -662,7 +721,8 @@ class DaemonCore:
         fix = "fix" if r is not None and r.fix_applied else "nofix"
         wp = f"wp {r.waypoint_index}/{len(self.mission.waypoints)}" if r is not None else "wp -"
         alerts = "".join(f" {a}" for a in (f"CAMERA:{self.camera_fault}" if self.camera_fault else "",
-                                            "HELD-OFF" if self.held_off else "") if a)
+                                            "HELD-OFF" if self.held_off else "",
+                                            "YAW-SOURCE-REFUSED" if self.yaw_source.refused else "") if a)
         return f"{self.phase} {st.mode_name}{' armed' if st.armed else ''} {wp} {r.mode if r else '-'} {fix}{alerts}"
 
     def link_counters(self) -> dict[str, int]:

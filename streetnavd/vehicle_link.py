@@ -338,6 +338,11 @@ class VehicleLink:
         """AHRS attitude at ``t_s``: interpolated, or extrapolated with the rates past the newest."""
         return self._attitude.at(t_s)
 
+    def use_gyro_heading(self, anchor_yaw_rad: float) -> None:
+        """From now on the attitude's yaw is ours: ``anchor_yaw_rad`` carried forward by the gyros
+        (ATTITUDE body rates), never the autopilot's reported yaw (streetnavd.yaw_source)."""
+        self._attitude.use_gyro_heading(anchor_yaw_rad)
+
     def attitude_newest_s(self) -> float | None:
         """When the newest ATTITUDE sample was taken (this clock), or None before the first."""
         return self._attitude.newest_t_s

@@ -205,6 +205,7 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
             raise InputError(f"logging.dir {cfg.logging.dir}: cannot write logs: {exc}") from exc
         settings = CoreSettings(setpoint_rate_hz=cfg.mavlink.setpoint_rate_hz,
                                 heartbeat_timeout_s=cfg.mavlink.heartbeat_timeout_s,
+                                yaw_source=cfg.mavlink.yaw_source,
                                 auto_takeoff=cfg.flight.auto_takeoff,
                                 takeoff_alt_m=cfg.flight.takeoff_alt_m or mission.altitude_m,
                                 on_complete=cfg.flight.on_complete or mission.guidance.on_complete,

@@ -187,6 +187,9 @@ class Navigator:
         self._vo_fail_since_s: float | None = None
         self._holding = False  # VO lost: the vehicle was told to stop
         self._last_fix_t_s: float | None = None
+        #: The autopilot takes its heading from our estimates (streetnavd.yaw_source external): the
+        #: yaw given to :meth:`step` is then the gyro heading, and setpoint yaws are in our frame.
+        self.autopilot_heading_is_ours = False
 
     @property
     def complete(self) -> bool:
@@ -336,8 +339,10 @@ class Navigator:
             sp = velocity_to_waypoint(est.north_m, est.east_m, alt_c, self.mission.altitude_m,
                                       wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
             # Velocities are in the estimate's NED frame (the one the autopilot's position comes
-            # from); the yaw target goes to the autopilot in its own, AHRS, heading frame.
-            setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(sp.yaw_rad - est.yaw_offset_rad))
+            # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
+            # when the autopilot takes its heading from us (streetnavd.yaw_source), ours.
+            yaw_sp = sp.yaw_rad if self.autopilot_heading_is_ours else sp.yaw_rad - est.yaw_offset_rad
+            setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp))
             self._last_yaw = setpoint.yaw_rad
         diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
         setpoint = slew_limited(setpoint, self._last_setpoint,
