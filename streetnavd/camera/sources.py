@@ -305,10 +305,21 @@ class SimStateCameraSource(_RenderedCamera):
     reports in GLOBAL_POSITION_INT (relative_alt: height above home, which is the mission
     origin when the vehicle boots there). That height is the autopilot's barometric estimate, not
     truth; SITL's baro error is a few decimetres.
+
+    SIM_STATE is older than its arrival (about 58 ms on real SITL): the camera measures that age
+    against the autopilot's ATTITUDE (streetnavd.camera.truth_delay) and renders the instant of
+    the frame, not the instant of the truth's arrival moved forward from there; until the age is
+    known it assumes ``truth_delay_s``.
     """
 
-    def __init__(self, renderer, origin, clock: Callable[[], float] = time.monotonic, fps: float = 20.0):
+    def __init__(self, renderer, origin, clock: Callable[[], float] = time.monotonic, fps: float = 20.0,
+                 truth_delay_s: float = 0.0):
         super().__init__(renderer)
+        from streetnavd.camera.truth_delay import TruthDelayEstimator
+
+        self.truth_delay = TruthDelayEstimator()
+        self.assumed_truth_delay_s = truth_delay_s
+        self._delay_logged = False
         self.origin = origin
         self.clock = clock
         self.period_s = 1.0 / fps
@@ -320,6 +331,10 @@ class SimStateCameraSource(_RenderedCamera):
 
     def on_message(self, msg, now_s: float) -> None:
         kind = msg.get_type()
+        if kind == "ATTITUDE":
+            if math.isfinite(msg.roll) and math.isfinite(msg.pitch):
+                self.truth_delay.observe_attitude(now_s, msg.time_boot_ms / 1000.0, float(msg.roll), float(msg.pitch))
+            return
         if kind == "GLOBAL_POSITION_INT":
             self._reported = (msg.relative_alt / 1000.0, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
             return
@@ -352,6 +367,17 @@ class SimStateCameraSource(_RenderedCamera):
             rates = (0.0, 0.0, 0.0)
         self._truth = (now_s, pose, vel, euler_rates(pose.roll_rad, pose.pitch_rad, *rates))
         self.truth_messages += 1
+        self.truth_delay.observe_truth(now_s, pose.roll_rad, pose.pitch_rad)
+        if self.truth_delay.trusted and not self._delay_logged:
+            self._delay_logged = True
+            _log.info("sim_camera_truth_delay", delay_ms=round(self.truth_delay_s * 1e3, 1),
+                      assumed_before_ms=round(self.assumed_truth_delay_s * 1e3, 1))
+
+    @property
+    def truth_delay_s(self) -> float:
+        """How old SIM_STATE is when it arrives: measured once trusted, else the assumed value."""
+        d = self.truth_delay
+        return d.delay_s if d.trusted and d.delay_s is not None else self.assumed_truth_delay_s
 
     def latest(self) -> Frame | None:
         if self._truth is None:
@@ -367,8 +393,8 @@ class SimStateCameraSource(_RenderedCamera):
         t_recv, pose, vel, rates = self._truth
         # Moved forward to the frame time, attitude too: under vibration the airframe turns tens
         # of degrees a second, and a truth message up to a period old would be a timing jitter
-        # that no real camera has.
-        dt = max(0.0, min(0.2, now - t_recv))
+        # that no real camera has. The truth was valid truth_delay_s before it arrived.
+        dt = max(0.0, min(0.4, now - t_recv + self.truth_delay_s))
         pose = replace(pose, north_m=pose.north_m + vel[0] * dt, east_m=pose.east_m + vel[1] * dt,
                        down_m=pose.down_m + vel[2] * dt, roll_rad=pose.roll_rad + rates[0] * dt,
                        pitch_rad=pose.pitch_rad + rates[1] * dt, yaw_rad=pose.yaw_rad + rates[2] * dt)
