@@ -59,6 +59,9 @@ from streetnavd.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
 log = get_logger("streetnavd.daemon")
 
+#: A fixed camera latency this far (ms) from the one the images show is worth a warning.
+LATENCY_MISMATCH_MS = 15.0
+
 PHASE_WAIT_LINK = "wait_link"
 PHASE_READY = "ready"  # link up, estimate streaming, waiting for the pilot or auto take-off
 PHASE_TAKEOFF = "takeoff"
@@ -185,9 +188,13 @@ class DaemonCore:
         self.health = FrameHealth(getattr(cam, "width_px", None), getattr(cam, "height_px", None),
                                   settings.frame_health)
         self._verdict: FrameVerdict | None = None  # of the frame process_frame just checked
-        #: The camera's latency, measured from the images (None: the configured one is used).
+        #: The camera's latency, measured from the images. Used with ``estimate_camera_latency``;
+        #: without it the configured latency is used and only checked against the measurement.
         self.camera_timing = (TimeOffsetEstimator(cam, initial_latency_s=settings.camera_latency_s)
-                              if settings.estimate_camera_latency and isinstance(cam, CameraModel) else None)
+                              if isinstance(cam, CameraModel) else None)
+        self._latency_from_images = settings.estimate_camera_latency and self.camera_timing is not None
+        #: The measured latency disagreed with the fixed one (ms: configured, measured), once.
+        self.latency_mismatch: dict | None = None
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self.delay_check = EstimateDelayCheck()
@@ -565,14 +572,24 @@ class DaemonCore:
         timing.observe(frame.image, frame.t_s, self._smoothed_attitudes)
         if timing.trusted and not was:
             log.info("camera_latency_measured", latency_ms=round(timing.latency_s * 1e3, 1),
-                     std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1))
+                     std_ms=round(timing.std_s * 1e3, 2), configured_ms=round(self.s.camera_latency_s * 1e3, 1),
+                     used=self._latency_from_images)
+        if timing.trusted and not self._latency_from_images and self.latency_mismatch is None:
+            off_ms = (timing.latency_s - self.s.camera_latency_s) * 1e3
+            if abs(off_ms) > LATENCY_MISMATCH_MS:
+                self.latency_mismatch = {"configured_ms": round(self.s.camera_latency_s * 1e3, 1),
+                                         "measured_ms": round(timing.latency_s * 1e3, 1)}
+                log.warning("camera_latency_mismatch", **self.latency_mismatch,
+                            hint="camera.latency_ms is fixed (estimate_latency: false) but the images say "
+                                 "otherwise: every frame gets the attitude of another instant (h x tilt rate x "
+                                 "error on the ground); set it, or let the daemon measure it")
 
     def _check_estimate_delay(self, now_s: float) -> None:
         """Once the latency is known: is the autopilot's EKF told the estimate is that late?"""
         timing = self.camera_timing
-        if timing is not None and not timing.trusted:
+        if self._latency_from_images and not timing.trusted:
             return
-        latency_s = timing.latency_s if timing is not None else self.s.camera_latency_s
+        latency_s = timing.latency_s if self._latency_from_images else self.s.camera_latency_s
         st = self.link.state
         ask, mismatch = self.delay_check.step(now_s, st.autopilot_type, st.params, latency_s, self._processing_ms)
         if ask is not None:
@@ -586,6 +603,14 @@ class DaemonCore:
         """May the navigator start? Not on attitudes a latency off: wait (at most
         ``camera_latency_wait_s``) until the measured latency is trusted."""
         timing = self.camera_timing
+        if not self._latency_from_images:
+            if self._timing_wait_since_s is None:
+                self._timing_wait_since_s = now_s
+                log.warning("camera_latency_assumed", using_ms=round(self.s.camera_latency_s * 1e3, 1),
+                            hint="fixed by camera.latency_ms (not measured); it is checked against the images "
+                                 "when they allow (camera_latency_mismatch); `streetnavd calibrate-latency` "
+                                 "measures it on the ground")
+            return True
         if timing is None or timing.trusted:
             return True
         if self._timing_wait_since_s is None:
@@ -593,11 +618,19 @@ class DaemonCore:
         if now_s - self._timing_wait_since_s < self.s.camera_latency_wait_s:
             return False
         log.warning("camera_latency_not_measured", waited_s=round(now_s - self._timing_wait_since_s, 1),
-                    using_ms=round(timing.latency_s * 1e3, 1), pairs=timing.pairs)
+                    using_ms=round(timing.latency_s * 1e3, 1), pairs=timing.pairs,
+                    hint="too little rotation to measure it from the images (no vibration?): flying on the "
+                         "configured camera.latency_ms; it is used from the moment it is measured; "
+                         "`streetnavd calibrate-latency` measures it on the ground")
         return True
 
     def _smoothed_attitudes(self, t_s):
         return self.link.attitudes_at(t_s, smooth=self.camera_timing.config.attitude_smoothing)
+
+    @property
+    def latency_from_images(self) -> bool:
+        """Is the latency in use the one measured from the images (else the configured one)?"""
+        return self._latency_from_images
 
     @property
     def navigator_running(self) -> bool:
@@ -606,7 +639,7 @@ class DaemonCore:
 
     def exposure_time_s(self, frame: Frame) -> float:
         """When ``frame`` was exposed: its stamp less the measured (or configured) latency."""
-        latency = self.camera_timing.latency_s if self.camera_timing is not None else self.s.camera_latency_s
+        latency = self.camera_timing.latency_s if self._latency_from_images else self.s.camera_latency_s
         return frame.t_s - latency
 
     def publish(self, frame: Frame, result: NavResult | None, now_s: float, frame_ms: float | None = None,

@@ -244,6 +244,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
+        camera_latency_source="measured" if core.latency_from_images else "configured",
+        camera_latency_mismatch=core.latency_mismatch,
+        yaw_source=core.yaw_source.report(),
     )
     return result
 

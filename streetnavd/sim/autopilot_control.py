@@ -364,8 +364,8 @@ class FlightControl:
             vel = self._limit_velocity(target.vn_m_s, target.ve_m_s, target.vd_m_s)
             if belief.landed and vel[2] >= 0.0:
                 return MotionCommand(velocity_ned_m_s=(0.0, 0.0, 0.0))
-            yaw, yaw_rate = self._yaw_for(belief, target, travel=(vel[0], vel[1]))
-            return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate)
+            yaw, yaw_rate, follow = self._yaw_for(belief, target, travel=(vel[0], vel[1]))
+            return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow)
         if target.kind == "takeoff":
             if abs(belief.down_m - target.down_m) < TAKEOFF_DONE_M:
                 self._taking_off = False
@@ -385,8 +385,8 @@ class FlightControl:
         if belief.landed and vel[2] >= -0.05:
             return MotionCommand(velocity_ned_m_s=(0.0, 0.0, 0.0))
         dn, de = target.north_m - belief.north_m, target.east_m - belief.east_m
-        yaw, yaw_rate = self._yaw_for(belief, target, toward=(dn, de))
-        return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate)
+        yaw, yaw_rate, follow = self._yaw_for(belief, target, toward=(dn, de))
+        return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow)
 
     def _step_land(self, belief: Belief, xy: tuple[float, float] | None) -> MotionCommand:
         if belief.landed:
@@ -554,22 +554,30 @@ class FlightControl:
         target: _Target,
         travel: tuple[float, float] | None = None,
         toward: tuple[float, float] | None = None,
-    ) -> tuple[float | None, float | None]:
-        """(yaw target, yaw rate) for the airframe: commanded, CONDITION_YAW, or default behaviour."""
+    ) -> tuple[float | None, float | None, bool]:
+        """(yaw target, yaw rate, follow travel) for the airframe: commanded, CONDITION_YAW, or default.
+
+        With WP_YAW_BEHAVIOR != 0 and no yaw commanded the third item is True: the "arducopter"
+        airframe then points its heading along its own shaped velocity (as ArduCopter's auto_yaw
+        follows AC_PosControl's desired velocity, so the turn starts only once the shaped speed is
+        up); the yaw target returned is what the "ideal" airframe uses instead (the commanded
+        travel direction or the direction to the target, at once).
+        """
         if self._yaw_override is not None:
-            return self._yaw_override[0], None
+            return self._yaw_override[0], None, False
         if target.yaw_rad is not None:
             self._hold_yaw_rad = target.yaw_rad
-            return target.yaw_rad, None
+            return target.yaw_rad, None, False
         if target.yaw_rate_rad_s is not None:
             self._hold_yaw_rad = belief.yaw_rad
-            return None, target.yaw_rate_rad_s
-        if int(self.params.get("WP_YAW_BEHAVIOR")) != 0:
+            return None, target.yaw_rate_rad_s, False
+        follow = int(self.params.get("WP_YAW_BEHAVIOR")) != 0
+        if follow:
             if travel is not None and math.hypot(*travel) > YAW_FACE_TRAVEL_MIN_SPEED_M_S:
                 self._hold_yaw_rad = math.atan2(travel[1], travel[0])
             elif toward is not None and math.hypot(*toward) > YAW_FACE_TARGET_MIN_DIST_M:
                 self._hold_yaw_rad = math.atan2(toward[1], toward[0])
-        return self._hold_yaw(belief), None
+        return self._hold_yaw(belief), None, follow
 
     def _limit_velocity(self, vn: float, ve: float, vd: float) -> tuple[float, float, float]:
         vmax = float(self.params.get("WPNAV_SPEED")) / 100.0

@@ -1,22 +1,44 @@
-"""Kinematic multicopter for the fake autopilot: no aerodynamics, but nothing moves instantly.
+"""Multicopter airframe of the fake autopilot, with ArduCopter's horizontal and attitude control.
 
-The airframe is a velocity-tracking point mass with a yaw axis (DESIGN.md "The test bed must be
-honest"):
+Two models, chosen by :attr:`VehicleConfig.dynamics`:
 
-- horizontal velocity follows the commanded NED velocity through a first-order loop whose small-step
-  90 % rise time is ``velocity_t90_s``, with acceleration and jerk limits;
-- a multicopter accelerates by tilting its thrust, so roll and pitch are *outputs*: the tilt that
-  produces the horizontal specific force the loop asks for (``pitch ~ -atan(a_forward / g)``,
-  ``roll ~ atan(a_right / g)``), including the force that cancels drag in wind. The tilt follows its
-  demand with a lag and a rate limit and is clamped at ``tilt_max_rad``; the force that actually
-  acts comes from the tilt actually reached, so the airframe really cannot accelerate faster than it
-  can tilt;
-- wind acts as linear drag on the air-relative velocity; the loop learns a steady wind slowly
-  (``wind_learn_tau_s``, like a velocity-loop integrator), so gusts push the vehicle about;
+``"arducopter"`` (the default) follows the structure of ArduCopter's controllers as far as it shapes
+the response, with their parameter names and SITL defaults, and is fitted to real ArduCopter SITL
+(``tools/fit_dynamics.py``, ``docs/images/dynamics-fit.png``):
+
+- AC_PosControl::input_vel_accel_xy: the commanded velocity is shaped by ``shape_vel_accel_xy``
+  (square-root controller on the velocity error, acceleration limit WPNAV_ACCEL, jerk limit
+  PSC_JERK_XY) into a desired velocity and acceleration; a position target is integrated from them
+  (``update_pos_vel_accel_xy``), and neither grows in a direction where the lean limit binds;
+- AC_PosControl::update_xy_controller: position error -> velocity correction (PSC_POSXY_P,
+  square-root limited), velocity error -> acceleration (AC_PID_2D with PSC_VELXY_P/I/D, IMAX and the
+  FLTE/FLTD filters), plus the desired acceleration as feed-forward; limited to the acceleration
+  ANGLE_MAX gives (``limit_accel_xy``) and turned into lean angles (``accel_to_lean_angles``);
+- AC_AttitudeControl: the attitude target follows the lean angles and the heading through
+  ``input_shaping_angle`` (ATC_INPUT_TC, ATC_ACCEL_R/P/Y_MAX, yaw rate ATC_SLEW_YAW); the body
+  follows the target through the angle P (ATC_ANG_*_P) and a first-order rate loop whose time
+  constants are fitted (the rate PIDs and motors of SITL's airframe);
+- WP_YAW_BEHAVIOR: with :attr:`MotionCommand.yaw_follows_travel` the heading target is the direction
+  of the *shaped* velocity once it exceeds 5 % of WPNAV_SPEED (AC_PosControl::calculate_yaw_and_rate_yaw),
+  so the nose starts turning about 0.6 s after a velocity step, as on ArduCopter;
+- the controllers act on what the EKF believes: :meth:`Vehicle.step` takes the EKF's velocity error
+  and position error (EKF minus truth), so a wrong estimate moves the true vehicle;
+- the air pushes back with linear plus quadratic drag on the air-relative velocity (fitted: 12 deg
+  of lean at 5 m/s, 30 deg at 10 m/s), so a 5 -> 10 m/s step saturates the lean as in SITL.
+
+``"ideal"`` is the earlier kinematic stand-in, kept exactly for tests that measure it: horizontal
+velocity follows the command through a first-order loop whose small-step 90 % rise time is
+``velocity_t90_s``, with acceleration and jerk limits; the tilt that gives the asked-for force
+follows its demand with a lag and a rate limit; linear drag, which the loop learns slowly
+(``wind_learn_tau_s``); yaw follows a target angle (rate- and acceleration-limited) or a rate.
+
+Common to both:
+
+- a multicopter accelerates by tilting its thrust, so roll and pitch are *outputs*, clamped at
+  ``tilt_max_rad`` (ANGLE_MAX); the force that acts comes from the tilt actually reached;
 - on top of the controlled attitude sits an attitude wobble (``vibration_peak_rad``, about 7 deg
-  by default as in the paper's simulation): a sum of incommensurate sinusoids with seeded phases, so
-  it is smooth, deterministic per seed and reaches close to its peak within a minute;
-- yaw follows a target angle (rate- and acceleration-limited) or a commanded rate;
+  by default as in the paper's simulation; SITL has none): a sum of incommensurate sinusoids with
+  seeded phases, so it is smooth, deterministic per seed and reaches close to its peak within a minute;
 - vertical velocity follows its command with its own lag and acceleration limit; the ground stops
   the vehicle; with the motors off it falls.
 
@@ -38,10 +60,22 @@ G_M_S2 = 9.80665
 LN_10 = math.log(10.0)
 
 
+#: The values :attr:`VehicleConfig.dynamics` accepts.
+DYNAMICS_MODELS = ("arducopter", "ideal")
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Airframe limits and response times; defaults resemble a 2-3 kg quadcopter on ArduPilot."""
+    """Airframe limits and response times; defaults resemble a 2-3 kg quadcopter on ArduPilot.
 
+    Fields named after an ArduPilot parameter are that parameter in SI units with the value real
+    ArduCopter SITL (V4.7.0-dev) read back; the ``*_tau_s`` and drag fields of the "arducopter" model
+    stand for SITL's airframe and are fitted by ``tools/fit_dynamics.py``.
+    """
+
+    #: "arducopter" (AC_PosControl + AC_AttitudeControl structure, fitted to SITL) or "ideal" (the
+    #: earlier first-order velocity loop, kept for the tests that measure it).
+    dynamics: str = "arducopter"
     #: Time for a small horizontal velocity step (limits inactive) to reach 90 % of its size.
     velocity_t90_s: float = 1.5
     #: The same for vertical velocity.
@@ -71,7 +105,49 @@ class VehicleConfig:
     ground_down_m: float = 0.0
     fall_speed_max_m_s: float = 25.0
 
+    # ---- "arducopter" dynamics only -----------------------------------------------------------
+    #: WPNAV_ACCEL (250 cm/s/s): acceleration limit of the shaped velocity target (GUIDED, AUTO).
+    wpnav_accel_m_s2: float = 2.5
+    #: PSC_JERK_XY (5 m/s^3): jerk limit of the shaped velocity target.
+    psc_jerk_xy_m_s3: float = 5.0
+    #: PSC_POSXY_P (1/s): position error -> velocity correction.
+    psc_posxy_p_per_s: float = 1.0
+    #: PSC_VELXY_P (1/s): velocity error -> acceleration.
+    psc_velxy_p_per_s: float = 2.0
+    #: PSC_VELXY_I (1/s^2): integral of the velocity error; it learns drag and wind.
+    psc_velxy_i_per_s2: float = 1.0
+    #: PSC_VELXY_D (dimensionless, s * 1/s): SITL reads back 0.25.
+    psc_velxy_d: float = 0.25
+    #: PSC_VELXY_IMAX (1000 cm/s/s): bound of the integrator.
+    psc_velxy_imax_m_s2: float = 10.0
+    #: PSC_VELXY_FLTE (Hz): low-pass on the velocity error.
+    psc_velxy_flte_hz: float = 5.0
+    #: PSC_VELXY_FLTD (Hz): low-pass on its derivative.
+    psc_velxy_fltd_hz: float = 5.0
+    #: Shaped speed above which the heading follows the travel direction: 5 % of WPNAV_SPEED
+    #: (1000 cm/s), as AC_PosControl::calculate_yaw_and_rate_yaw.
+    yaw_follow_min_speed_m_s: float = 0.5
+    #: ATC_INPUT_TC (s): time constant of the attitude input shaping.
+    atc_input_tc_s: float = 0.15
+    #: ATC_ACCEL_R_MAX / ATC_ACCEL_P_MAX (110000 cdeg/s/s): roll/pitch target acceleration limit.
+    atc_accel_rp_max_rad_s2: float = math.radians(1100.0)
+    #: ATC_ACCEL_Y_MAX (27000 cdeg/s/s): yaw target acceleration limit.
+    atc_accel_y_max_rad_s2: float = math.radians(270.0)
+    #: ATC_ANG_RLL_P / ATC_ANG_PIT_P / ATC_ANG_YAW_P (1/s): attitude error -> body rate.
+    atc_ang_p_per_s: float = 4.5
+    #: Lag of the roll/pitch rate loop + motors behind the rate demand (fitted: SITL's lean follows
+    #: its target ~0.1 s late).
+    rate_tau_rp_s: float = 0.05
+    #: The same for yaw (fitted: SITL's yaw steps peak at 70 deg/s against a 60 deg/s slew, 4.5 %
+    #: overshoot; yaw torque comes from motor drag, so it is slower).
+    rate_tau_y_s: float = 0.15
+    #: Quadratic air drag (acceleration per (m/s)^2 of air-relative speed), on top of ``drag_per_s``
+    #: (fitted: SITL leans 12 deg at 5 m/s and 29.8 deg at 10 m/s; linear drag alone cannot do both).
+    drag_quadratic_per_m: float = 0.032
+
     def __post_init__(self) -> None:
+        if self.dynamics not in DYNAMICS_MODELS:
+            raise ValueError(f"VehicleConfig.dynamics must be one of {DYNAMICS_MODELS}, got {self.dynamics!r}")
         positive = (
             "velocity_t90_s",
             "vertical_t90_s",
@@ -86,7 +162,29 @@ class VehicleConfig:
             "yaw_tau_s",
             "wind_learn_tau_s",
             "fall_speed_max_m_s",
+            "wpnav_accel_m_s2",
+            "psc_jerk_xy_m_s3",
+            "psc_velxy_flte_hz",
+            "psc_velxy_fltd_hz",
+            "atc_input_tc_s",
+            "atc_accel_rp_max_rad_s2",
+            "atc_accel_y_max_rad_s2",
+            "rate_tau_rp_s",
+            "rate_tau_y_s",
         )
+        non_negative = (
+            "psc_posxy_p_per_s",
+            "psc_velxy_p_per_s",
+            "psc_velxy_i_per_s2",
+            "psc_velxy_d",
+            "psc_velxy_imax_m_s2",
+            "yaw_follow_min_speed_m_s",
+            "atc_ang_p_per_s",
+            "drag_quadratic_per_m",
+        )
+        for name in non_negative:
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"VehicleConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"VehicleConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -147,9 +245,13 @@ class MotionCommand:
 
     ``velocity_ned_m_s`` is tracked as the vehicle *perceives* its velocity (truth plus the EKF's
     velocity error passed to :meth:`Vehicle.step`). ``yaw_rad`` (a target angle) wins over
-    ``yaw_rate_rad_s``; with neither the yaw rate decays to zero. ``horizontal_free`` means no
-    horizontal control at all (level attitude, the vehicle drifts with the air, as in ALT_HOLD with
-    centred sticks or when the EKF has no position).
+    ``yaw_rate_rad_s``; with neither the yaw rate decays to zero ("ideal") or the heading target is
+    held ("arducopter"). ``yaw_follows_travel`` (WP_YAW_BEHAVIOR != 0, no yaw commanded): the
+    "arducopter" model points the heading target along its *shaped* velocity once that exceeds
+    ``yaw_follow_min_speed_m_s`` and holds it below, ignoring ``yaw_rad``; the "ideal" model ignores
+    the flag and uses ``yaw_rad``. ``horizontal_free`` means no horizontal control at all (level
+    attitude, the vehicle drifts with the air, as in ALT_HOLD with centred sticks or when the EKF has
+    no position).
     """
 
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -157,6 +259,7 @@ class MotionCommand:
     yaw_rate_rad_s: float | None = None
     horizontal_free: bool = False
     motors_on: bool = True
+    yaw_follows_travel: bool = False
 
 
 @dataclass
@@ -196,12 +299,55 @@ class VehicleState:
 
 
 @dataclass
+class ControllerState:
+    """The "arducopter" model's controller memory: what AC_PosControl and AC_AttitudeControl keep.
+
+    Positions and velocities are in the EKF's frame (what the autopilot believes), not the truth.
+    """
+
+    #: False until the horizontal controller runs (on the ground, falling, horizontal_free).
+    xy_active: bool = False
+    #: AC_PosControl _pos_target, _vel_desired, _accel_desired (the shaped kinematic target).
+    pos_target_n_m: float = 0.0
+    pos_target_e_m: float = 0.0
+    vel_desired_n_m_s: float = 0.0
+    vel_desired_e_m_s: float = 0.0
+    accel_desired_n_m_s2: float = 0.0
+    accel_desired_e_m_s2: float = 0.0
+    #: _limit_vector: the acceleration demand before the lean limit cut it (zero when it did not).
+    limit_n: float = 0.0
+    limit_e: float = 0.0
+    #: Position error and the velocity PID's filtered error, derivative and integrator.
+    pos_error_n_m: float = 0.0
+    pos_error_e_m: float = 0.0
+    vel_error_n_m_s: float = 0.0
+    vel_error_e_m_s: float = 0.0
+    vel_error_dot_n_m_s2: float = 0.0
+    vel_error_dot_e_m_s2: float = 0.0
+    integrator_n_m_s2: float = 0.0
+    integrator_e_m_s2: float = 0.0
+    pid_reset: bool = True
+    #: Heading the autopilot aims for (auto_yaw), and the attitude target with its rates.
+    heading_rad: float = 0.0
+    att_roll_rad: float = 0.0
+    att_pitch_rad: float = 0.0
+    att_yaw_rad: float = 0.0
+    att_roll_rate_rad_s: float = 0.0
+    att_pitch_rate_rad_s: float = 0.0
+    att_yaw_rate_rad_s: float = 0.0
+    #: Body roll and pitch rates reached by the rate loop.
+    roll_rate_rad_s: float = 0.0
+    pitch_rate_rad_s: float = 0.0
+
+
+@dataclass
 class Vehicle:
     """The airframe: call :meth:`step` with small ``dt_s`` (<= 0.01 s keeps the lags accurate)."""
 
     config: VehicleConfig = field(default_factory=VehicleConfig)
     seed: int = 0
     state: VehicleState = field(default_factory=VehicleState)
+    controller: ControllerState = field(default_factory=ControllerState)
 
     def __post_init__(self) -> None:
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7E41C1E]))
@@ -220,6 +366,7 @@ class Vehicle:
         s.vn_m_s = s.ve_m_s = s.vd_m_s = 0.0
         s.yaw_rad = wrap_angle_rad(yaw_rad)
         s.on_ground = True
+        self._reset_controller()
 
     # ------------------------------------------------------------------ the step
 
@@ -229,12 +376,16 @@ class Vehicle:
         command: MotionCommand,
         wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
         velocity_error_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        position_error_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         """Advance the truth by ``dt_s``.
 
         ``velocity_error_ned_m_s`` is the error of the velocity the autopilot believes it has
         (EKF minus truth); the loop drives the *believed* velocity to the command, so the true
-        velocity ends up off by that error, as on a real vehicle.
+        velocity ends up off by that error, as on a real vehicle. ``position_error_ned_m`` is the
+        same for the position (EKF minus truth): the "arducopter" model's position loop holds the
+        *believed* position on its target (ArduPilot's AC_PosControl reads the EKF, never the
+        truth); the "ideal" model has no position loop and ignores it.
         """
         if dt_s <= 0.0:
             return
@@ -248,8 +399,10 @@ class Vehicle:
             self._step_on_ground(dt_s, command)
         elif not command.motors_on:
             self._step_falling(dt_s, wind_ned_m_s)
-        else:
+        elif cfg.dynamics == "ideal":
             self._step_flying(dt_s, command, wind_ned_m_s, velocity_error_ned_m_s)
+        else:
+            self._step_flying_arducopter(dt_s, command, wind_ned_m_s, velocity_error_ned_m_s, position_error_ned_m)
 
         # True position integrates true velocity (trapezoid, so a test can check it exactly).
         s.north_m += 0.5 * (vn0 + s.vn_m_s) * dt_s
@@ -278,6 +431,7 @@ class Vehicle:
         s.yaw_rate_rad_s = 0.0
         s.airborne_s = 0.0
         self._relax_tilt(dt_s, 0.0, 0.0)
+        self._reset_controller()
         climb_wanted = command.velocity_ned_m_s[2] < -0.05
         if command.motors_on and climb_wanted and not command.horizontal_free:
             s.on_ground = False
@@ -285,11 +439,22 @@ class Vehicle:
     def _step_falling(self, dt_s: float, wind_ned_m_s: tuple[float, float, float]) -> None:
         cfg = self.config
         s = self.state
-        k = cfg.drag_per_s
-        s.vn_m_s += k * (wind_ned_m_s[0] - s.vn_m_s) * dt_s
-        s.ve_m_s += k * (wind_ned_m_s[1] - s.ve_m_s) * dt_s
+        dn, de = self._drag_m_s2(wind_ned_m_s)
+        s.vn_m_s += dn * dt_s
+        s.ve_m_s += de * dt_s
         s.vd_m_s = min(cfg.fall_speed_max_m_s, s.vd_m_s + G_M_S2 * dt_s)
         s.airborne_s += dt_s
+        self.controller.xy_active = False
+
+    def _drag_m_s2(self, wind_ned_m_s: tuple[float, float, float]) -> tuple[float, float]:
+        """Horizontal drag acceleration: linear (both models) plus quadratic ("arducopter")."""
+        cfg = self.config
+        s = self.state
+        rel_n, rel_e = wind_ned_m_s[0] - s.vn_m_s, wind_ned_m_s[1] - s.ve_m_s
+        k = cfg.drag_per_s
+        if cfg.dynamics != "ideal":
+            k += cfg.drag_quadratic_per_m * math.hypot(rel_n, rel_e)
+        return k * rel_n, k * rel_e
 
     def _step_flying(
         self,
@@ -355,6 +520,198 @@ class Vehicle:
         s.ve_m_s += (fe + dist_e) * dt_s
         s.vd_m_s += ad * dt_s
 
+    # ------------------------------------------------------------------ "arducopter" dynamics
+
+    def _step_flying_arducopter(
+        self,
+        dt_s: float,
+        command: MotionCommand,
+        wind_ned_m_s: tuple[float, float, float],
+        velocity_error_ned_m_s: tuple[float, float, float],
+        position_error_ned_m: tuple[float, float, float],
+    ) -> None:
+        """One step of AC_PosControl (xy) + AC_AttitudeControl + the airframe, on the EKF's belief."""
+        cfg = self.config
+        s = self.state
+        c = self.controller
+        s.airborne_s += dt_s
+        vn_seen = s.vn_m_s + velocity_error_ned_m_s[0]
+        ve_seen = s.ve_m_s + velocity_error_ned_m_s[1]
+        vd_seen = s.vd_m_s + velocity_error_ned_m_s[2]
+        pn_seen = s.north_m + position_error_ned_m[0]
+        pe_seen = s.east_m + position_error_ned_m[1]
+
+        # Vertical: as in the "ideal" model (first-order with an acceleration limit).
+        ad = _clamp((command.velocity_ned_m_s[2] - vd_seen) / cfg.vertical_tau_s, cfg.accel_z_max_m_s2)
+        thrust_m_s2 = max(0.3 * G_M_S2, G_M_S2 - ad)
+
+        if command.horizontal_free:
+            c.xy_active = False
+            an_t = ae_t = 0.0
+        else:
+            if not c.xy_active:
+                self._init_xy_controller(pn_seen, pe_seen, vn_seen, ve_seen, thrust_m_s2)
+            an_t, ae_t = self._update_xy_controller(
+                dt_s, command.velocity_ned_m_s[0], command.velocity_ned_m_s[1], pn_seen, pe_seen, vn_seen,
+                ve_seen, thrust_m_s2,
+            )
+        s.an_cmd_m_s2, s.ae_cmd_m_s2 = an_t, ae_t
+        s.dist_n_m_s2 = s.dist_e_m_s2 = 0.0
+        roll_t, pitch_t = accel_to_lean_angles(an_t, ae_t, s.yaw_rad, thrust_m_s2)
+        heading_rate = self._update_heading(dt_s, command)
+        self._attitude_control(dt_s, roll_t, pitch_t, heading_rate)
+
+        # Force from the attitude reached (wobble included: the body really tilts), and the air.
+        r = rotation_ned_from_body(
+            s.roll_ctrl_rad + s.roll_vib_rad, s.pitch_ctrl_rad + s.pitch_vib_rad, s.yaw_rad
+        )
+        z_n, z_e, z_d = float(r[0, 2]), float(r[1, 2]), float(r[2, 2])
+        drag_n, drag_e = self._drag_m_s2(wind_ned_m_s)
+        s.vn_m_s += (-thrust_m_s2 * z_n / z_d + drag_n) * dt_s
+        s.ve_m_s += (-thrust_m_s2 * z_e / z_d + drag_e) * dt_s
+        s.vd_m_s += ad * dt_s
+
+    def _reset_controller(self) -> None:
+        """Controller memory for a vehicle at rest: targets on the current attitude and heading."""
+        s = self.state
+        self.controller = ControllerState(
+            heading_rad=s.yaw_rad, att_roll_rad=s.roll_ctrl_rad, att_pitch_rad=s.pitch_ctrl_rad, att_yaw_rad=s.yaw_rad
+        )
+
+    def _init_xy_controller(self, pn: float, pe: float, vn: float, ve: float, thrust_m_s2: float) -> None:
+        """AC_PosControl::init_xy_controller: targets on the believed state, I term from the lean."""
+        c = self.controller
+        c.xy_active = True
+        c.pos_target_n_m, c.pos_target_e_m = pn, pe
+        c.vel_desired_n_m_s, c.vel_desired_e_m_s = vn, ve
+        c.accel_desired_n_m_s2 = c.accel_desired_e_m_s2 = 0.0
+        c.limit_n = c.limit_e = 0.0
+        c.integrator_n_m_s2, c.integrator_e_m_s2 = lean_angles_to_accel(
+            c.att_roll_rad, c.att_pitch_rad, self.state.yaw_rad, thrust_m_s2
+        )
+        c.pid_reset = True
+
+    def _update_xy_controller(
+        self, dt_s: float, vn_cmd: float, ve_cmd: float, pn: float, pe: float, vn: float, ve: float,
+        thrust_m_s2: float,
+    ) -> tuple[float, float]:
+        """input_vel_accel_xy + update_xy_controller: returns the acceleration target (NE, m/s^2)."""
+        cfg = self.config
+        c = self.controller
+        # input_vel_accel_xy: advance the kinematic target, then shape its acceleration.
+        limit = (c.limit_n, c.limit_e)
+        pos, vel = update_pos_vel_accel_xy(
+            (c.pos_target_n_m, c.pos_target_e_m), (c.vel_desired_n_m_s, c.vel_desired_e_m_s),
+            (c.accel_desired_n_m_s2, c.accel_desired_e_m_s2), dt_s, limit,
+            (c.pos_error_n_m, c.pos_error_e_m), (c.vel_error_n_m_s, c.vel_error_e_m_s),
+        )
+        (c.pos_target_n_m, c.pos_target_e_m), (c.vel_desired_n_m_s, c.vel_desired_e_m_s) = pos, vel
+        c.accel_desired_n_m_s2, c.accel_desired_e_m_s2 = shape_vel_accel_xy(
+            (vn_cmd, ve_cmd), vel, (c.accel_desired_n_m_s2, c.accel_desired_e_m_s2), cfg.wpnav_accel_m_s2,
+            cfg.psc_jerk_xy_m_s3, dt_s,
+        )
+        # Position loop (AC_P_2D, square-root limited by the correction acceleration).
+        c.pos_error_n_m, c.pos_error_e_m = c.pos_target_n_m - pn, c.pos_target_e_m - pe
+        corr_n, corr_e = sqrt_controller_xy(
+            c.pos_error_n_m, c.pos_error_e_m, cfg.psc_posxy_p_per_s, cfg.wpnav_accel_m_s2, dt_s
+        )
+        vt_n, vt_e = c.vel_desired_n_m_s + corr_n, c.vel_desired_e_m_s + corr_e
+        # Velocity loop (AC_PID_2D: filtered error, filtered derivative, limited integrator).
+        an, ae = self._velocity_pid(dt_s, vt_n - vn, vt_e - ve)
+        an += c.accel_desired_n_m_s2
+        ae += c.accel_desired_e_m_s2
+        # Lean-angle limit (angle_to_accel(ANGLE_MAX)), remembered as the limit vector.
+        accel_max = thrust_m_s2 * math.tan(cfg.tilt_max_rad)
+        limited_n, limited_e = limit_accel_xy((c.vel_desired_n_m_s, c.vel_desired_e_m_s), (an, ae), accel_max)
+        if (limited_n, limited_e) != (an, ae):
+            c.limit_n, c.limit_e = an, ae
+        else:
+            c.limit_n = c.limit_e = 0.0
+        return limited_n, limited_e
+
+    def _velocity_pid(self, dt_s: float, err_n: float, err_e: float) -> tuple[float, float]:
+        """AC_PID_2D::update_all with PSC_VELXY_*; the integrator does not grow along the limit."""
+        cfg = self.config
+        c = self.controller
+        if c.pid_reset:
+            c.pid_reset = False
+            c.vel_error_n_m_s, c.vel_error_e_m_s = err_n, err_e
+            c.vel_error_dot_n_m_s2 = c.vel_error_dot_e_m_s2 = 0.0
+        else:
+            a_e = lowpass_alpha(dt_s, cfg.psc_velxy_flte_hz)
+            a_d = lowpass_alpha(dt_s, cfg.psc_velxy_fltd_hz)
+            last_n, last_e = c.vel_error_n_m_s, c.vel_error_e_m_s
+            c.vel_error_n_m_s += (err_n - c.vel_error_n_m_s) * a_e
+            c.vel_error_e_m_s += (err_e - c.vel_error_e_m_s) * a_e
+            c.vel_error_dot_n_m_s2 += ((c.vel_error_n_m_s - last_n) / dt_s - c.vel_error_dot_n_m_s2) * a_d
+            c.vel_error_dot_e_m_s2 += ((c.vel_error_e_m_s - last_e) / dt_s - c.vel_error_dot_e_m_s2) * a_d
+        di_n = c.vel_error_n_m_s * cfg.psc_velxy_i_per_s2 * dt_s
+        di_e = c.vel_error_e_m_s * cfg.psc_velxy_i_per_s2 * dt_s
+        if di_n * c.limit_n + di_e * c.limit_e <= 0.0:
+            c.integrator_n_m_s2, c.integrator_e_m_s2 = _clamp_norm(
+                c.integrator_n_m_s2 + di_n, c.integrator_e_m_s2 + di_e, cfg.psc_velxy_imax_m_s2
+            )
+        p, d = cfg.psc_velxy_p_per_s, cfg.psc_velxy_d
+        return (
+            c.vel_error_n_m_s * p + c.integrator_n_m_s2 + c.vel_error_dot_n_m_s2 * d,
+            c.vel_error_e_m_s * p + c.integrator_e_m_s2 + c.vel_error_dot_e_m_s2 * d,
+        )
+
+    def _update_heading(self, dt_s: float, command: MotionCommand) -> float:
+        """auto_yaw: the heading target (kept in the controller) and its rate feed-forward."""
+        cfg = self.config
+        c = self.controller
+        if command.yaw_follows_travel:
+            # WP_YAW_BEHAVIOR: follow the shaped velocity (calculate_yaw_and_rate_yaw), else hold.
+            if math.hypot(c.vel_desired_n_m_s, c.vel_desired_e_m_s) > cfg.yaw_follow_min_speed_m_s:
+                c.heading_rad = math.atan2(c.vel_desired_e_m_s, c.vel_desired_n_m_s)
+            return 0.0
+        if command.yaw_rad is not None:
+            c.heading_rad = wrap_angle_rad(command.yaw_rad)
+            return 0.0
+        if command.yaw_rate_rad_s is not None:
+            rate = _clamp(command.yaw_rate_rad_s, cfg.yaw_rate_max_rad_s)
+            c.heading_rad = wrap_angle_rad(c.heading_rad + rate * dt_s)
+            return rate
+        return 0.0
+
+    def _attitude_control(self, dt_s: float, roll_t: float, pitch_t: float, heading_rate: float) -> None:
+        """AC_AttitudeControl input shaping, then the body following the target (angle P + rate lag)."""
+        cfg = self.config
+        s = self.state
+        c = self.controller
+        tc = cfg.atc_input_tc_s
+        c.att_roll_rate_rad_s = input_shaping_angle(
+            roll_t - c.att_roll_rad, tc, cfg.atc_accel_rp_max_rad_s2, c.att_roll_rate_rad_s, 0.0, 0.0, dt_s
+        )
+        c.att_pitch_rate_rad_s = input_shaping_angle(
+            pitch_t - c.att_pitch_rad, tc, cfg.atc_accel_rp_max_rad_s2, c.att_pitch_rate_rad_s, 0.0, 0.0, dt_s
+        )
+        c.att_yaw_rate_rad_s = input_shaping_angle(
+            wrap_angle_rad(c.heading_rad - c.att_yaw_rad), tc, cfg.atc_accel_y_max_rad_s2, c.att_yaw_rate_rad_s,
+            heading_rate, cfg.yaw_rate_max_rad_s, dt_s,
+        )
+        c.att_roll_rad += c.att_roll_rate_rad_s * dt_s
+        c.att_pitch_rad += c.att_pitch_rate_rad_s * dt_s
+        c.att_yaw_rad = wrap_angle_rad(c.att_yaw_rad + c.att_yaw_rate_rad_s * dt_s)
+
+        kp = cfg.atc_ang_p_per_s
+        a_rp = min(1.0, dt_s / cfg.rate_tau_rp_s)
+        a_y = min(1.0, dt_s / cfg.rate_tau_y_s)
+        c.roll_rate_rad_s += (
+            c.att_roll_rate_rad_s + kp * (c.att_roll_rad - s.roll_ctrl_rad) - c.roll_rate_rad_s
+        ) * a_rp
+        c.pitch_rate_rad_s += (
+            c.att_pitch_rate_rad_s + kp * (c.att_pitch_rad - s.pitch_ctrl_rad) - c.pitch_rate_rad_s
+        ) * a_rp
+        yaw_rate_demand = c.att_yaw_rate_rad_s + kp * wrap_angle_rad(c.att_yaw_rad - s.yaw_rad)
+        s.yaw_rate_rad_s += (yaw_rate_demand - s.yaw_rate_rad_s) * a_y
+        s.roll_ctrl_rad += c.roll_rate_rad_s * dt_s
+        s.pitch_ctrl_rad += c.pitch_rate_rad_s * dt_s
+        s.yaw_rad = wrap_angle_rad(s.yaw_rad + s.yaw_rate_rad_s * dt_s)
+
+    # ------------------------------------------------------------------ "ideal" dynamics
+
     def _relax_tilt(self, dt_s: float, roll_des: float, pitch_des: float) -> None:
         cfg = self.config
         s = self.state
@@ -385,6 +742,7 @@ class Vehicle:
         s.vn_m_s = s.ve_m_s = s.vd_m_s = 0.0
         s.on_ground = True
         s.airborne_s = 0.0
+        self._reset_controller()
 
     def _update_vibration(self, dt_s: float) -> None:
         cfg = self.config
@@ -448,3 +806,153 @@ def _clamp_norm(x: float, y: float, limit: float) -> tuple[float, float]:
         return x, y
     k = limit / n
     return x * k, y * k
+
+
+# ---------------------------------------------------------------------- ArduPilot's control helpers
+
+
+def lowpass_alpha(dt_s: float, cutoff_hz: float) -> float:
+    """calc_lowpass_alpha_dt: the first-order low-pass step weight."""
+    return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float, dt_s: float) -> float:
+    """AP_Math sqrt_controller: linear (gain ``p``) near zero, sqrt(2 a e) beyond, never past zero in one step."""
+    if second_ord_lim <= 0.0:
+        rate = error * p
+    elif p == 0.0:
+        rate = math.copysign(math.sqrt(2.0 * second_ord_lim * abs(error)), error)
+    else:
+        linear_dist = second_ord_lim / (p * p)
+        if error > linear_dist:
+            rate = math.sqrt(2.0 * second_ord_lim * (error - 0.5 * linear_dist))
+        elif error < -linear_dist:
+            rate = -math.sqrt(2.0 * second_ord_lim * (-error - 0.5 * linear_dist))
+        else:
+            rate = error * p
+    if dt_s > 0.0:
+        return _clamp(rate, abs(error) / dt_s)
+    return rate
+
+
+def sqrt_controller_xy(en: float, ee: float, p: float, second_ord_lim: float, dt_s: float) -> tuple[float, float]:
+    """The vector form: sqrt_controller on the length, along the error's direction."""
+    length = math.hypot(en, ee)
+    if length <= 0.0:
+        return 0.0, 0.0
+    k = sqrt_controller(length, p, second_ord_lim, dt_s) / length
+    return en * k, ee * k
+
+
+def limit_accel_xy(
+    vel: tuple[float, float], accel: tuple[float, float], accel_max: float
+) -> tuple[float, float]:
+    """AP_Math limit_accel_xy: bound the length, keeping the cross-track part first."""
+    an, ae = accel
+    if an * an + ae * ae <= accel_max * accel_max:
+        return an, ae
+    speed = math.hypot(*vel)
+    if speed == 0.0:
+        return _clamp_norm(an, ae, accel_max)
+    un, ue = vel[0] / speed, vel[1] / speed
+    along = un * an + ue * ae
+    cross_n, cross_e = an - un * along, ae - ue * along
+    cross_len = math.hypot(cross_n, cross_e)
+    if cross_len >= accel_max:
+        cross_n, cross_e = _clamp_norm(cross_n, cross_e, accel_max)
+        along = 0.0
+    else:
+        along = _clamp(along, math.sqrt(max(0.0, accel_max * accel_max - cross_len * cross_len)))
+    return cross_n + un * along, cross_e + ue * along
+
+
+def shape_vel_accel_xy(
+    vel_cmd: tuple[float, float],
+    vel: tuple[float, float],
+    accel: tuple[float, float],
+    accel_max: float,
+    jerk_max: float,
+    dt_s: float,
+) -> tuple[float, float]:
+    """AP_Math shape_vel_accel_xy (no acceleration feed-forward, correction limited only).
+
+    The acceleration that closes the velocity error is a square-root controller with gain
+    jerk/accel and second-order limit jerk, bounded at ``accel_max``; the acceleration moves to it
+    at no more than ``jerk_max``. Returns the new acceleration.
+    """
+    kpa = jerk_max / accel_max
+    tn, te = sqrt_controller_xy(vel_cmd[0] - vel[0], vel_cmd[1] - vel[1], kpa, jerk_max, dt_s)
+    tn, te = limit_accel_xy(vel, (tn, te), accel_max)
+    dn, de = _clamp_norm(tn - accel[0], te - accel[1], jerk_max * dt_s)
+    return accel[0] + dn, accel[1] + de
+
+
+def update_pos_vel_accel_xy(
+    pos: tuple[float, float],
+    vel: tuple[float, float],
+    accel: tuple[float, float],
+    dt_s: float,
+    limit: tuple[float, float],
+    pos_error: tuple[float, float],
+    vel_error: tuple[float, float],
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """AP_Math update_pos_vel_accel_xy: integrate the kinematic target one step.
+
+    Along a non-zero ``limit`` (the acceleration the lean limit cut), neither the position nor the
+    velocity target moves further if that would grow the position or velocity error: the target
+    waits for a vehicle that cannot follow.
+    """
+    dpn = vel[0] * dt_s + 0.5 * accel[0] * dt_s * dt_s
+    dpe = vel[1] * dt_s + 0.5 * accel[1] * dt_s * dt_s
+    limited = limit[0] != 0.0 or limit[1] != 0.0
+    if limited and dpn * limit[0] + dpe * limit[1] > 0.0 and pos_error[0] * limit[0] + pos_error[1] * limit[1] > 0.0:
+        dpn = dpe = 0.0
+    dvn, dve = accel[0] * dt_s, accel[1] * dt_s
+    if (
+        limited
+        and dvn * limit[0] + dve * limit[1] > 0.0
+        and vel_error[0] * limit[0] + vel_error[1] * limit[1] > 0.0
+        and vel[0] * limit[0] + vel[1] * limit[1] >= 0.0
+    ):
+        dvn = dve = 0.0
+    return (pos[0] + dpn, pos[1] + dpe), (vel[0] + dvn, vel[1] + dve)
+
+
+def input_shaping_angle(
+    error_rad: float,
+    input_tc_s: float,
+    accel_max_rad_s2: float,
+    target_rate_rad_s: float,
+    desired_rate_rad_s: float,
+    max_rate_rad_s: float,
+    dt_s: float,
+) -> float:
+    """AC_AttitudeControl::input_shaping_angle: the attitude target's next angular rate.
+
+    A square-root controller (gain 1/ATC_INPUT_TC, limit ATC_ACCEL_*_MAX) on the angle error plus
+    the rate feed-forward, bounded at ``max_rate_rad_s`` (ATC_SLEW_YAW for yaw; 0 = none), reached
+    at no more than the acceleration limit.
+    """
+    desired = desired_rate_rad_s + sqrt_controller(error_rad, 1.0 / max(input_tc_s, 0.01), accel_max_rad_s2, dt_s)
+    if max_rate_rad_s > 0.0:
+        desired = _clamp(desired, max_rate_rad_s)
+    return target_rate_rad_s + _clamp(desired - target_rate_rad_s, accel_max_rad_s2 * dt_s)
+
+
+def accel_to_lean_angles(an: float, ae: float, yaw_rad: float, thrust_m_s2: float = G_M_S2) -> tuple[float, float]:
+    """AC_PosControl::accel_to_lean_angles: (roll, pitch) giving a horizontal NE acceleration."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    forward = cy * an + sy * ae
+    right = -sy * an + cy * ae
+    pitch = -math.atan2(forward, thrust_m_s2)
+    roll = math.atan2(right * math.cos(pitch), thrust_m_s2)
+    return roll, pitch
+
+
+def lean_angles_to_accel(roll_rad: float, pitch_rad: float, yaw_rad: float,
+                         thrust_m_s2: float = G_M_S2) -> tuple[float, float]:
+    """The inverse of :func:`accel_to_lean_angles` (AC_PosControl::lean_angles_to_accel_xy)."""
+    forward = -thrust_m_s2 * math.tan(pitch_rad)
+    right = thrust_m_s2 * math.tan(roll_rad) / max(1e-6, math.cos(pitch_rad))
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return cy * forward - sy * right, sy * forward + cy * right

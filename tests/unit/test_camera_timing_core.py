@@ -58,9 +58,24 @@ def test_without_a_measured_latency_the_navigator_waits_then_starts_on_the_confi
 def test_with_estimation_off_the_configured_latency_is_used_at_once():
     core, _ = _core(camera_latency_s=0.05, estimate_camera_latency=False)
     _frames(core, 20)
-    assert core.camera_timing is None
+    assert not core.latency_from_images  # the measurement only checks it
     assert core.counters.frames_waiting_for_camera_timing == 0
     assert np.allclose(core.navigator.times, 0.05 * np.arange(1, 21) - 0.05)
+
+
+def test_a_fixed_latency_the_images_contradict_is_warned_about_and_kept():
+    core, _ = _core(camera_latency_s=0.07, estimate_camera_latency=False)
+    _frames(core, 10)
+    assert core.latency_mismatch is None
+    core.camera_timing._trusted_s = 0.02  # what the images say (the measurement's own tests: test_time_offset)
+    _frames(core, 10, start=11)
+    assert core.latency_mismatch == {"configured_ms": 70.0, "measured_ms": 20.0}
+    assert np.allclose(core.navigator.times[-5:], 0.05 * np.arange(16, 21) - 0.07)  # fixed means fixed
+    ok, _ = _core(camera_latency_s=0.03, estimate_camera_latency=False)
+    _frames(ok, 5)
+    ok.camera_timing._trusted_s = 0.04  # within 15 ms: no word
+    _frames(ok, 5, start=6)
+    assert ok.latency_mismatch is None
 
 
 def test_a_frame_that_would_go_back_in_time_is_skipped():
