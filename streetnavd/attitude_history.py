@@ -108,6 +108,10 @@ class AttitudeHistory:
     def clear(self) -> None:
         self._samples.clear()
 
+    def samples(self) -> tuple[AttitudeSample, ...]:
+        """A copy of the samples held, oldest first (the link's thread may append meanwhile)."""
+        return tuple(self._samples)
+
     @property
     def newest_t_s(self) -> float | None:
         """Time of the newest sample (the caller's clock), or None before the first."""

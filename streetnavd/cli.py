@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "world",
     "landmark",
     "bench",
+    "calibrate_latency",
     "config",
     "plot",
 ]

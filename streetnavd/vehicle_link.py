@@ -343,6 +343,10 @@ class VehicleLink:
         (ATTITUDE body rates), never the autopilot's reported yaw (streetnavd.yaw_source)."""
         self._attitude.use_gyro_heading(anchor_yaw_rad)
 
+    def attitude_samples(self):
+        """The attitude samples held now (oldest first; a copy): what a recording keeps."""
+        return self._attitude.samples()
+
     def attitude_newest_s(self) -> float | None:
         """When the newest ATTITUDE sample was taken (this clock), or None before the first."""
         return self._attitude.newest_t_s

@@ -162,13 +162,11 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     import cv2
 
     from streetnavd.config import load_config
-    from streetnavd.core.geometry import CameraModel
     from streetnavd.core.navigator import Navigator
     from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon, safety_settings
     from streetnavd.errors import InputError
     from streetnavd.log import configure_logging, get_logger
     from streetnavd.mission import load_mission
-    from streetnavd.recording import read_camera_yaml
     from streetnavd.vehicle_link import VehicleLink
 
     cfg = load_config(args.config)
@@ -181,17 +179,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     if mission_path is None:
         raise InputError("no mission: give --mission, set mission: in the config, or upload one")
     mission = load_mission(mission_path)
-    if cfg.camera.calibration is not None:
-        camera = read_camera_yaml(cfg.camera.calibration)
-    elif cfg.camera.source == "sim":
-        camera = CameraModel.default()
-    else:
-        raise InputError(f"{cfg.source}: camera.calibration is required for camera.source {cfg.camera.source}")
-    key = None
-    if cfg.mavlink.signing.key_file is not None:
-        from streetnavd.mavlink.signing import load_signing_key
-
-        key = load_signing_key(cfg.mavlink.signing.key_file)
+    camera = camera_model_of(cfg)
+    key = signing_key_of(cfg)
     wait_for_serial_device(cfg.mavlink.url, notifier, log)
     link = VehicleLink(cfg.mavlink.url, cfg.mavlink.system_id, cfg.mavlink.component_id, cfg.mavlink.estimate,
                        signing_key=key, require_signing=cfg.mavlink.signing.require)
@@ -297,6 +286,27 @@ async def _serve(daemon, control) -> None:
         await daemon
     finally:
         await control.server.close()
+
+
+def camera_model_of(cfg):
+    """The calibrated camera model the config names (the default one for the simulated camera)."""
+    from streetnavd.core.geometry import CameraModel
+    from streetnavd.errors import InputError
+    from streetnavd.recording import read_camera_yaml
+
+    if cfg.camera.calibration is not None:
+        return read_camera_yaml(cfg.camera.calibration)
+    if cfg.camera.source == "sim":
+        return CameraModel.default()
+    raise InputError(f"{cfg.source}: camera.calibration is required for camera.source {cfg.camera.source}")
+
+
+def signing_key_of(cfg) -> bytes | None:
+    if cfg.mavlink.signing.key_file is None:
+        return None
+    from streetnavd.mavlink.signing import load_signing_key
+
+    return load_signing_key(cfg.mavlink.signing.key_file)
 
 
 def _make_source(cfg, camera, mission, link):

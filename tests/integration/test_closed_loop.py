@@ -130,6 +130,25 @@ def test_replay_of_the_recording_reproduces_the_in_loop_track(flight, tmp_path):
     assert r["rms_error_m"] == pytest.approx(flight[0].report["rms_error_m"], abs=0.01)
 
 
+def test_calibrate_latency_measures_a_recording_stamped_on_arrival(flight, tmp_path, capsys):
+    """``streetnavd calibrate-latency --recording``: the same measurement as the daemon's, once,
+    with the config line to keep (a recording restamped 80 ms late, as in the test below)."""
+    _, out = flight
+    rec, late = out / "rec", tmp_path / "late"
+    shutil.copytree(rec, late, ignore=shutil.ignore_patterns("frames"))
+    rows = _rows(rec / "frames.csv")[:500]
+    with open(late / "frames.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "file"])
+        for r in rows:
+            w.writerow([f"{float(r['t_s']) + 0.08:.6f}", str(rec / r["file"])])
+    code = main(["calibrate-latency", "--recording", str(late), "--json", str(tmp_path / "lat.json")])
+    assert code == 0
+    got = json.loads((tmp_path / "lat.json").read_text())
+    assert got["trusted"] and got["camera_latency_ms"] == pytest.approx(80.0, abs=3.0)
+    assert f"latency_ms: {got['camera_latency_used_ms']:.0f}" in capsys.readouterr().out
+
+
 def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, tmp_path):
     """A recording whose frames are stamped 80 ms after their exposure (as a script around
     VideoCapture.read would stamp them): ``--camera-latency-ms auto`` measures it and the replay is
