@@ -33,6 +33,7 @@ from streetnavd.sim.lens import CalibrationErrorConfig, calibration_error_report
 from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import terrain_for
+from streetnavd.sim.vehicle_wind import WindConfig
 from streetnavd.vehicle_link import VehicleLink
 
 log = get_logger("streetnavd.sim")
@@ -48,6 +49,9 @@ class SimOptions:
     tick_s: float = 0.01
     hover_after_s: float = 2.0
     max_hover_s: float = 20.0
+    #: > 0: after the mission completes, hover this long (s) and report how well the vehicle holds
+    #: over the last waypoint (report key ``hover``: true distance mean and max).
+    hover_measure_s: float = 0.0
     realtime: bool = False
     record_dir: Path | None = None
     log_dir: Path | None = None
@@ -75,6 +79,14 @@ class SimOptions:
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
     core_overrides: dict = field(default_factory=dict)
+    #: The airframe and its controllers (streetnavd.sim.vehicle): "arducopter" (fitted to
+    #: ArduCopter SITL's step responses) or "ideal" (the earlier first-order stand-in).
+    dynamics: str = "arducopter"
+    #: Peak of the airframe's attitude wobble (deg); None: the vehicle model's default (7 deg, as
+    #: in the paper's simulation). ArduPilot SITL has none.
+    vibration_deg: float | None = None
+    #: Wind (2 m/s mean, 0.7 m/s gusts by default). False: still air, as ArduPilot SITL by default.
+    wind: bool = True
 
 
 @dataclass
@@ -104,6 +116,12 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         unix_time_at_start_s=1_700_000_000.0 + opts.seed,
         params=dict(opts.autopilot_params),
     )
+    if not opts.wind:
+        ap_cfg = dataclasses.replace(ap_cfg, wind=WindConfig())
+    vehicle = dataclasses.replace(ap_cfg.vehicle, dynamics=opts.dynamics)
+    if opts.vibration_deg is not None:
+        vehicle = dataclasses.replace(vehicle, vibration_peak_rad=math.radians(opts.vibration_deg))
+    ap_cfg = dataclasses.replace(ap_cfg, vehicle=vehicle)
     if not opts.ahrs_tilt_bias:
         ap_cfg = dataclasses.replace(ap_cfg, ahrs=dataclasses.replace(ap_cfg.ahrs, roll_pitch_bias_std_rad=0.0))
     ap = FakeAutopilot(ap_cfg, links=["udpin:127.0.0.1:0"], clock=clock, signing_key=opts.signing_key,
@@ -144,6 +162,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     complete_at: float | None = None
     settled_since: float | None = None
     mission_start_t: float | None = None
+    hover_d: list[float] = []  # true distance from the last waypoint while hovering (hover_measure_s)
     n_ticks = round(opts.max_time_s / opts.tick_s)
     try:
         for k in range(n_ticks):
@@ -191,12 +210,18 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 complete_at = t if complete_at is None else complete_at
                 lr = core.last_result
                 last_wp = mission.waypoints[-1]
-                there = lr is not None and math.hypot(lr.north_m - last_wp.north_m,
-                                                      lr.east_m - last_wp.east_m) < mission.guidance.thr2_m
-                settled_since = (settled_since or t) if there else None
-                if (settled_since is not None and t - settled_since >= opts.hover_after_s) or \
-                        t - complete_at >= opts.max_hover_s:
-                    break
+                if opts.hover_measure_s > 0.0:
+                    pose = ap.truth().pose
+                    hover_d.append(math.hypot(pose.north_m - last_wp.north_m, pose.east_m - last_wp.east_m))
+                    if t - complete_at >= opts.hover_measure_s:
+                        break
+                else:
+                    there = lr is not None and math.hypot(lr.north_m - last_wp.north_m,
+                                                          lr.east_m - last_wp.east_m) < mission.guidance.thr2_m
+                    settled_since = (settled_since or t) if there else None
+                    if (settled_since is not None and t - settled_since >= opts.hover_after_s) or \
+                            t - complete_at >= opts.max_hover_s:
+                        break
             if opts.realtime:
                 ahead = (t - (time.perf_counter() - t_wall))
                 if ahead > 0:
@@ -244,10 +269,19 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
+        hover=None if not hover_d else {"duration_s": opts.hover_measure_s,
+                                        "mean_distance_m": round(float(np.mean(hover_d)), 3),
+                                        "max_distance_m": round(float(np.max(hover_d)), 3)},
+        dynamics=opts.dynamics,
+        vibration_deg=(round(math.degrees(ap_cfg.vehicle.vibration_peak_rad), 3)),
+        wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
         camera_latency_source="measured" if core.latency_from_images else "configured",
         camera_latency_mismatch=core.latency_mismatch,
         yaw_source=core.yaw_source.report(),
     )
+    flown = result.report.get("path_length_m")
+    # The path flown over the planned route: loops and orbits show here first.
+    result.report["path_ratio"] = round(flown / mission.path_length_m, 3) if flown and mission.path_length_m else None
     return result
 
 

@@ -2,11 +2,14 @@
 """Fly the paper scenario over many seeds, with landmarks and VO-only, and tabulate the reports.
 
     .venv/bin/python tools/evaluate.py --seeds 0-19 [--jobs 2] [--out out/evaluation]
+        [--dynamics arducopter|ideal] [--sitl-like] [--vibration-deg X] [--autopilot-param N=V] ...
 
 Writes one JSON report per run and ``summary.json`` + ``summary.md`` (median and worst of
-rms_error_m, max_error_m, rms_error_near_landmarks_m, mission_complete, and the VO-only max).
-Exit status 1 when a target is missed: every seed completes, rms <= 1.0 m and max <= 2.0 m on
-every seed, VO-only max >= 5 m (otherwise the simulator is too kind).
+rms_error_m, max_error_m, rms_error_near_landmarks_m, mission_complete, the path flown over the
+route, the hover, and the VO-only max). The simulated vehicle's options are ``streetnavd sim``'s
+and are written into the summary. Exit status 1 when a target is missed: every seed completes,
+rms <= 1.0 m and max <= 2.0 m on every seed, the path flown <= 1.15 x the route on every seed,
+VO-only max >= 5 m (otherwise the simulator is too kind; not checked with --no-vo-only).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-TARGETS = {"rms_error_m": 1.0, "max_error_m": 2.0, "vo_only_max_error_m_min": 5.0}
+TARGETS = {"rms_error_m": 1.0, "max_error_m": 2.0, "vo_only_max_error_m_min": 5.0, "path_ratio": 1.15}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -33,7 +36,8 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
-def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True) -> dict:
+def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True,
+        vehicle: dict | None = None) -> dict:
     tag = "landmarks" if use_landmarks else "vo_only"
     path = Path(out_dir) / f"seed{seed:02d}-{tag}.json"
     if resume and path.is_file():  # a finished run of an interrupted evaluation is kept
@@ -45,7 +49,8 @@ def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs
     from streetnavd.simulation import SimOptions, run_simulation
 
     scenario = build_scenario("paper", seed)
-    res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias))
+    res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias,
+                                              **(vehicle or {})))
     path.write_text(json.dumps(res.report, indent=2) + "\n")
     return res.report
 
@@ -59,30 +64,37 @@ def main() -> int:
     ap.add_argument("--no-ahrs-tilt-bias", action="store_true",
                     help="diagnostic: fly without the AHRS's roll/pitch bias (what the navigator does apart from "
                          "the error no camera measurement removes); not the targets' scenario")
+    ap.add_argument("--no-vo-only", action="store_true", help="skip the VO-only baseline flights (half the time)")
+    from streetnavd.commands.sim import add_vehicle_arguments, vehicle_options
+
+    add_vehicle_arguments(ap)
     args = ap.parse_args()
+    vehicle = vehicle_options(args)
     seeds = parse_seeds(args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    jobs = [(s, lm) for s in seeds for lm in (True, False)]
+    jobs = [(s, lm) for s in seeds for lm in ((True,) if args.no_vo_only else (True, False))]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume, not args.no_ahrs_tilt_bias)
-                   for job in jobs}
+        futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume, not args.no_ahrs_tilt_bias,
+                                    vehicle) for job in jobs}
         results = {}
         for job, fut in futures.items():
             results[job] = fut.result()
             r = results[job]
             print(f"seed {job[0]:2d} {'landmarks' if job[1] else 'vo-only  '}: complete={r['mission_complete']} "
                   f"rms={r['rms_error_m']} max={r['max_error_m']} near={r['rms_error_near_landmarks_m']} "
-                  f"fixes={r['landmark_fixes_accepted']}/{r['landmark_fixes_rejected']} wall={r['sim_wall_s']}s",
+                  f"fixes={r['landmark_fixes_accepted']}/{r['landmark_fixes_rejected']} "
+                  f"path={r.get('path_ratio')}x wall={r['sim_wall_s']}s",
                   flush=True)
     rows = []
     for s in seeds:
-        lm, vo = results[(s, True)], results[(s, False)]
+        lm, vo = results[(s, True)], results.get((s, False), {})
         rows.append({"seed": s, "mission_complete": lm["mission_complete"], "rms_error_m": lm["rms_error_m"],
                      "max_error_m": lm["max_error_m"], "rms_error_near_landmarks_m": lm["rms_error_near_landmarks_m"],
                      "final_error_m": lm["final_error_m"], "fixes_accepted": lm["landmark_fixes_accepted"],
-                     "fixes_rejected": lm["landmark_fixes_rejected"], "vo_only_max_error_m": vo["max_error_m"],
-                     "vo_only_complete": vo["mission_complete"], "frame_ms_p50": lm["frame_ms_p50"],
+                     "fixes_rejected": lm["landmark_fixes_rejected"], "vo_only_max_error_m": vo.get("max_error_m"),
+                     "vo_only_complete": vo.get("mission_complete"), "frame_ms_p50": lm["frame_ms_p50"],
+                     "path_ratio": lm.get("path_ratio"), "hover_max_m": (lm.get("hover") or {}).get("max_distance_m"),
                      "frame_ms_p99": lm["frame_ms_p99"], "sim_wall_s": lm["sim_wall_s"],
                      "fix_error_p50_m": lm.get("fix_error_m", {}).get("p50"),
                      "camera_latency_true_ms": lm.get("camera_latency_true_ms"),
@@ -96,41 +108,51 @@ def main() -> int:
     summary = {
         "seeds": seeds,
         "ahrs_tilt_bias": not args.no_ahrs_tilt_bias,
+        "vehicle": vehicle,
         "all_complete": all(r["mission_complete"] for r in rows),
         "median": {k: round(statistics.median(col(k)), 4)
                    for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m", "vo_only_max_error_m",
                              "frame_ms_p50", "sim_wall_s", "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
-                             "rest_max_m") if col(k)},
+                             "rest_max_m", "path_ratio", "hover_max_m") if col(k)},
         "worst": {"rms_error_m": max(col("rms_error_m")), "max_error_m": max(col("max_error_m")),
                   "rms_error_near_landmarks_m": max(col("rms_error_near_landmarks_m")),
-                  "vo_only_max_error_m_min": min(col("vo_only_max_error_m")),
-                  "frame_ms_p99": max(col("frame_ms_p99"))},
+                  "vo_only_max_error_m_min": min(col("vo_only_max_error_m")) if col("vo_only_max_error_m") else None,
+                  "frame_ms_p99": max(col("frame_ms_p99")),
+                  "path_ratio": max(col("path_ratio")) if col("path_ratio") else None,
+                  "hover_max_m": max(col("hover_max_m")) if col("hover_max_m") else None},
         # The paper (section 6): 1.4 m rms near landmarks, 2.8 m max.
         "seeds_beating_paper": sum(1 for r in rows if r["rms_error_near_landmarks_m"] is not None
                                    and r["rms_error_near_landmarks_m"] < 1.4 and r["max_error_m"] < 2.8),
         "rows": rows,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
-    ok = (summary["all_complete"] and summary["worst"]["rms_error_m"] <= TARGETS["rms_error_m"]
-          and summary["worst"]["max_error_m"] <= TARGETS["max_error_m"]
-          and summary["worst"]["vo_only_max_error_m_min"] >= TARGETS["vo_only_max_error_m_min"])
+    worst = summary["worst"]
+    ok = (summary["all_complete"] and worst["rms_error_m"] <= TARGETS["rms_error_m"]
+          and worst["max_error_m"] <= TARGETS["max_error_m"]
+          and (worst["path_ratio"] is None or worst["path_ratio"] <= TARGETS["path_ratio"])
+          and (args.no_vo_only or worst["vo_only_max_error_m_min"] >= TARGETS["vo_only_max_error_m_min"]))
     summary["targets_met"] = ok
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    lines = ["| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
-             "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"Simulated vehicle: {json.dumps(vehicle)}; AHRS tilt bias {not args.no_ahrs_tilt_bias}.\n",
+             "| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
+             "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms "
+             "| path / route | hover max m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['mission_complete']} | {r['rms_error_m']} | {r['max_error_m']} | "
                      f"{r['rms_error_near_landmarks_m']} | {r['final_error_m']} | {r['fixes_accepted']}/"
                      f"{r['fixes_rejected']} | {r['fix_error_p50_m']} | {r['tilt_rms_m']} | "
                      f"{r['rest_rms_m']} / {r['rest_max_m']} | {r['vo_only_max_error_m']} | "
-                     f"{r['camera_latency_true_ms']} / {r['camera_latency_ms']} |")
-    med, worst = summary["median"], summary["worst"]
+                     f"{r['camera_latency_true_ms']} / {r['camera_latency_ms']} | {r['path_ratio']} | "
+                     f"{r['hover_max_m']} |")
+    med = summary["median"]
     lines.append(f"| **median** | | {med['rms_error_m']} | {med['max_error_m']} | "
                  f"{med['rms_error_near_landmarks_m']} | | | {med.get('fix_error_p50_m')} | {med.get('tilt_rms_m')} | "
-                 f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med['vo_only_max_error_m']} | |")
+                 f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med.get('vo_only_max_error_m')} | | "
+                 f"{med.get('path_ratio')} | {med.get('hover_max_m')} |")
     lines.append(f"| **worst** | {summary['all_complete']} | {worst['rms_error_m']} | {worst['max_error_m']} | "
-                 f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) | |")
+                 f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) | | "
+                 f"{worst['path_ratio']} | {worst['hover_max_m']} |")
     lines.append(f"\nSeeds beating the paper (near-landmark rms < 1.4 m and max < 2.8 m): "
                  f"{summary['seeds_beating_paper']}/{len(rows)}.")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 from pathlib import Path
@@ -27,6 +28,35 @@ def positive_float(text: str) -> float:
     if not v > 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
     return v
+
+
+def bounded_float(lo: float, hi: float):
+    """An argparse type: a number within ``lo..hi``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not lo <= v <= hi:  # (NaN fails this too)
+            raise argparse.ArgumentTypeError(f"must be within {lo:g}..{hi:g}, got {text!r}")
+        return v
+
+    return parse
+
+
+def param_assignment(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` (an autopilot parameter): ``EK3_SRC1_YAW=6`` -> ("EK3_SRC1_YAW", 6.0)."""
+    m = re.fullmatch(r"\s*([A-Z][A-Z0-9_]{0,15})\s*=\s*(\S+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with an ArduPilot parameter name, got {text!r}")
+    try:
+        v = float(m.group(2))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{m.group(1)}: not a number: {m.group(2)!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{m.group(1)}: must be finite, got {m.group(2)!r}")
+    return m.group(1), v
 
 
 def seed(text: str) -> int:

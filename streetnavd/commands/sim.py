@@ -13,14 +13,25 @@ import argparse
 import json
 from pathlib import Path
 
-from streetnavd.commands.common import output_dir, output_file, positive_float, seed, size_wxh
+from streetnavd.commands.common import (
+    bounded_float,
+    output_dir,
+    output_file,
+    param_assignment,
+    positive_float,
+    seed,
+    size_wxh,
+)
 
 NAME = "sim"
 HELP = "closed-loop flight: fake autopilot + simulated camera + the daemon, with a report"
 
 REPORT_KEYS = ("mission_complete", "frames", "flight_time_s", "path_length_m", "rms_error_m", "max_error_m",
                "rms_error_near_landmarks_m", "final_error_m", "landmark_fixes_accepted", "landmark_fixes_rejected",
-               "frame_ms_p50", "frame_ms_p99", "sim_wall_s")
+               "frame_ms_p50", "frame_ms_p99", "path_ratio", "sim_wall_s")
+#: What ``--sitl-like`` sets: the conditions of the flights against real ArduCopter SITL
+#: (../shared/data/sitl): no vibration, still air, frames of a truth 58 ms old.
+SITL_LIKE = {"vibration_deg": 0.0, "wind": False, "camera_latency_ms": 58.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +57,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "out/flyover-SCENARIO-seedN), no navigator")
     parser.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                         help="MAVLink 2 signing key file (mode 600): both ends sign and require signatures")
+    add_vehicle_arguments(parser)
+
+
+def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
+    """The simulated vehicle's options (also tools/evaluate.py's)."""
+    g = parser.add_argument_group("simulated vehicle")
+    g.add_argument("--dynamics", choices=("arducopter", "ideal"), default="arducopter",
+                   help="airframe and controllers: arducopter (fitted to ArduCopter SITL: 0.5-0.9 s delay, "
+                        "2.5 m/s^2, 30 deg lean; default) or ideal (the earlier first-order stand-in)")
+    g.add_argument("--vibration-deg", type=bounded_float(0.0, 20.0), default=None,
+                   help="peak attitude wobble (default 7, as in the paper's simulation; SITL has 0)")
+    g.add_argument("--no-wind", action="store_true", help="still air (default: 2 m/s wind, 0.7 m/s gusts)")
+    g.add_argument("--camera-latency-ms", type=bounded_float(0.0, 500.0), default=None,
+                   help="exposure to arrival of a frame (default: drawn per seed in 30-120 ms)")
+    g.add_argument("--assumed-latency-ms", type=bounded_float(0.0, 500.0), default=None,
+                   help="the daemon's camera.latency_ms (default 0: it measures the latency)")
+    g.add_argument("--no-latency-estimation", action="store_true",
+                   help="the daemon's camera.estimate_latency: false (the assumed latency is used, only checked)")
+    g.add_argument("--autopilot-param", type=param_assignment, action="append", default=[], metavar="NAME=VALUE",
+                   help="fake autopilot parameter at boot, e.g. EK3_SRC1_YAW=6 (repeatable)")
+    g.add_argument("--hover-s", type=bounded_float(0.0, 300.0), default=0.0,
+                   help="after the mission, hover this long and report how well it holds (report key hover)")
+    g.add_argument("--sitl-like", action="store_true",
+                   help="the conditions of the real-SITL flights: no vibration, no wind, 58 ms camera latency "
+                        "(what the options above do not set themselves)")
+
+
+def vehicle_options(args: argparse.Namespace) -> dict:
+    """SimOptions fields from :func:`add_vehicle_arguments`' options."""
+    preset = SITL_LIKE if args.sitl_like else {}
+    vib = args.vibration_deg if args.vibration_deg is not None else preset.get("vibration_deg")
+    latency = args.camera_latency_ms if args.camera_latency_ms is not None else preset.get("camera_latency_ms")
+    core: dict = {}
+    if args.assumed_latency_ms is not None:
+        core["camera_latency_s"] = args.assumed_latency_ms / 1000.0
+    if args.no_latency_estimation:
+        core["estimate_camera_latency"] = False
+    return {"dynamics": args.dynamics, "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
+            "camera_latency_s": None if latency is None else latency / 1000.0,
+            "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
+            "core_overrides": core}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,7 +165,8 @@ def _closed_loop(args: argparse.Namespace, scenario) -> int:
 
     opts = SimOptions(seed=args.seed, camera_size=args.camera, frame_rate_hz=args.frame_rate_hz,
                       use_landmarks=not args.no_landmarks, max_time_s=args.max_time_s, realtime=args.realtime,
-                      record_dir=args.record, log_dir=args.log_dir, signing_key=args.signing_key_bytes)
+                      record_dir=args.record, log_dir=args.log_dir, signing_key=args.signing_key_bytes,
+                      **vehicle_options(args))
     res = run_simulation(scenario, opts, progress=Progress("waypoints"))
     rep = res.report
     print("sim: " + ", ".join(f"{k}={rep.get(k)}" for k in REPORT_KEYS))
