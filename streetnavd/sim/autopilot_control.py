@@ -386,7 +386,10 @@ class FlightControl:
             return MotionCommand(velocity_ned_m_s=(0.0, 0.0, 0.0))
         dn, de = target.north_m - belief.north_m, target.east_m - belief.east_m
         yaw, yaw_rate, follow = self._yaw_for(belief, target, toward=(dn, de))
-        return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow)
+        return MotionCommand(
+            velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow,
+            position_offset_ne_m=(dn, de), speed_max_m_s=self._speed_max(speed_m_s),
+        )
 
     def _step_land(self, belief: Belief, xy: tuple[float, float] | None) -> MotionCommand:
         if belief.landed:
@@ -408,7 +411,10 @@ class FlightControl:
             assert self._target is not None
             xy = (self._target.north_m, self._target.east_m)
         vel = self._position_velocity(belief, xy[0], xy[1], belief.down_m, None)
-        return MotionCommand(velocity_ned_m_s=(vel[0], vel[1], descent), yaw_rad=yaw)
+        return MotionCommand(
+            velocity_ned_m_s=(vel[0], vel[1], descent), yaw_rad=yaw,
+            position_offset_ne_m=(xy[0] - belief.north_m, xy[1] - belief.east_m), speed_max_m_s=self._speed_max(None),
+        )
 
     def _step_rtl(self, belief: Belief) -> MotionCommand:
         home = self.home_ned or (0.0, 0.0, 0.0)
@@ -587,6 +593,10 @@ class FlightControl:
         if h > vmax > 0:
             vn, ve = vn * vmax / h, ve * vmax / h
         return vn, ve, max(-up, min(dn, vd))
+
+    def _speed_max(self, speed_m_s: float | None) -> float:
+        """Horizontal speed limit of a position target: the mission's / RTL's, else WPNAV_SPEED."""
+        return speed_m_s or float(self.params.get("WPNAV_SPEED")) / 100.0
 
     def _position_velocity(
         self, belief: Belief, north_m: float, east_m: float, down_m: float, speed_m_s: float | None

@@ -138,9 +138,17 @@ class VehicleConfig:
     #: Lag of the roll/pitch rate loop + motors behind the rate demand (fitted: SITL's lean follows
     #: its target ~0.1 s late).
     rate_tau_rp_s: float = 0.05
-    #: The same for yaw (fitted: SITL's yaw steps peak at 70 deg/s against a 60 deg/s slew, 4.5 %
-    #: overshoot; yaw torque comes from motor drag, so it is slower).
-    rate_tau_y_s: float = 0.15
+    #: ATC_RAT_YAW_FLTE (Hz): low-pass on the yaw rate error, ahead of the yaw rate loop.
+    atc_rat_yaw_flte_hz: float = 2.5
+    #: Yaw angular acceleration per rad/s of (filtered) yaw rate error: ATC_RAT_YAW_P times SITL's
+    #: yaw authority (fitted with the two below on SITL's yaw steps and turns: 70 deg/s peak against
+    #: the 60 deg/s slew, 4.5 % overshoot, the yaw ~6 deg behind its target while slewing).
+    yaw_rate_gain_per_s: float = 4.0
+    #: Yaw damping of the airframe (rotor drag against any yaw rotation; 1/s): with it the P-only
+    #: rate loop reaches ~70 % of its demand, so the angle error, not the rate, carries the turn.
+    yaw_damping_per_s: float = 2.0
+    #: The most yaw acceleration the motors give (yaw torque comes from motor drag, so it is small).
+    yaw_accel_airframe_max_rad_s2: float = math.radians(230.0)
     #: Quadratic air drag (acceleration per (m/s)^2 of air-relative speed), on top of ``drag_per_s``
     #: (fitted: SITL leans 12 deg at 5 m/s and 29.8 deg at 10 m/s; linear drag alone cannot do both).
     drag_quadratic_per_m: float = 0.032
@@ -170,7 +178,9 @@ class VehicleConfig:
             "atc_accel_rp_max_rad_s2",
             "atc_accel_y_max_rad_s2",
             "rate_tau_rp_s",
-            "rate_tau_y_s",
+            "atc_rat_yaw_flte_hz",
+            "yaw_rate_gain_per_s",
+            "yaw_accel_airframe_max_rad_s2",
         )
         non_negative = (
             "psc_posxy_p_per_s",
@@ -181,6 +191,7 @@ class VehicleConfig:
             "yaw_follow_min_speed_m_s",
             "atc_ang_p_per_s",
             "drag_quadratic_per_m",
+            "yaw_damping_per_s",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0.0:
@@ -249,9 +260,13 @@ class MotionCommand:
     held ("arducopter"). ``yaw_follows_travel`` (WP_YAW_BEHAVIOR != 0, no yaw commanded): the
     "arducopter" model points the heading target along its *shaped* velocity once that exceeds
     ``yaw_follow_min_speed_m_s`` and holds it below, ignoring ``yaw_rad``; the "ideal" model ignores
-    the flag and uses ``yaw_rad``. ``horizontal_free`` means no horizontal control at all (level
-    attitude, the vehicle drifts with the air, as in ALT_HOLD with centred sticks or when the EKF has
-    no position).
+    the flag and uses ``yaw_rad``. ``position_offset_ne_m`` (a position target, as the target minus
+    the *believed* position, so it means the same whatever the EKF's error): the "arducopter" model
+    flies there along AC_PosControl's jerk-limited path (input_pos_xy, at most ``speed_max_m_s``)
+    instead of tracking ``velocity_ned_m_s`` horizontally; the "ideal" model ignores it and tracks
+    the velocity (the flight-mode logic's square-root position controller). ``horizontal_free``
+    means no horizontal control at all (level attitude, the vehicle drifts with the air, as in
+    ALT_HOLD with centred sticks or when the EKF has no position).
     """
 
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -260,6 +275,8 @@ class MotionCommand:
     horizontal_free: bool = False
     motors_on: bool = True
     yaw_follows_travel: bool = False
+    position_offset_ne_m: tuple[float, float] | None = None
+    speed_max_m_s: float | None = None
 
 
 @dataclass
@@ -335,9 +352,11 @@ class ControllerState:
     att_roll_rate_rad_s: float = 0.0
     att_pitch_rate_rad_s: float = 0.0
     att_yaw_rate_rad_s: float = 0.0
-    #: Body roll and pitch rates reached by the rate loop.
+    #: Body roll and pitch rates reached by the rate loop; the yaw rate loop's filtered error.
     roll_rate_rad_s: float = 0.0
     pitch_rate_rad_s: float = 0.0
+    yaw_rate_error_rad_s: float = 0.0
+    yaw_accel_rad_s2: float = 0.0
 
 
 @dataclass
@@ -551,10 +570,7 @@ class Vehicle:
         else:
             if not c.xy_active:
                 self._init_xy_controller(pn_seen, pe_seen, vn_seen, ve_seen, thrust_m_s2)
-            an_t, ae_t = self._update_xy_controller(
-                dt_s, command.velocity_ned_m_s[0], command.velocity_ned_m_s[1], pn_seen, pe_seen, vn_seen,
-                ve_seen, thrust_m_s2,
-            )
+            an_t, ae_t = self._update_xy_controller(dt_s, command, pn_seen, pe_seen, vn_seen, ve_seen, thrust_m_s2)
         s.an_cmd_m_s2, s.ae_cmd_m_s2 = an_t, ae_t
         s.dist_n_m_s2 = s.dist_e_m_s2 = 0.0
         roll_t, pitch_t = accel_to_lean_angles(an_t, ae_t, s.yaw_rad, thrust_m_s2)
@@ -592,13 +608,12 @@ class Vehicle:
         c.pid_reset = True
 
     def _update_xy_controller(
-        self, dt_s: float, vn_cmd: float, ve_cmd: float, pn: float, pe: float, vn: float, ve: float,
-        thrust_m_s2: float,
+        self, dt_s: float, command: MotionCommand, pn: float, pe: float, vn: float, ve: float, thrust_m_s2: float
     ) -> tuple[float, float]:
-        """input_vel_accel_xy + update_xy_controller: returns the acceleration target (NE, m/s^2)."""
+        """input_vel_accel_xy / input_pos_xy + update_xy_controller: the acceleration target (NE, m/s^2)."""
         cfg = self.config
         c = self.controller
-        # input_vel_accel_xy: advance the kinematic target, then shape its acceleration.
+        # Advance the kinematic target, then shape its acceleration toward the command.
         limit = (c.limit_n, c.limit_e)
         pos, vel = update_pos_vel_accel_xy(
             (c.pos_target_n_m, c.pos_target_e_m), (c.vel_desired_n_m_s, c.vel_desired_e_m_s),
@@ -606,10 +621,17 @@ class Vehicle:
             (c.pos_error_n_m, c.pos_error_e_m), (c.vel_error_n_m_s, c.vel_error_e_m_s),
         )
         (c.pos_target_n_m, c.pos_target_e_m), (c.vel_desired_n_m_s, c.vel_desired_e_m_s) = pos, vel
-        c.accel_desired_n_m_s2, c.accel_desired_e_m_s2 = shape_vel_accel_xy(
-            (vn_cmd, ve_cmd), vel, (c.accel_desired_n_m_s2, c.accel_desired_e_m_s2), cfg.wpnav_accel_m_s2,
-            cfg.psc_jerk_xy_m_s3, dt_s,
-        )
+        accel = (c.accel_desired_n_m_s2, c.accel_desired_e_m_s2)
+        if command.position_offset_ne_m is not None:
+            goal = (pn + command.position_offset_ne_m[0], pe + command.position_offset_ne_m[1])
+            accel = shape_pos_vel_accel_xy(
+                goal, pos, vel, accel, command.speed_max_m_s or 0.0, cfg.wpnav_accel_m_s2, cfg.psc_jerk_xy_m_s3,
+                dt_s,
+            )
+        else:
+            v_cmd = (command.velocity_ned_m_s[0], command.velocity_ned_m_s[1])
+            accel = shape_vel_accel_xy(v_cmd, vel, accel, cfg.wpnav_accel_m_s2, cfg.psc_jerk_xy_m_s3, dt_s)
+        c.accel_desired_n_m_s2, c.accel_desired_e_m_s2 = accel
         # Position loop (AC_P_2D, square-root limited by the correction acceleration).
         c.pos_error_n_m, c.pos_error_e_m = c.pos_target_n_m - pn, c.pos_target_e_m - pe
         corr_n, corr_e = sqrt_controller_xy(
@@ -667,7 +689,10 @@ class Vehicle:
                 c.heading_rad = math.atan2(c.vel_desired_e_m_s, c.vel_desired_n_m_s)
             return 0.0
         if command.yaw_rad is not None:
-            c.heading_rad = wrap_angle_rad(command.yaw_rad)
+            # AutoYaw FIXED: the heading target slews to the commanded angle at ATC_SLEW_YAW, with
+            # no rate feed-forward.
+            step = _clamp(wrap_angle_rad(command.yaw_rad - c.heading_rad), cfg.yaw_rate_max_rad_s * dt_s)
+            c.heading_rad = wrap_angle_rad(c.heading_rad + step)
             return 0.0
         if command.yaw_rate_rad_s is not None:
             rate = _clamp(command.yaw_rate_rad_s, cfg.yaw_rate_max_rad_s)
@@ -697,15 +722,21 @@ class Vehicle:
 
         kp = cfg.atc_ang_p_per_s
         a_rp = min(1.0, dt_s / cfg.rate_tau_rp_s)
-        a_y = min(1.0, dt_s / cfg.rate_tau_y_s)
         c.roll_rate_rad_s += (
             c.att_roll_rate_rad_s + kp * (c.att_roll_rad - s.roll_ctrl_rad) - c.roll_rate_rad_s
         ) * a_rp
         c.pitch_rate_rad_s += (
             c.att_pitch_rate_rad_s + kp * (c.att_pitch_rad - s.pitch_ctrl_rad) - c.pitch_rate_rad_s
         ) * a_rp
+        # Yaw: the rate error through ATC_RAT_YAW_FLTE drives the yaw torque (bounded), against the
+        # airframe's yaw damping: a slow, second-order yaw that overshoots the slew as SITL's does.
         yaw_rate_demand = c.att_yaw_rate_rad_s + kp * wrap_angle_rad(c.att_yaw_rad - s.yaw_rad)
-        s.yaw_rate_rad_s += (yaw_rate_demand - s.yaw_rate_rad_s) * a_y
+        c.yaw_rate_error_rad_s += (yaw_rate_demand - s.yaw_rate_rad_s - c.yaw_rate_error_rad_s) * lowpass_alpha(
+            dt_s, cfg.atc_rat_yaw_flte_hz
+        )
+        torque = _clamp(cfg.yaw_rate_gain_per_s * c.yaw_rate_error_rad_s, cfg.yaw_accel_airframe_max_rad_s2)
+        c.yaw_accel_rad_s2 = torque - cfg.yaw_damping_per_s * s.yaw_rate_rad_s
+        s.yaw_rate_rad_s += c.yaw_accel_rad_s2 * dt_s
         s.roll_ctrl_rad += c.roll_rate_rad_s * dt_s
         s.pitch_ctrl_rad += c.pitch_rate_rad_s * dt_s
         s.yaw_rad = wrap_angle_rad(s.yaw_rad + s.yaw_rate_rad_s * dt_s)
@@ -885,6 +916,28 @@ def shape_vel_accel_xy(
     tn, te = limit_accel_xy(vel, (tn, te), accel_max)
     dn, de = _clamp_norm(tn - accel[0], te - accel[1], jerk_max * dt_s)
     return accel[0] + dn, accel[1] + de
+
+
+def shape_pos_vel_accel_xy(
+    pos_cmd: tuple[float, float],
+    pos: tuple[float, float],
+    vel: tuple[float, float],
+    accel: tuple[float, float],
+    vel_max: float,
+    accel_max: float,
+    jerk_max: float,
+    dt_s: float,
+) -> tuple[float, float]:
+    """AP_Math shape_pos_vel_accel_xy (ArduPilot 4.5 form, no input velocity or acceleration).
+
+    The velocity that closes the position error is a square-root controller (gain jerk/accel,
+    limit ``accel_max``), at most ``vel_max`` (0: no limit); it is then reached through
+    :func:`shape_vel_accel_xy`. Returns the new acceleration of the kinematic target.
+    """
+    vn, ve = sqrt_controller_xy(pos_cmd[0] - pos[0], pos_cmd[1] - pos[1], jerk_max / accel_max, accel_max, dt_s)
+    if vel_max > 0.0:
+        vn, ve = _clamp_norm(vn, ve, vel_max)
+    return shape_vel_accel_xy((vn, ve), vel, accel, accel_max, jerk_max, dt_s)
 
 
 def update_pos_vel_accel_xy(

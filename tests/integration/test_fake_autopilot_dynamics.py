@@ -35,10 +35,19 @@ def _airborne(ls, alt_m: float = 10.0):
     return each
 
 
+def _ideal_dynamics(**vehicle) -> FakeAutopilotConfig:
+    """FakeAutopilotConfig.ideal() on the "ideal" airframe model (first-order velocity loop).
+
+    For the tests below that measure that model's own numbers (velocity_t90_s, a yaw rate that never
+    exceeds ATC_SLEW_YAW, tilt = atan(linear drag / g)); the default "arducopter" model responds as
+    ArduCopter SITL does instead (test_dynamics_fit.py).
+    """
+    return FakeAutopilotConfig.ideal(vehicle=VehicleConfig(dynamics="ideal", **{"vibration_peak_rad": 0.0, **vehicle}))
+
+
 @pytest.mark.parametrize("t90_s", [1.5, 0.8])
 def test_velocity_step_reaches_90_percent_in_configured_time(lockstep_factory, t90_s):
-    ls = lockstep_factory(FakeAutopilotConfig.ideal(vehicle=VehicleConfig(velocity_t90_s=t90_s,
-                                                                          vibration_peak_rad=0.0)))
+    ls = lockstep_factory(_ideal_dynamics(velocity_t90_s=t90_s))  # "ideal": velocity_t90_s is its parameter
     each = _airborne(ls)
     step_m_s = 0.4
     v0 = ls.ap.truth().velocity_ned_m_s[0]
@@ -95,7 +104,10 @@ def test_guid_timeout_parameter_is_live(lockstep):
     assert lockstep.t_s - t0 == pytest.approx(1.0, abs=0.03)
 
 
-def test_yaw_rate_limit_holds_on_a_yaw_target(lockstep):
+def test_yaw_rate_limit_holds_on_a_yaw_target(lockstep_factory):
+    # "ideal": its yaw rate never exceeds ATC_SLEW_YAW; ArduCopter's (and the default model's) body
+    # rate overshoots it to ~70 deg/s while the attitude target slews at 60.
+    lockstep = lockstep_factory(_ideal_dynamics())
     each = _airborne(lockstep)
     limit_rad_s = math.radians(60.0)  # ATC_SLEW_YAW default
     _velocity(lockstep, 0.0, 0.0, yaw=math.radians(179.0))
@@ -115,7 +127,10 @@ def test_yaw_rate_limit_holds_on_a_yaw_target(lockstep):
     assert reached is not None and 179.0 / 60.0 <= reached <= 179.0 / 60.0 + 1.0
 
 
-def test_yaw_rate_commands_are_followed_and_clipped(lockstep):
+def test_yaw_rate_commands_are_followed_and_clipped(lockstep_factory):
+    # "ideal": the clipped rate is read to 1 % after 1.5 s; the default model's yaw loop is still
+    # settling from its overshoot then (as SITL's does).
+    lockstep = lockstep_factory(_ideal_dynamics())
     each = _airborne(lockstep)
     _velocity(lockstep, 0, 0, yaw_rate=0.3, mask=TYPE_MASK_VELOCITY_YAW_RATE)
     lockstep.run(1.5, each)
@@ -179,7 +194,10 @@ def test_true_position_integrates_true_velocity(lockstep_factory):
 
 def test_tilt_follows_acceleration_and_wind(lockstep_factory):
     wind = WindConfig(speed_m_s=5.0, from_direction_rad=math.radians(270.0))  # from the west
-    ls = lockstep_factory(FakeAutopilotConfig.ideal(wind=wind))
+    # "ideal": the expected lean is atan(linear drag_per_s * wind / g); the default model adds
+    # SITL's quadratic drag.
+    ls = lockstep_factory(FakeAutopilotConfig.ideal(wind=wind, vehicle=VehicleConfig(dynamics="ideal",
+                                                                                   vibration_peak_rad=0.0)))
     each = _airborne(ls)
     ls.run(8.0, each)
     pose = ls.ap.truth().pose

@@ -1,4 +1,9 @@
-"""Kinematic multicopter (streetnavd.sim.vehicle) against its own configuration, on synthetic commands."""
+"""Kinematic multicopter (streetnavd.sim.vehicle) against its own configuration, on synthetic commands.
+
+Every test here measures the "ideal" model (first-order velocity loop, velocity_t90_s, tilt lag and
+rate limit, learned drag), so each configuration pins ``dynamics="ideal"``; the default "arducopter"
+model is measured against ArduCopter SITL in test_dynamics_fit.py.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ DT = 0.005
 
 
 def _flying(config: VehicleConfig | None = None, seed: int = 0, yaw_rad: float = 0.0) -> Vehicle:
-    v = Vehicle(config or VehicleConfig(vibration_peak_rad=0.0), seed=seed)
+    v = Vehicle(config or VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0), seed=seed)
     v.place(0.0, 0.0, yaw_rad)
     s = v.state
     s.on_ground = False
@@ -43,7 +48,7 @@ def _t90(config: VehicleConfig, step_m_s: float) -> float:
 
 @pytest.mark.parametrize("t90_s", [0.8, 1.5, 3.0])
 def test_small_velocity_step_reaches_90_percent_in_configured_time(t90_s):
-    cfg = VehicleConfig(velocity_t90_s=t90_s, vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", velocity_t90_s=t90_s, vibration_peak_rad=0.0)
     # Small enough that no limit binds: the configured time, to the step.
     assert _t90(cfg, 0.05) == pytest.approx(t90_s, abs=2 * DT)
     # A realistic 1 m/s step at the default response: the jerk and tilt-rate limits add a little.
@@ -53,7 +58,7 @@ def test_small_velocity_step_reaches_90_percent_in_configured_time(t90_s):
 
 
 def test_large_step_is_acceleration_limited():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     accels, demands = [], []
 
     def record(v):
@@ -71,7 +76,7 @@ def test_large_step_is_acceleration_limited():
 
 
 def test_jerk_limit_and_tilt_rate_limit_hold():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     v = _flying(cfg)
     prev_cmd, prev_pitch = 0.0, 0.0
     max_jerk = max_rate = 0.0
@@ -85,7 +90,8 @@ def test_jerk_limit_and_tilt_rate_limit_hold():
 
 
 def test_tilt_is_clamped_at_tilt_max():
-    cfg = VehicleConfig(vibration_peak_rad=0.0, tilt_max_rad=math.radians(10.0), accel_max_m_s2=20.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0, tilt_max_rad=math.radians(10.0),
+                        accel_max_m_s2=20.0)
     v = _flying(cfg)
     pitches = []
     _run(v, 3.0, MotionCommand(velocity_ned_m_s=(15.0, 0.0, 0.0)),
@@ -96,7 +102,7 @@ def test_tilt_is_clamped_at_tilt_max():
 
 def test_pitch_and_roll_follow_acceleration():
     """pitch ~ -atan(a_forward / g), roll ~ atan(a_right / g), for the force the thrust provides."""
-    cfg = VehicleConfig(vibration_peak_rad=0.0, drag_per_s=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0, drag_per_s=0.0)
     for yaw_deg in (0.0, 90.0, -135.0):
         yaw = math.radians(yaw_deg)
         v = _flying(cfg, yaw_rad=yaw)
@@ -113,7 +119,7 @@ def test_pitch_and_roll_follow_acceleration():
 
 
 def test_cruise_tilts_against_drag_and_hover_tilts_into_the_wind():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     v = _flying(cfg)
     _run(v, 10.0, MotionCommand(velocity_ned_m_s=(10.0, 0.0, 0.0), yaw_rad=0.0))
     assert v.state.pitch_ctrl_rad == pytest.approx(-math.atan(cfg.drag_per_s * 10.0 / G_M_S2), abs=1e-3)
@@ -126,7 +132,7 @@ def test_cruise_tilts_against_drag_and_hover_tilts_into_the_wind():
 
 
 def test_gusts_push_the_vehicle_until_the_loop_learns_them():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     v = _flying(cfg)
     _run(v, 0.5, MotionCommand(), wind=(0.0, 0.0, 0.0))
     drift = []
@@ -136,7 +142,7 @@ def test_gusts_push_the_vehicle_until_the_loop_learns_them():
 
 
 def test_yaw_target_respects_rate_and_acceleration_limits():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     v = _flying(cfg)
     rates = []
     _run(v, 5.0, MotionCommand(yaw_rad=math.radians(170.0)), record=lambda v: rates.append(v.state.yaw_rate_rad_s))
@@ -150,7 +156,8 @@ def test_yaw_target_respects_rate_and_acceleration_limits():
 
 
 def test_true_position_is_the_integral_of_true_velocity():
-    v = _flying(VehicleConfig(), seed=4)  # wobble on: it tilts the thrust, so it moves the vehicle a bit
+    # Wobble on: it tilts the thrust, so it moves the vehicle a bit.
+    v = _flying(VehicleConfig(dynamics="ideal"), seed=4)
     rng = np.random.default_rng(1)
     p0 = np.array([v.state.north_m, v.state.east_m, v.state.down_m])
     integral = np.zeros(3)
@@ -170,7 +177,7 @@ def test_true_position_is_the_integral_of_true_velocity():
 
 def test_vibration_reaches_its_peak_and_is_seeded():
     peak = math.radians(7.0)
-    cfg = VehicleConfig(vibration_peak_rad=peak)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=peak)
 
     def wobble(seed):
         v = _flying(cfg, seed=seed)
@@ -194,7 +201,7 @@ def test_vibration_reaches_its_peak_and_is_seeded():
 
 
 def test_ground_contact_takeoff_and_falling():
-    cfg = VehicleConfig(vibration_peak_rad=0.0)
+    cfg = VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0)
     v = Vehicle(cfg)
     v.place(3.0, 4.0, 1.0)
     _run(v, 2.0, MotionCommand())  # motors on, no climb: stays put
@@ -207,7 +214,7 @@ def test_ground_contact_takeoff_and_falling():
 
 
 def test_horizontal_free_drifts_with_the_air():
-    v = _flying(VehicleConfig(vibration_peak_rad=0.0))
+    v = _flying(VehicleConfig(dynamics="ideal", vibration_peak_rad=0.0))
     _run(v, 30.0, MotionCommand(horizontal_free=True), wind=(0.0, 4.0, 0.0))
     assert v.state.ve_m_s == pytest.approx(4.0, abs=0.01)
     assert abs(v.state.roll_ctrl_rad) < 1e-6
@@ -215,7 +222,7 @@ def test_horizontal_free_drifts_with_the_air():
 
 def test_same_seed_same_flight():
     def fly(seed):
-        v = _flying(VehicleConfig(), seed=seed)
+        v = _flying(VehicleConfig(dynamics="ideal"), seed=seed)
         _run(v, 5.0, MotionCommand(velocity_ned_m_s=(3.0, 1.0, -0.5), yaw_rad=1.0), wind=(1.0, 2.0, 0.0))
         return v.pose(), v.velocity_ned_m_s()
 
@@ -233,6 +240,6 @@ def test_wind_model_mean_and_gusts():
 
 def test_config_is_checked():
     with pytest.raises(ValueError, match="velocity_t90_s"):
-        VehicleConfig(velocity_t90_s=0.0)
+        VehicleConfig(dynamics="ideal", velocity_t90_s=0.0)
     with pytest.raises(ValueError, match="tilt_max_rad"):
-        VehicleConfig(tilt_max_rad=math.radians(85))
+        VehicleConfig(dynamics="ideal", tilt_max_rad=math.radians(85))

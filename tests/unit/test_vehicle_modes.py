@@ -17,10 +17,10 @@ DT = 0.01
 class Harness:
     """Vehicle + flight control with a perfect EKF (belief = truth)."""
 
-    def __init__(self, **params: float):
+    def __init__(self, dynamics: str = "arducopter", **params: float):
         self.params = ParamTable(overrides=params)
         self.control = FlightControl(self.params)
-        self.vehicle = Vehicle(VehicleConfig(vibration_peak_rad=0.0))
+        self.vehicle = Vehicle(VehicleConfig(dynamics=dynamics, vibration_peak_rad=0.0))
         self.vehicle.place(0.0, 0.0, 0.0)
         self.t_s = 0.0
         self.events = []
@@ -107,7 +107,9 @@ def test_guided_velocity_expires_and_yaw_is_held():
 
 
 def test_guided_velocity_is_limited_to_wpnav_speeds():
-    h = Harness(WPNAV_SPEED=500.0, WPNAV_SPEED_DN=100.0)
+    # "ideal": the speed is read 5 s after the step, where ArduCopter's response still overshoots
+    # by ~3 % (as SITL's does); the first-order model has settled, so the limit itself is measured.
+    h = Harness(dynamics="ideal", WPNAV_SPEED=500.0, WPNAV_SPEED_DN=100.0)
     h.airborne(20.0)
     for _ in range(5):
         h.control.guided_velocity(h.t_s, (20.0, 0.0, 5.0), 0.0, None)
