@@ -540,10 +540,16 @@ class FlightControl:
     # ------------------------------------------------------------------ helpers
 
     def _hold_at_stopping_point(self, belief: Belief) -> None:
-        """Hold where the vehicle can stop from its current velocity (ArduPilot's stopping point)."""
+        """Hold where the vehicle can stop from its current velocity (ArduPilot's stopping point).
+
+        AC_PosControl::get_stopping_point_xy_cm: the distance ``stopping_distance(speed, PSC_POSXY_P,
+        WPNAV_ACCEL)`` along the velocity, which allows for the position loop's linear region (a
+        bare v^2 / 2a is too short for a jerk-limited stop, and the vehicle would come back).
+        """
         accel = float(self.params.get("WPNAV_ACCEL")) / 100.0
         speed = math.hypot(belief.vn_m_s, belief.ve_m_s)
-        k = speed / (2.0 * accel) if accel > 0 else 0.0
+        dist = stopping_distance_m(speed, float(self.params.get("PSC_POSXY_P")), accel)
+        k = dist / speed if speed > 0 else 0.0
         n = belief.north_m + belief.vn_m_s * k
         e = belief.east_m + belief.ve_m_s * k
         self._target = _Target("position", north_m=n, east_m=e, down_m=belief.down_m, yaw_rad=None)
@@ -613,3 +619,14 @@ class FlightControl:
             vn = ve = 0.0
         vd = POS_Z_P_PER_S * (down_m - belief.down_m)
         return self._limit_velocity(vn, ve, vd)
+
+
+def stopping_distance_m(speed_m_s: float, p_per_s: float, accel_m_s2: float) -> float:
+    """AP_Math stopping_distance (inv_sqrt_controller): how far a square-root controller stops from ``speed``."""
+    if accel_m_s2 <= 0.0:
+        return speed_m_s / p_per_s if p_per_s > 0.0 else 0.0
+    if p_per_s <= 0.0:
+        return speed_m_s * speed_m_s / (2.0 * accel_m_s2)
+    if speed_m_s < accel_m_s2 / p_per_s:
+        return speed_m_s / p_per_s
+    return 0.5 * accel_m_s2 / (p_per_s * p_per_s) + speed_m_s * speed_m_s / (2.0 * accel_m_s2)

@@ -153,6 +153,41 @@ def load_sitl_flight(folder: Path) -> tuple[Sequence, Trace]:
     return Sequence(tuple(setpoints), tuple(segments), math.remainder(start_yaw, 2 * math.pi), end_s), trace
 
 
+def sequence_to_dict(sequence: Sequence) -> dict:
+    """The sequence as its segments and setpoint period (enough to rebuild it, see sequence_from_dict)."""
+    times = np.array([sp.t_s for sp in sequence.setpoints])
+    return {
+        "setpoint_period_s": round(float(np.median(np.diff(times))), 6),
+        "start_yaw_rad": round(sequence.start_yaw_rad, 6),
+        "t_end_s": round(sequence.t_end_s, 4),
+        "segments": [
+            {"name": seg.name, "t_s": round(seg.t_s, 4), "duration_s": seg.duration_s, "type_mask": seg.type_mask,
+             "vn_m_s": seg.vn_m_s, "ve_m_s": seg.ve_m_s, "yaw_rad": seg.yaw_rad}
+            for seg in sequence.segments
+        ],
+    }
+
+
+def sequence_from_dict(data: Mapping) -> Sequence:
+    """Rebuild a sequence: every segment with a type_mask sends its setpoint each period from its start."""
+    period = float(data["setpoint_period_s"])
+    segments = tuple(
+        Segment(m["name"], float(m["t_s"]), float(m["duration_s"]), m["type_mask"], float(m["vn_m_s"]),
+                float(m["ve_m_s"]), m["yaw_rad"])
+        for m in data["segments"]
+    )
+    setpoints = []
+    for seg in segments:
+        if seg.type_mask is None:
+            continue
+        yaw = None if seg.type_mask & _IGNORE_YAW else seg.yaw_rad
+        for k in range(math.ceil(seg.duration_s / period)):
+            t = seg.t_s + k * period
+            if t < seg.t_s + seg.duration_s - 1e-6:
+                setpoints.append(Setpoint(t, seg.vn_m_s, seg.ve_m_s, 0.0, yaw))
+    return Sequence(tuple(setpoints), segments, float(data["start_yaw_rad"]), float(data["t_end_s"]))
+
+
 def _load_truth(path: Path, t0_s: float) -> Trace:
     rows = []
     with gzip.open(path, "rt") as fh:
@@ -293,21 +328,19 @@ def travel_turn_metrics(trace: Trace, seg: Segment) -> dict[str, float | None] |
 
 
 def silence_metrics(trace: Trace, t_last_setpoint_s: float, seg: Segment) -> dict[str, float | None]:
-    """After the last setpoint: when the speed drops under 0.1 m/s for good, and how far it went."""
+    """After the last setpoint: when the speed first drops under 0.1 m/s, and how far it went by then."""
     t = trace.t_s
     w = (t >= t_last_setpoint_s) & (t <= seg.t_s + seg.duration_s)
     speed = np.hypot(trace.vn_m_s[w], trace.ve_m_s[w])
-    tt = t[w] - t_last_setpoint_s
-    fast = np.nonzero(speed >= STOPPED_M_S)[0]
-    if len(fast) == 0:
-        stop_i = 0
-    elif fast[-1] + 1 < len(speed):
-        stop_i = int(fast[-1]) + 1
-    else:
+    slow = np.nonzero(speed < STOPPED_M_S)[0]
+    if len(slow) == 0:
         return {"stopped_s": None, "travel_m": None}
-    n0, e0 = trace.north_m[w][0], trace.east_m[w][0]
-    travel = math.hypot(trace.north_m[w][stop_i] - n0, trace.east_m[w][stop_i] - e0)
-    return {"stopped_s": float(tt[stop_i]), "travel_m": float(travel)}
+    i = int(slow[0])
+    north, east = trace.north_m[w], trace.east_m[w]
+    return {
+        "stopped_s": float(t[w][i] - t_last_setpoint_s),
+        "travel_m": math.hypot(north[i] - north[0], east[i] - east[0]),
+    }
 
 
 def _relative_heading(trace: Trace, seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -344,3 +377,95 @@ def _peak_accel(t: np.ndarray, v: np.ndarray, t_start_s: float, t_end_s: float) 
     accel = np.gradient(smooth, 0.02)
     w = (grid >= t_start_s) & (grid <= t_end_s)
     return float(np.abs(accel[w]).max())
+
+
+# ---------------------------------------------------------------------- acceptance
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How close the fake must be: relative (fraction of SITL's value) and/or absolute (metric units).
+
+    A metric passes when it is within *either* bound that is set.
+    """
+
+    rel: float | None = None
+    abs: float | None = None
+
+    def ok(self, sitl: float, fake: float) -> bool:
+        err = abs(fake - sitl)
+        if self.rel is not None and err <= self.rel * abs(sitl):
+            return True
+        return self.abs is not None and err <= self.abs
+
+
+#: The acceptance of GitHub issue 16 (item 2, "Must show"): metric -> tolerance, per group. The
+#: overshoot (a few percent) passes within 15 % relative OR 1.5 percentage points absolute.
+ACCEPTANCE: dict[str, dict[str, Tolerance]] = {
+    "velocity_steps": {
+        "delay_s": Tolerance(rel=0.15),
+        "rise_s": Tolerance(rel=0.15),
+        "overshoot_pct": Tolerance(rel=0.15, abs=1.5),
+        "peak_accel_m_s2": Tolerance(rel=0.15),
+        "max_tilt_deg": Tolerance(abs=2.0),
+    },
+    "yaw_into_travel": {
+        "t10_s": Tolerance(rel=0.15),
+        "t90_s": Tolerance(rel=0.15),
+        "max_rate_deg_s": Tolerance(rel=0.15),
+    },
+    "yaw_steps": {
+        "t10_s": Tolerance(rel=0.15),
+        "t90_s": Tolerance(rel=0.15),
+        "overshoot_pct": Tolerance(rel=0.15, abs=1.5),
+        "max_rate_deg_s": Tolerance(rel=0.15),
+    },
+    "silence": {
+        "stopped_s": Tolerance(rel=0.15),
+        "travel_m": Tolerance(rel=0.15),
+    },
+}
+#: The velocity steps the acceptance covers (the issue's list; vx+5_pre_silence is reported only).
+ACCEPTED_VELOCITY_STEPS = ("vx+5", "vx+10", "stop1", "vy+5", "stop2", "vx-10", "stop3")
+
+
+@dataclass(frozen=True)
+class Check:
+    """One metric of one segment: SITL's value, the fake's, and whether it is close enough."""
+
+    group: str
+    segment: str
+    metric: str
+    sitl: float | None
+    fake: float | None
+    tolerance: Tolerance | None
+    accepted: bool
+
+    @property
+    def ok(self) -> bool:
+        if self.tolerance is None or not self.accepted:
+            return True
+        if self.sitl is None or self.fake is None:
+            return self.sitl is None and self.fake is None
+        return self.tolerance.ok(self.sitl, self.fake)
+
+    @property
+    def rel_diff(self) -> float | None:
+        if self.sitl is None or self.fake is None or self.sitl == 0.0:
+            return None
+        return (self.fake - self.sitl) / abs(self.sitl)
+
+
+def compare(sitl: Mapping, fake: Mapping) -> list[Check]:
+    """Every metric SITL has, against the fake's (both :func:`sequence_metrics` dicts)."""
+    checks = []
+    for group, segments in sitl.items():
+        for segment, metrics in segments.items():
+            accepted = group != "velocity_steps" or segment in ACCEPTED_VELOCITY_STEPS
+            for metric, value in metrics.items():
+                if metric in ("axis", "to_m_s", "from_m_s", "turn_deg"):
+                    continue
+                tol = ACCEPTANCE.get(group, {}).get(metric)
+                other = fake.get(group, {}).get(segment, {}).get(metric)
+                checks.append(Check(group, segment, metric, value, other, tol, accepted and tol is not None))
+    return checks

@@ -49,7 +49,8 @@ wind, and nothing reads a clock, a socket or a global random state.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -151,7 +152,7 @@ class VehicleConfig:
     yaw_accel_airframe_max_rad_s2: float = math.radians(230.0)
     #: Quadratic air drag (acceleration per (m/s)^2 of air-relative speed), on top of ``drag_per_s``
     #: (fitted: SITL leans 12 deg at 5 m/s and 29.8 deg at 10 m/s; linear drag alone cannot do both).
-    drag_quadratic_per_m: float = 0.032
+    drag_quadratic_per_m: float = 0.031
 
     def __post_init__(self) -> None:
         if self.dynamics not in DYNAMICS_MODELS:
@@ -216,6 +217,61 @@ class VehicleConfig:
     @property
     def vertical_tau_s(self) -> float:
         return self.vertical_t90_s / LN_10
+
+
+@dataclass(frozen=True)
+class ParamLink:
+    """An ArduPilot parameter that is a :class:`VehicleConfig` field: ``field = param * scale``."""
+
+    name: str
+    field: str
+    scale: float
+
+
+_CDEG = math.radians(0.01)
+#: The parameters the "arducopter" model (and ANGLE_MAX / ATC_SLEW_YAW, both models) take from the
+#: autopilot's parameter table, in ArduPilot units; see :func:`config_from_params`.
+PARAM_LINKS: tuple[ParamLink, ...] = (
+    ParamLink("ANGLE_MAX", "tilt_max_rad", _CDEG),
+    ParamLink("ATC_SLEW_YAW", "yaw_rate_max_rad_s", _CDEG),
+    ParamLink("WPNAV_ACCEL", "wpnav_accel_m_s2", 0.01),
+    ParamLink("WPNAV_SPEED", "yaw_follow_min_speed_m_s", 0.01 * 0.05),
+    ParamLink("PSC_JERK_XY", "psc_jerk_xy_m_s3", 1.0),
+    ParamLink("PSC_POSXY_P", "psc_posxy_p_per_s", 1.0),
+    ParamLink("PSC_VELXY_P", "psc_velxy_p_per_s", 1.0),
+    ParamLink("PSC_VELXY_I", "psc_velxy_i_per_s2", 1.0),
+    ParamLink("PSC_VELXY_D", "psc_velxy_d", 1.0),
+    ParamLink("PSC_VELXY_IMAX", "psc_velxy_imax_m_s2", 0.01),
+    ParamLink("PSC_VELXY_FLTE", "psc_velxy_flte_hz", 1.0),
+    ParamLink("PSC_VELXY_FLTD", "psc_velxy_fltd_hz", 1.0),
+    ParamLink("ATC_INPUT_TC", "atc_input_tc_s", 1.0),
+    ParamLink("ATC_ACCEL_R_MAX", "atc_accel_rp_max_rad_s2", _CDEG),
+    ParamLink("ATC_ACCEL_Y_MAX", "atc_accel_y_max_rad_s2", _CDEG),
+    ParamLink("ATC_ANG_YAW_P", "atc_ang_p_per_s", 1.0),
+    ParamLink("ATC_RAT_YAW_FLTE", "atc_rat_yaw_flte_hz", 1.0),
+)
+
+
+def params_from_config(config: VehicleConfig) -> dict[str, float]:
+    """The PARAM_LINKS parameters (ArduPilot units) that say what ``config`` says."""
+    return {link.name: getattr(config, link.field) / link.scale for link in PARAM_LINKS}
+
+
+def config_from_params(base: VehicleConfig, get: Callable[[str], float]) -> VehicleConfig:
+    """``base`` with every PARAM_LINKS field read from ``get(name)`` (e.g. ``ParamTable.get``).
+
+    A value that would make the configuration invalid (zero where a positive value is needed)
+    keeps ``base``'s value, as ArduPilot keeps a sane default for a nonsensical parameter.
+    """
+    changes = {}
+    for link in PARAM_LINKS:
+        value = float(get(link.name)) * link.scale
+        try:
+            replace(base, **{link.field: value})
+        except ValueError:
+            continue
+        changes[link.field] = value
+    return replace(base, **changes)
 
 
 @lru_cache(maxsize=64)
