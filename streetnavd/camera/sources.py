@@ -306,20 +306,16 @@ class SimStateCameraSource(_RenderedCamera):
     origin when the vehicle boots there). That height is the autopilot's barometric estimate, not
     truth; SITL's baro error is a few decimetres.
 
-    SIM_STATE is older than its arrival (about 58 ms on real SITL): the camera measures that age
-    against the autopilot's ATTITUDE (streetnavd.camera.truth_delay) and renders the instant of
-    the frame, not the instant of the truth's arrival moved forward from there; until the age is
-    known it assumes ``truth_delay_s``.
+    SIM_STATE is older than its arrival (a median 15 ms on real SITL, up to 40): it is of the
+    instant of the ATTITUDE sent in the same batch, whose ``time_boot_ms`` stamps it
+    (streetnavd.camera.truth_delay), and the frame is rendered for its own instant from there.
     """
 
-    def __init__(self, renderer, origin, clock: Callable[[], float] = time.monotonic, fps: float = 20.0,
-                 truth_delay_s: float = 0.0):
+    def __init__(self, renderer, origin, clock: Callable[[], float] = time.monotonic, fps: float = 20.0):
         super().__init__(renderer)
-        from streetnavd.camera.truth_delay import TruthDelayEstimator
+        from streetnavd.camera.truth_delay import TruthClock
 
-        self.truth_delay = TruthDelayEstimator()
-        self.assumed_truth_delay_s = truth_delay_s
-        self._delay_logged = False
+        self.truth_clock = TruthClock()
         self.origin = origin
         self.clock = clock
         self.period_s = 1.0 / fps
@@ -332,8 +328,7 @@ class SimStateCameraSource(_RenderedCamera):
     def on_message(self, msg, now_s: float) -> None:
         kind = msg.get_type()
         if kind == "ATTITUDE":
-            if math.isfinite(msg.roll) and math.isfinite(msg.pitch):
-                self.truth_delay.observe_attitude(now_s, msg.time_boot_ms / 1000.0, float(msg.roll), float(msg.pitch))
+            self.truth_clock.observe_attitude(now_s, msg.time_boot_ms / 1000.0)
             return
         if kind == "GLOBAL_POSITION_INT":
             self._reported = (msg.relative_alt / 1000.0, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
@@ -365,19 +360,9 @@ class SimStateCameraSource(_RenderedCamera):
         rates = tuple(float(getattr(att, k, 0.0)) for k in ("xgyro", "ygyro", "zgyro"))
         if not all(math.isfinite(v) for v in rates):
             rates = (0.0, 0.0, 0.0)
-        self._truth = (now_s, pose, vel, euler_rates(pose.roll_rad, pose.pitch_rad, *rates))
+        valid_s = self.truth_clock.valid_time(now_s)
+        self._truth = (valid_s, pose, vel, euler_rates(pose.roll_rad, pose.pitch_rad, *rates))
         self.truth_messages += 1
-        self.truth_delay.observe_truth(now_s, pose.roll_rad, pose.pitch_rad)
-        if self.truth_delay.trusted and not self._delay_logged:
-            self._delay_logged = True
-            _log.info("sim_camera_truth_delay", delay_ms=round(self.truth_delay_s * 1e3, 1),
-                      assumed_before_ms=round(self.assumed_truth_delay_s * 1e3, 1))
-
-    @property
-    def truth_delay_s(self) -> float:
-        """How old SIM_STATE is when it arrives: measured once trusted, else the assumed value."""
-        d = self.truth_delay
-        return d.delay_s if d.trusted and d.delay_s is not None else self.assumed_truth_delay_s
 
     def latest(self) -> Frame | None:
         if self._truth is None:
@@ -390,11 +375,11 @@ class SimStateCameraSource(_RenderedCamera):
         self._next_t = max(self._next_t + self.period_s, now)
         from dataclasses import replace
 
-        t_recv, pose, vel, rates = self._truth
+        t_valid, pose, vel, rates = self._truth
         # Moved forward to the frame time, attitude too: under vibration the airframe turns tens
         # of degrees a second, and a truth message up to a period old would be a timing jitter
-        # that no real camera has. The truth was valid truth_delay_s before it arrived.
-        dt = max(0.0, min(0.4, now - t_recv + self.truth_delay_s))
+        # that no real camera has.
+        dt = max(0.0, min(0.4, now - t_valid))
         pose = replace(pose, north_m=pose.north_m + vel[0] * dt, east_m=pose.east_m + vel[1] * dt,
                        down_m=pose.down_m + vel[2] * dt, roll_rad=pose.roll_rad + rates[0] * dt,
                        pitch_rad=pose.pitch_rad + rates[1] * dt, yaw_rad=pose.yaw_rad + rates[2] * dt)

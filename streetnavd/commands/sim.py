@@ -30,8 +30,9 @@ REPORT_KEYS = ("mission_complete", "frames", "flight_time_s", "path_length_m", "
                "rms_error_near_landmarks_m", "final_error_m", "landmark_fixes_accepted", "landmark_fixes_rejected",
                "frame_ms_p50", "frame_ms_p99", "path_ratio", "sim_wall_s")
 #: What ``--sitl-like`` sets: the conditions of the flights against real ArduCopter SITL
-#: (../shared/data/sitl): no vibration, still air, frames of a truth 58 ms old.
-SITL_LIKE = {"vibration_deg": 0.0, "wind": False, "camera_latency_ms": 58.0}
+#: (../shared/data/sitl, docs/sitl-forensics.md): no vibration, still air, frames 15 ms late
+#: (the SIM_STATE camera rendered each frame from a truth that old, the median on arrival).
+SITL_LIKE = {"vibration_deg": 0.0, "wind": False, "camera_latency_ms": 15.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -80,7 +81,7 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--hover-s", type=bounded_float(0.0, 300.0), default=0.0,
                    help="after the mission, hover this long and report how well it holds (report key hover)")
     g.add_argument("--sitl-like", action="store_true",
-                   help="the conditions of the real-SITL flights: no vibration, no wind, 58 ms camera latency "
+                   help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
 
 
