@@ -77,25 +77,28 @@ class VehicleConfig:
     #: "arducopter" (AC_PosControl + AC_AttitudeControl structure, fitted to SITL) or "ideal" (the
     #: earlier first-order velocity loop, kept for the tests that measure it).
     dynamics: str = "arducopter"
-    #: Time for a small horizontal velocity step (limits inactive) to reach 90 % of its size.
+    #: ("ideal") Time for a small horizontal velocity step (limits inactive) to reach 90 % of its size.
     velocity_t90_s: float = 1.5
-    #: The same for vertical velocity.
+    #: The same for vertical velocity (both models: the vertical axis is first-order in both).
     vertical_t90_s: float = 0.8
+    #: ("ideal") Horizontal acceleration and jerk limits of the velocity loop.
     accel_max_m_s2: float = 3.0
     jerk_max_m_s3: float = 15.0
     accel_z_max_m_s2: float = 2.5
-    #: ArduPilot ANGLE_MAX default (30 deg).
+    #: ArduPilot ANGLE_MAX default (30 deg): the lean limit of both models.
     tilt_max_rad: float = math.radians(30.0)
+    #: ("ideal") Tilt rate limit and lag of the attitude loop behind its demand.
     tilt_rate_max_rad_s: float = math.radians(90.0)
-    #: Lag of the attitude loop behind its demand.
     tilt_tau_s: float = 0.1
-    #: ArduPilot ATC_SLEW_YAW default (60 deg/s) bounds how fast a yaw target is approached.
+    #: ArduPilot ATC_SLEW_YAW default (60 deg/s) bounds how fast a yaw target is approached (both).
     yaw_rate_max_rad_s: float = math.radians(60.0)
+    #: ("ideal") Yaw acceleration limit and time constant.
     yaw_accel_max_rad_s2: float = math.radians(180.0)
     yaw_tau_s: float = 0.3
-    #: Linear drag: acceleration per m/s of air-relative speed (10 m/s cruise -> ~14 deg of tilt).
+    #: Linear drag: acceleration per m/s of air-relative speed (both models; "ideal": 10 m/s cruise ->
+    #: ~14 deg of tilt; "arducopter" adds ``drag_quadratic_per_m``).
     drag_per_s: float = 0.25
-    #: How fast the velocity loop learns a steady wind (integrator time constant).
+    #: ("ideal") How fast the velocity loop learns a steady wind (integrator time constant).
     wind_learn_tau_s: float = 1.5
     #: Peak of the roll/pitch wobble added to the controlled attitude while airborne.
     vibration_peak_rad: float = math.radians(7.0)
@@ -136,14 +139,14 @@ class VehicleConfig:
     atc_accel_y_max_rad_s2: float = math.radians(270.0)
     #: ATC_ANG_RLL_P / ATC_ANG_PIT_P / ATC_ANG_YAW_P (1/s): attitude error -> body rate.
     atc_ang_p_per_s: float = 4.5
-    #: Lag of the roll/pitch rate loop + motors behind the rate demand (fitted: SITL's lean follows
-    #: its target ~0.1 s late).
+    #: Lag of the roll/pitch rate loop + motors behind the rate demand (fitted: SITL's dataflash ATT
+    #: shows the lean a few hundredths of a second behind its target; the step delays fit at 0.05 s).
     rate_tau_rp_s: float = 0.05
     #: ATC_RAT_YAW_FLTE (Hz): low-pass on the yaw rate error, ahead of the yaw rate loop.
     atc_rat_yaw_flte_hz: float = 2.5
     #: Yaw angular acceleration per rad/s of (filtered) yaw rate error: ATC_RAT_YAW_P times SITL's
     #: yaw authority (fitted with the two below on SITL's yaw steps and turns: 70 deg/s peak against
-    #: the 60 deg/s slew, 4.5 % overshoot, the yaw ~6 deg behind its target while slewing).
+    #: the 60 deg/s slew, 4.5 % overshoot, the yaw 5-10 deg behind its target while slewing).
     yaw_rate_gain_per_s: float = 4.0
     #: Yaw damping of the airframe (rotor drag against any yaw rotation; 1/s): with it the P-only
     #: rate loop reaches ~70 % of its demand, so the angle error, not the rate, carries the turn.
@@ -221,11 +224,16 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class ParamLink:
-    """An ArduPilot parameter that is a :class:`VehicleConfig` field: ``field = param * scale``."""
+    """An ArduPilot parameter that sets a :class:`VehicleConfig` field: ``field = param * scale``.
+
+    ``echo=False``: the field follows the parameter but does not set it (WPNAV_SPEED is the
+    autopilot's speed limit; the airframe only takes 5 % of it as its yaw-follow threshold).
+    """
 
     name: str
     field: str
     scale: float
+    echo: bool = True
 
 
 _CDEG = math.radians(0.01)
@@ -235,7 +243,7 @@ PARAM_LINKS: tuple[ParamLink, ...] = (
     ParamLink("ANGLE_MAX", "tilt_max_rad", _CDEG),
     ParamLink("ATC_SLEW_YAW", "yaw_rate_max_rad_s", _CDEG),
     ParamLink("WPNAV_ACCEL", "wpnav_accel_m_s2", 0.01),
-    ParamLink("WPNAV_SPEED", "yaw_follow_min_speed_m_s", 0.01 * 0.05),
+    ParamLink("WPNAV_SPEED", "yaw_follow_min_speed_m_s", 0.01 * 0.05, echo=False),
     ParamLink("PSC_JERK_XY", "psc_jerk_xy_m_s3", 1.0),
     ParamLink("PSC_POSXY_P", "psc_posxy_p_per_s", 1.0),
     ParamLink("PSC_VELXY_P", "psc_velxy_p_per_s", 1.0),
@@ -253,8 +261,8 @@ PARAM_LINKS: tuple[ParamLink, ...] = (
 
 
 def params_from_config(config: VehicleConfig) -> dict[str, float]:
-    """The PARAM_LINKS parameters (ArduPilot units) that say what ``config`` says."""
-    return {link.name: getattr(config, link.field) / link.scale for link in PARAM_LINKS}
+    """The PARAM_LINKS parameters (ArduPilot units, ``echo`` ones) that say what ``config`` says."""
+    return {link.name: getattr(config, link.field) / link.scale for link in PARAM_LINKS if link.echo}
 
 
 def config_from_params(base: VehicleConfig, get: Callable[[str], float]) -> VehicleConfig:
