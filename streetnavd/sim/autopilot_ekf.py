@@ -1,53 +1,149 @@
-"""What the fake autopilot believes about its position: a small stand-in for ArduPilot's EKF3.
+"""What the fake autopilot believes about its position and heading: a small Kalman filter after ArduPilot's EKF3.
 
-Not a Kalman filter, a behavioural model of one, with the properties the daemon depends on
-(MAVLINK.md "Position estimate to the autopilot"):
+The parts of EKF3 (AP_NavEKF3, ArduCopter 4.x) that the daemon's estimate meets, modelled with their
+ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
 
-- without GPS the horizontal position comes only from external navigation
-  (VISION_POSITION_ESTIMATE / ODOMETRY), and only after SET_GPS_GLOBAL_ORIGIN and a first estimate;
-- between estimates it propagates with the inertial motion (true velocity plus a small, slowly
-  varying velocity error), and each estimate pulls it part of the way (``fusion_gain``), so the
-  reported position is smooth and lags a jumping input;
-- external navigation is *healthy* while a message arrived within ``ext_nav_timeout_s`` (300 ms in
-  ArduPilot); after that the estimate dead-reckons with a growing velocity error and is declared
-  lost after ``dead_reckoning_limit_s``;
-- a change of ``reset_counter`` re-anchors: with VISO_TYPE=3 the jump is absorbed (the estimate stays
-  where it was and later estimates are taken relative to it), with VISO_TYPE=1 the estimate jumps;
-- with GPS it follows GPS (truth plus the GPS error model);
-- height comes from the barometer (EK3_SRC1_POSZ=1), GPS (3) or external navigation (6); yaw from
-  the compass/AHRS (EK3_SRC1_YAW=1) or external navigation (6).
+- **Inertial prediction.** Horizontal position and velocity are propagated with the accelerometer, never
+  with the true velocity: the IMU reads the true acceleration in the body frame plus a turn-on bias
+  (``accel_bias_std_m_s2``) and white noise (``dead_reckoning_walk_m_s_per_sqrt_s``, the velocity random
+  walk), and the filter rotates it to NED with *its own* yaw. States per horizontal axis: position,
+  velocity, accelerometer bias (EK3_ACC_P_NSE, EK3_ABIAS_P_NSE, EK3_ACC_BIAS_LIM); both axes see the same
+  measurements, so they share one 3x3 covariance.
+- **Delayed fusion horizon.** EKF3 runs its filter behind real time, at the oldest sample of its IMU
+  buffer (the longest sensor delay: VISO_DELAY_MS or EK3_HGT_DELAY, plus one EKF step), and fuses each
+  measurement when the horizon reaches the time it was valid. An external-navigation sample is taken as
+  valid at receive time - the link's timestamp correction (``ext_nav_timestamp_lag_s``, ArduPilot's
+  jitter/transport-lag correction of the message's usec) - VISO_DELAY_MS - half an EKF step.
+- **Output predictor** (EKF3 calcOutputStates). What the autopilot reports and flies on is a current-time
+  state integrated from the same IMU and pulled towards the delayed filter by a PI feedback with the time
+  constant EK3_TAU_OUTPUT (0.25 s); the heading with the gain 0.5 / horizon.
+- **External position** (VISION_POSITION_ESTIMATE / ODOMETRY): measurement noise is the reported error
+  floored at VISO_POS_M_NSE (GCS_Common's ``posErr``, see :func:`ardupilot_pose_errors`); an innovation
+  gate of EK3_POS_I_GATE (500 = 5 sigma) rejects outliers (counted in ``pos_rejected``); after no
+  position passed the gate for 7 s (10 s with velocity aiding; EKF3 posRetryTime) the position is reset
+  to the measurement (``pos_timeout_resets``). reset_counter: VISO_TYPE 3 absorbs the jump (the VOXL
+  backend offsets later samples by it), VISO_TYPE 1 resets the filter's position to the new sample.
+- **External velocity** (EK3_SRC1_VELXY=6; ODOMETRY's velocity, VISION_SPEED_ESTIMATE): fused with
+  VISO_VEL_M_NSE behind the gate EK3_VEL_I_GATE.
+- **Heading** (yaw and a gyro z bias, EK3_GYRO_P_NSE, EK3_GBIAS_P_NSE, the 0.5 rad/s bias limit): the yaw
+  is integrated from the gyro and corrected towards the yaw source, the compass/AHRS heading
+  (EK3_SRC1_YAW=1, :class:`~streetnavd.sim.sensors.AhrsModel`'s error model) or the external yaw
+  (EK3_SRC1_YAW=6, noise VISO_YAW_M_NSE, delayed like the position, gate EK3_YAW_I_GATE). Under source 6
+  the yaw is not aligned before the first external yaw (it integrates the gyro from the compass heading
+  at boot, and the ATTITUDE flag is off); after that the reported yaw *is* the fused external yaw, so a
+  companion that echoes the autopilot's yaw back (plus an offset) makes it run away, as on real
+  ArduPilot (the gyro bias state learns the spin).
+- **Height** is not part of the filter: the barometer (EK3_SRC1_POSZ=1) through a complementary filter
+  with the inertial vertical motion, GPS (3) or external navigation (6) as before.
+- External navigation is *healthy* while a message arrived within ``ext_nav_timeout_s`` (300 ms);
+  without it the position dead-reckons on the IMU and is declared lost after ``dead_reckoning_limit_s``.
 
-Pure: inputs are passed in (truth velocity, baro altitude, AHRS yaw); the randomness comes from the
-generator given at construction.
+Pure: the truth the IMU model needs (acceleration, yaw, gyro, true vertical velocity), the barometer and
+the AHRS heading are passed in; randomness comes from the generator given at construction. Cheap: one
+prediction per physics step is a few dozen float operations.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from streetnavd.core.geometry import wrap_angle_rad
 from streetnavd.mavlink.constants import EkfFlags
-from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_EXTNAV, EK3_SRC_GPS
-from streetnavd.sim.sensors import GaussMarkov, NormalStream
+from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_SRC_EXTNAV, EK3_SRC_GPS
+
+#: EKF3's bound on the gyro bias states (GYRO_BIAS_LIMIT, rad/s).
+GYRO_BIAS_LIMIT_RAD_S = 0.5
 
 
 @dataclass(frozen=True)
 class EkfConfig:
+    """The IMU error model and the EKF3 tuning that are not in the parameter table (ArduPilot defaults)."""
+
     ext_nav_timeout_s: float = 0.3
     dead_reckoning_limit_s: float = 10.0
-    #: Fraction of the innovation taken per fused estimate (innovation noise floor ~ VISO_POS_M_NSE).
-    fusion_gain: float = 0.3
-    yaw_fusion_gain: float = 0.1
-    #: Velocity error while aided (m/s, stationary std) and its correlation time.
+    #: Accelerometer white noise as a velocity random walk (m/s per sqrt(s)): what makes dead reckoning drift
+    #: (vibration included; EK3_ACC_P_NSE assumes about 0.04).
+    dead_reckoning_walk_m_s_per_sqrt_s: float = 0.03
+    #: Horizontal accelerometer turn-on bias, body frame, drawn once per seed (m/s^2 per axis).
+    accel_bias_std_m_s2: float = 0.02
+    #: EK3_ACC_P_NSE: accelerometer process noise (m/s^2) per EKF step.
+    acc_p_nse_m_s2: float = 0.35
+    #: Added to it in quadrature: the velocity uncertainty EKF3's attitude and delta-velocity-bias states
+    #: contribute, which this filter does not carry. Fitted on SITL sysid F3 (the EKF velocity lag behind a
+    #: 100 ms late, noisy position: 55 ms in SITL, tools/fit_ekf.py).
+    unmodelled_accel_noise_m_s2: float = 0.45
+    #: EK3_ABIAS_P_NSE: accelerometer bias process noise (m/s^3).
+    abias_p_nse_m_s3: float = 0.02
+    #: EK3_ACC_BIAS_LIM (m/s^2).
+    acc_bias_lim_m_s2: float = 1.0
+    #: EK3_GYRO_P_NSE (rad/s) and EK3_GBIAS_P_NSE (rad/s^2).
+    gyro_p_nse_rad_s: float = 0.015
+    gbias_p_nse_rad_s2: float = 0.001
+    #: EKF3's initial gyro bias uncertainty (InitialGyroBiasUncertainty, 2.5 deg/s).
+    gyro_bias_init_std_rad_s: float = math.radians(2.5)
+    #: EKF3's prediction step (EKF_TARGET_DT, 12 ms): its process noises are per step of this length.
+    ekf_dt_s: float = 0.012
+    #: EK3_POS_I_GATE, EK3_VEL_I_GATE, EK3_YAW_I_GATE (percent of a sigma).
+    pos_i_gate: float = 500.0
+    vel_i_gate: float = 500.0
+    yaw_i_gate: float = 300.0
+    #: EK3_GLITCH_RAD (m): the position variance after a timeout reset is (0.5 * this)^2.
+    glitch_rad_m: float = 25.0
+    #: EK3_TAU_OUTPUT (s): output predictor time constant.
+    tau_output_s: float = 0.25
+    #: EK3_HGT_DELAY (s): with VISO_DELAY_MS it sets the length of the IMU buffer, i.e. the fusion horizon.
+    hgt_delay_s: float = 0.06
+    #: posRetryTimeNoVel_ms / posRetryTimeUseVel_ms: position reset after this long without a passed fix.
+    pos_retry_no_vel_s: float = 7.0
+    pos_retry_use_vel_s: float = 10.0
+    #: EK3_VELNE_M_NSE: initial velocity uncertainty (m/s); EK3_POSNE_M_NSE: GPS position noise (m).
+    velne_m_nse_m_s: float = 0.3
+    posne_m_nse_m: float = 0.5
+    #: Compass heading fusion (EK3_SRC1_YAW=1): noise of the heading it implies and the fusion interval.
+    compass_yaw_noise_rad: float = 0.1
+    compass_interval_s: float = 0.1
+    #: How much earlier than its receipt ArduPilot takes an external-navigation sample to be, before
+    #: VISO_DELAY_MS: GCS_MAVLINK's timestamp jitter and transport-lag correction. 16.6 ms is the median of
+    #: the VISP log (CTimeMS against the time of receipt) on SITL's TCP link (sysid F2 and F3).
+    ext_nav_timestamp_lag_s: float = 0.0166
+    #: A filter that knows the true age of every sample: external navigation is taken as valid when it is
+    #: received (no VISO_DELAY_MS, link correction or half step). For tests that feed truth of *now* and
+    #: measure the airframe, not the estimator (:meth:`perfect`).
+    exact_timing: bool = False
+    #: Vertical channel (not part of the filter): velocity error of the baro/inertial height and its
+    #: correlation time, and the complementary-filter time constant of baro height.
     velocity_error_std_m_s: float = 0.03
     velocity_error_tau_s: float = 5.0
-    #: Growth of the velocity error while dead-reckoning (m/s per sqrt(s)).
-    dead_reckoning_walk_m_s_per_sqrt_s: float = 0.05
-    #: Complementary-filter time constant of baro height against inertial vertical motion.
     baro_tau_s: float = 1.0
+    #: EK3_SRC1_POSZ=6: fraction of the external height innovation taken per sample.
+    ext_height_gain: float = 0.3
+
+    @classmethod
+    def perfect(cls, **overrides) -> EkfConfig:
+        """A perfect IMU (no noise, no bias, no vertical velocity error) and exact timing."""
+        base = {"dead_reckoning_walk_m_s_per_sqrt_s": 0.0, "accel_bias_std_m_s2": 0.0,
+                "velocity_error_std_m_s": 0.0, "exact_timing": True}
+        base.update(overrides)
+        return cls(**base)
+
+
+@dataclass(frozen=True)
+class EkfTuning:
+    """What the filter reads from the autopilot's parameter table (names as in ArduPilot)."""
+
+    viso_delay_s: float = 0.010  # VISO_DELAY_MS
+    viso_pos_noise_m: float = 0.2  # VISO_POS_M_NSE
+    viso_yaw_noise_rad: float = 0.2  # VISO_YAW_M_NSE
+    viso_vel_noise_m_s: float = 0.1  # VISO_VEL_M_NSE
+    posxy_source: int = EK3_SRC_EXTNAV  # EK3_SRC1_POSXY
+    velxy_source: int = 0  # EK3_SRC1_VELXY
+    yaw_source: int = EK3_SRC_COMPASS  # EK3_SRC1_YAW
 
 
 @dataclass(frozen=True)
@@ -91,35 +187,189 @@ class EkfSnapshot:
     pos_horiz_variance: float
 
 
-class FakeEkf:
-    """Call :meth:`predict` every physics step and :meth:`fuse_external` / :meth:`fuse_gps` on data."""
+# ============================================================== pure helpers
 
-    def __init__(self, config: EkfConfig, rng: np.random.Generator):
+
+def ardupilot_pose_errors(covariance: Sequence[float]) -> tuple[float, float]:
+    """(posErr m, angErr rad) as GCS_MAVLINK derives them from a VISION_POSITION_ESTIMATE / ODOMETRY
+    covariance (upper triangle of the 6x6, row-major): ``cbrt(c0^2 + c6^2 + c11^2)`` and the same of the
+    attitude diagonal (c15, c18, c20); 0 ("use the VISO_*_M_NSE floor") when c0 is NaN or missing."""
+    if len(covariance) < 21 or not math.isfinite(float(covariance[0])):
+        return 0.0, 0.0
+    c = [float(x) for x in covariance]
+    pos = math.cbrt(c[0] ** 2 + c[6] ** 2 + c[11] ** 2)
+    ang = math.cbrt(c[15] ** 2 + c[18] ** 2 + c[20] ** 2)
+    return (pos if math.isfinite(pos) else 0.0), (ang if math.isfinite(ang) else 0.0)
+
+
+def floored_noise(reported: float | None, floor: float, ceiling: float) -> float:
+    """AP_VisualOdom's ``constrain_float(err, VISO_*_M_NSE, ceiling)``; a missing error takes the floor."""
+    if reported is None or not math.isfinite(reported):
+        return floor
+    return min(max(reported, floor), ceiling)
+
+
+def gate_sigma(gate_percent: float) -> float:
+    """EKF3's innovation gate in sigmas: ``max(0.01 * EK3_*_I_GATE, 1)``."""
+    return max(0.01 * gate_percent, 1.0)
+
+
+def predict_pvb_covariance(
+    p: tuple[float, float, float, float, float, float], dt_s: float, q_vel: float, q_bias: float
+) -> tuple[float, float, float, float, float, float]:
+    """P' = F P F^T + Q for the per-axis state (position, velocity, accel bias) with F = [[1, dt, -dt^2/2],
+    [0, 1, -dt], [0, 0, 1]] (the bias is subtracted from the measured acceleration). ``p`` and the result
+    are the upper triangle (p00, p01, p02, p11, p12, p22)."""
+    p00, p01, p02, p11, p12, p22 = p
+    d = dt_s
+    h = 0.5 * d * d
+    a00 = p00 + d * p01 - h * p02
+    a01 = p01 + d * p11 - h * p12
+    a02 = p02 + d * p12 - h * p22
+    a11 = p11 - d * p12
+    a12 = p12 - d * p22
+    return (a00 + d * a01 - h * a02, a01 - d * a02, a02, a11 - d * a12 + q_vel, a12, p22 + q_bias)
+
+
+def fuse_pvb_covariance(
+    p: tuple[float, float, float, float, float, float], index: int, r: float
+) -> tuple[tuple[float, float, float], float, tuple[float, float, float, float, float, float]]:
+    """Scalar measurement of state ``index`` (0 position, 1 velocity) with variance ``r``:
+    (Kalman gain over the three states, innovation variance, updated covariance)."""
+    p00, p01, p02, p11, p12, p22 = p
+    row = (p00, p01, p02) if index == 0 else (p01, p11, p12)
+    s = row[index] + r
+    k = (row[0] / s, row[1] / s, row[2] / s)
+    new = (
+        p00 - row[0] * row[0] / s,
+        p01 - row[0] * row[1] / s,
+        p02 - row[0] * row[2] / s,
+        p11 - row[1] * row[1] / s,
+        p12 - row[1] * row[2] / s,
+        p22 - row[2] * row[2] / s,
+    )
+    return k, s, new
+
+
+class _NormalBlock:
+    """Standard normal triples (accelerometer x, y, vertical velocity error) drawn in blocks, as plain floats."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 2048):
+        self._rng = rng
+        self._block = block
+        self._rows: list[list[float]] = []
+        self._i = 0
+
+    def next(self) -> list[float]:
+        if self._i >= len(self._rows):
+            self._rows = self._rng.standard_normal((self._block, 3)).tolist()
+            self._i = 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
+
+
+def body_to_ned_2d(x: float, y: float, yaw_rad: float) -> tuple[float, float]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * x - s * y, s * x + c * y
+
+
+@dataclass(slots=True)
+class _Measurement:
+    """One measurement waiting in EKF3's buffer for the fusion horizon to reach ``t_s``."""
+
+    t_s: float
+    kind: str  # "pos", "vel", "yaw", "gps", "compass"
+    values: tuple[float, ...]
+    noise: float
+    reset: bool = False
+
+
+@dataclass(slots=True)
+class _ImuSample:
+    """One IMU sample in the buffer, with the output state right after it was integrated."""
+
+    t_s: float
+    dt_s: float
+    fx_m_s2: float  # horizontal specific force, body axes (forward, right)
+    fy_m_s2: float
+    gyro_z_rad_s: float
+    output: tuple[float, float, float, float, float]  # (pn, pe, vn, ve, yaw) at t_s
+    corrections: tuple[float, float, float, float, float]  # cumulative output corrections at t_s
+
+
+class FakeEkf:
+    """Call :meth:`predict` every physics step and :meth:`fuse_external` / :meth:`fuse_gps` on data.
+
+    ``configure`` hands it the parameter-table values (:class:`EkfTuning`) whenever they change.
+    """
+
+    def __init__(self, config: EkfConfig, rng: np.random.Generator, tuning: EkfTuning | None = None):
         self.config = config
+        self.tuning = tuning or EkfTuning()
         self._rng = rng
         self.origin: GeoOrigin | None = None
-        self._vel_err = GaussMarkov(config.velocity_error_std_m_s, config.velocity_error_tau_s, rng, 3)
-        self._walk_normals = NormalStream(rng, 3)
-        self._dr_walk = np.zeros(3)
+        self._normals = _NormalBlock(rng)
+        vd_std = config.velocity_error_std_m_s
+        self._vd_err_m_s = float(rng.normal(0.0, vd_std)) if vd_std > 0.0 else 0.0
+        self._vd_err_dt_s = -1.0
+        self._vd_err_ab = (1.0, 0.0)
+        std = config.accel_bias_std_m_s2
+        self.accel_bias_body_m_s2 = tuple(float(b) for b in rng.normal(0.0, std, 2)) if std > 0 else (0.0, 0.0)
         self.reset()
 
+    # ----------------------------------------------------------------- lifecycle
+
     def reset(self) -> None:
-        """Power-on state (boot or reboot): no origin, no position."""
+        """Power-on state (boot or reboot): no origin, no position, heading from the compass again."""
         self.origin = None
+        self._t_s: float | None = None
         self._have_position = False
-        self._pos = np.zeros(3)
-        self._anchor = np.zeros(3)
         self._last_ext_t_s: float | None = None
         self._last_reset_counter: int | None = None
-        self._corr_vel = np.zeros(3)
-        self._dr_walk = np.zeros(3)
-        self._yaw_ext_err_rad: float | None = None
+        self._last_ext_meas: tuple[float, float, float] | None = None
+        self._anchor = (0.0, 0.0, 0.0)
+        self._imu: deque[_ImuSample] = deque()
+        self._pending: list[_Measurement] = []  # sorted by validity time
+        # Delayed filter: per axis (position, velocity, accel bias), one covariance for both axes.
+        self._x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, bn, be
+        self._p = (1.0, 0.0, 0.0, 1.0, 0.0, 0.01)
+        self._t_h_s: float | None = None
+        self._last_pos_pass_t_s: float | None = None
+        self._last_vel_fuse_t_s: float | None = None
+        # Output predictor (current time) and its PI integrators.
+        self._out = [0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, yaw
+        self._corr = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._integral = [0.0, 0.0, 0.0, 0.0]
+        # Heading filter (delayed): yaw, gyro z bias, covariance.
+        self._yaw_started = False
+        self._yaw_aligned = False
+        self._yaw = 0.0
+        self._gyro_bias = 0.0
+        self._q = (0.0, 0.0, 0.0)
+        self._next_compass_s = 0.0
+        # Vertical channel.
         self._baro_down_m: float | None = None
+        self._ext_down_m: float | None = None
+        self._true_velocity = (0.0, 0.0, 0.0)
         self._gps_ok = False
         self.resets_absorbed = 0
         self.resets_jumped = 0
+        self.pos_fused = 0
+        self.pos_rejected = 0
+        self.pos_timeout_resets = 0
+        self.vel_fused = 0
+        self.vel_rejected = 0
+        self.yaw_fused = 0
+        self.yaw_rejected = 0
+        #: (t_s, innovation N, innovation E, test ratio, fused) of the last external positions (diagnostics).
+        self.pos_innovations: deque[tuple[float, float, float, float, bool]] = deque(maxlen=20_000)
 
-    # ----------------------------------------------------------------- inputs
+    def configure(self, tuning: EkfTuning) -> None:
+        """New parameter values (VISO_*, EK3_SRC1_*); a yaw-source change re-aligns the heading."""
+        if tuning.yaw_source != self.tuning.yaw_source:
+            self._yaw_aligned = tuning.yaw_source != EK3_SRC_EXTNAV and self._yaw_started
+        self.tuning = tuning
 
     def set_origin(self, origin: GeoOrigin) -> bool:
         """Set the EKF origin once; False (and no change) when it is already set."""
@@ -128,103 +378,445 @@ class FakeEkf:
         self.origin = origin
         return True
 
+    # ----------------------------------------------------------------- timing
+
+    @property
+    def horizon_s(self) -> float:
+        """How far behind real time the filter runs: the IMU buffer EKF3 sizes for its slowest sensor
+        (VISO_DELAY_MS or EK3_HGT_DELAY). A sample older than that is fused at the horizon, i.e. late."""
+        return max(self.tuning.viso_delay_s, self.config.hgt_delay_s, self.config.ekf_dt_s)
+
+    def ext_nav_valid_time_s(self, receive_t_s: float) -> float:
+        """When ArduPilot takes an external-navigation sample received at ``receive_t_s`` to be valid."""
+        if self.config.exact_timing:
+            return receive_t_s
+        return receive_t_s - self.config.ext_nav_timestamp_lag_s - self.tuning.viso_delay_s - 0.5 * self.config.ekf_dt_s
+
+    # ----------------------------------------------------------------- measurements
+
+    def _queue(self, m: _Measurement) -> None:
+        """Into EKF3's sensor buffers: fused when the horizon reaches ``m.t_s`` (a late one at once)."""
+        bisect.insort(self._pending, m, key=lambda x: x.t_s)
+        if len(self._pending) > 256:
+            del self._pending[0]
+
     def fuse_external(
         self,
         t_s: float,
         position_ned_m: tuple[float, float, float],
         reset_counter: int | None,
         viso_type: int,
+        pos_err_m: float | None = None,
+        yaw_rad: float | None = None,
+        ang_err_rad: float | None = None,
     ) -> str:
-        """Fuse one external-navigation position. Returns what happened (for counters).
+        """An external-navigation position (and yaw) received at ``t_s``. Returns what happened (counters).
 
-        ``"ignored"`` when VISO_TYPE is 0 or no origin is set yet (ArduPilot drops them),
-        ``"init"`` for the first one, ``"reset_absorbed"``/``"reset_jump"`` on a reset_counter
-        change, else ``"fused"``.
+        ``"ignored"`` when VISO_TYPE is 0 or no origin is set yet (ArduPilot drops them), ``"init"`` for the
+        first one (the filter starts there at once), ``"reset_absorbed"``/``"reset_jump"`` on a reset_counter
+        change, else ``"fused"`` (queued for the fusion horizon, where the gate may still reject it).
+        ``yaw_rad`` is fused when EK3_SRC1_YAW is 6.
         """
         if viso_type == 0 or self.origin is None:
             return "ignored"
-        meas = np.asarray(position_ned_m, dtype=float)
+        raw = (float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2]))
+        noise = floored_noise(pos_err_m or None, self.tuning.viso_pos_noise_m, 100.0)
         result = "fused"
+        jump = False
         if not self._have_position:
-            self._pos = meas.copy()
-            self._anchor = np.zeros(3)
-            self._have_position = True
             result = "init"
         elif reset_counter is not None and self._last_reset_counter is not None and (
             reset_counter != self._last_reset_counter
         ):
-            if viso_type == 3:
-                # Re-anchor: keep the estimate where it is, take later input relative to it.
-                self._anchor = self._pos - meas
+            if viso_type == 3 and self._last_ext_meas is not None:
+                # VOXL backend: offset later samples by the jump, so the estimate does not see it.
+                last = self._last_ext_meas
+                self._anchor = (last[0] - raw[0], last[1] - raw[1], last[2] - raw[2])
                 self.resets_absorbed += 1
                 result = "reset_absorbed"
             else:
-                self._pos = meas + self._anchor
                 self.resets_jumped += 1
+                jump = True
                 result = "reset_jump"
-        else:
-            innov = meas + self._anchor - self._pos
-            step = self.config.fusion_gain * innov
-            self._pos += step
-            if self._last_ext_t_s is not None:
-                gap_s = max(1e-3, t_s - self._last_ext_t_s)
-                # The part of the correction that shows up as velocity (a drifting input drags it).
-                self._corr_vel += (step / gap_s - self._corr_vel) * min(1.0, gap_s / 1.0)
+        meas = (raw[0] + self._anchor[0], raw[1] + self._anchor[1], raw[2] + self._anchor[2])
+        self._last_ext_meas = meas
         self._last_reset_counter = reset_counter
         self._last_ext_t_s = t_s
-        self._dr_walk = np.zeros(3)
+        valid_t = self.ext_nav_valid_time_s(t_s)
+        if result == "init":
+            self._init_position(t_s, meas, noise)
+        else:
+            self._queue(_Measurement(valid_t, "pos", meas, noise, reset=jump))
+        self._fuse_height(meas[2], init=result == "init")
+        if yaw_rad is not None and math.isfinite(yaw_rad) and self.tuning.yaw_source == EK3_SRC_EXTNAV:
+            self.fuse_external_yaw(t_s, yaw_rad, ang_err_rad)
         return result
 
-    def fuse_external_yaw(self, yaw_rad: float, true_yaw_rad: float) -> None:
-        """External-navigation yaw, kept as an error against truth and smoothed."""
-        err = wrap_angle_rad(yaw_rad - true_yaw_rad)
-        if self._yaw_ext_err_rad is None:
-            self._yaw_ext_err_rad = err
-        else:
-            self._yaw_ext_err_rad = wrap_angle_rad(
-                self._yaw_ext_err_rad + self.config.yaw_fusion_gain * wrap_angle_rad(err - self._yaw_ext_err_rad)
-            )
+    def fuse_external_yaw(self, t_s: float, yaw_rad: float, ang_err_rad: float | None = None) -> None:
+        """External-navigation yaw received at ``t_s`` (EK3_SRC1_YAW=6). The first one aligns the heading."""
+        noise = floored_noise(ang_err_rad or None, self.tuning.viso_yaw_noise_rad, 1.5)
+        if not self._yaw_aligned:
+            self._align_yaw(wrap_angle_rad(yaw_rad), noise)
+            return
+        self._queue(_Measurement(self.ext_nav_valid_time_s(t_s), "yaw", (float(yaw_rad),), noise))
+
+    def fuse_external_velocity(self, t_s: float, velocity_ned_m_s: tuple[float, float, float],
+                               vel_err_m_s: float | None = None) -> bool:
+        """External-navigation NED velocity received at ``t_s`` (ODOMETRY rotated, VISION_SPEED_ESTIMATE).
+        Queued when EK3_SRC1_VELXY is 6 and the filter runs; returns whether it was taken."""
+        if self.tuning.velxy_source != EK3_SRC_EXTNAV or not self._have_position or self.origin is None:
+            return False
+        if not all(math.isfinite(v) for v in velocity_ned_m_s[:2]):
+            return False
+        noise = floored_noise(vel_err_m_s or None, self.tuning.viso_vel_noise_m_s, 5.0)
+        noise = max(noise, 0.05)
+        self._queue(_Measurement(self.ext_nav_valid_time_s(t_s), "vel",
+                                          (float(velocity_ned_m_s[0]), float(velocity_ned_m_s[1])), noise))
+        return True
 
     def fuse_gps(self, position_ned_m: tuple[float, float, float]) -> None:
-        meas = np.asarray(position_ned_m, dtype=float)
+        """A GPS fix valid now (the fake's receiver has no delay); EK3_POSNE_M_NSE noise."""
+        meas = (float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2]))
         if not self._have_position:
-            self._pos = meas.copy()
-            self._have_position = True
+            self._init_position(self._t_s or 0.0, meas, self.config.posne_m_nse_m)
         else:
-            self._pos += self.config.fusion_gain * (meas - self._pos)
+            self._queue(_Measurement(self._t_s or 0.0, "gps", meas, self.config.posne_m_nse_m))
         self._gps_ok = True
 
     def gps_lost(self) -> None:
         self._gps_ok = False
 
-    def predict(
-        self, dt_s: float, true_velocity_ned_m_s: tuple[float, float, float], t_s: float, baro_alt_m: float
-    ) -> None:
-        """Inertial propagation between fused measurements; baro height fused continuously.
+    # ----------------------------------------------------------------- prediction
 
-        The barometer's white noise is smoothed by the inertial prediction (as in the real EKF),
-        its drift and bias are not: those are what a vision altitude estimate must cope with.
+    def wants_compass(self, t_s: float) -> bool:
+        """Whether :meth:`predict` at ``t_s`` fuses a compass heading (EK3_SRC1_YAW=1, every
+        ``compass_interval_s``; the boot heading is taken from it too): callers compute it only then."""
+        if not self._yaw_started:
+            return True
+        return self.tuning.yaw_source != EK3_SRC_EXTNAV and t_s >= self._next_compass_s
+
+    def predict(
+        self,
+        dt_s: float,
+        true_velocity_ned_m_s: tuple[float, float, float],
+        t_s: float,
+        baro_alt_m: float,
+        *,
+        accel_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        gyro_yaw_rate_rad_s: float = 0.0,
+        true_yaw_rad: float = 0.0,
+        compass_yaw_rad: float | None = None,
+    ) -> None:
+        """One IMU sample over the ``dt_s`` ending at ``t_s``: output predictor, delayed filter, heading, height.
+
+        ``accel_ned_m_s2`` and ``true_yaw_rad`` are the truth the accelerometer model reads (true
+        acceleration in the body frame, plus bias and noise); ``gyro_yaw_rate_rad_s`` is the gyro's yaw rate
+        (with its noise); ``compass_yaw_rad`` the AHRS/compass heading (EK3_SRC1_YAW=1). The true velocity
+        only drives the vertical channel and :meth:`velocity_error`; the horizontal state never sees it.
         """
-        self._vel_err.step(dt_s)
+        cfg = self.config
+        self._t_s = t_s
+        self._true_velocity = (float(true_velocity_ned_m_s[0]), float(true_velocity_ned_m_s[1]),
+                               float(true_velocity_ned_m_s[2]))
+        if dt_s <= 0.0:
+            self._predict_height(0.0, baro_alt_m, 0.0)
+            return
+        noise = self._normals.next()
+        self._predict_height(dt_s, baro_alt_m, noise[2])
+        if not self._yaw_started:
+            self._start_yaw(true_yaw_rad if compass_yaw_rad is None else compass_yaw_rad)
+        if (compass_yaw_rad is not None and self.tuning.yaw_source != EK3_SRC_EXTNAV
+                and t_s >= self._next_compass_s):
+            self._next_compass_s = t_s + cfg.compass_interval_s
+            self._queue(_Measurement(t_s, "compass", (float(compass_yaw_rad),), cfg.compass_yaw_noise_rad))
+        fx, fy = self._accelerometer(accel_ned_m_s2, true_yaw_rad, dt_s, noise)
+        self._predict_output(dt_s, fx, fy, gyro_yaw_rate_rad_s)
+        self._imu.append(_ImuSample(t_s, dt_s, fx, fy, float(gyro_yaw_rate_rad_s), tuple(self._out),
+                                    tuple(self._corr)))
+        horizon_t = t_s - self.horizon_s
+        while self._imu and self._imu[0].t_s <= horizon_t + 1e-9:
+            self._advance_delayed(self._imu.popleft())
+
+    def _accelerometer(self, accel_ned_m_s2: tuple[float, float, float], true_yaw_rad: float,
+                       dt_s: float, noise: list[float]) -> tuple[float, float]:
+        """Horizontal specific force in body axes as the IMU reads it: truth + bias + white noise."""
+        c, s = math.cos(true_yaw_rad), math.sin(true_yaw_rad)
+        an, ae = float(accel_ned_m_s2[0]), float(accel_ned_m_s2[1])
+        fx = c * an + s * ae + self.accel_bias_body_m_s2[0]
+        fy = -s * an + c * ae + self.accel_bias_body_m_s2[1]
+        walk = self.config.dead_reckoning_walk_m_s_per_sqrt_s
+        if walk > 0.0:
+            scale = walk / math.sqrt(dt_s)
+            fx += noise[0] * scale
+            fy += noise[1] * scale
+        return fx, fy
+
+    def _predict_output(self, dt_s: float, fx: float, fy: float, gyro_z: float) -> None:
+        """EKF3's output predictor: integrate the IMU at current time with the filter's bias estimates."""
+        o = self._out
+        o[4] = wrap_angle_rad(o[4] + (gyro_z - self._gyro_bias) * dt_s)
+        if not self._have_position:
+            return
+        an, ae = body_to_ned_2d(fx, fy, o[4])
+        an -= self._x[4]
+        ae -= self._x[5]
+        vn0, ve0 = o[2], o[3]
+        o[2] = vn0 + an * dt_s
+        o[3] = ve0 + ae * dt_s
+        o[0] += 0.5 * (vn0 + o[2]) * dt_s
+        o[1] += 0.5 * (ve0 + o[3]) * dt_s
+
+    def _advance_delayed(self, imu: _ImuSample) -> None:
+        """The filter at the fusion horizon takes one IMU sample, fuses what became due, then the output
+        predictor is corrected towards it."""
+        cfg = self.config
+        dt = imu.dt_s
+        self._t_h_s = imu.t_s
+        # Heading.
+        self._yaw = wrap_angle_rad(self._yaw + (imu.gyro_z_rad_s - self._gyro_bias) * dt)
+        q00, q01, q11 = self._q
+        qy = cfg.gyro_p_nse_rad_s**2 * cfg.ekf_dt_s * dt
+        qb = cfg.gbias_p_nse_rad_s2**2 * cfg.ekf_dt_s * dt
+        self._q = (q00 - 2.0 * dt * q01 + dt * dt * q11 + qy, q01 - dt * q11, q11 + qb)
+        # Horizontal.
+        if self._have_position:
+            x = self._x
+            an, ae = body_to_ned_2d(imu.fx_m_s2, imu.fy_m_s2, self._yaw)
+            an -= x[4]
+            ae -= x[5]
+            x[0] += x[2] * dt + 0.5 * an * dt * dt
+            x[1] += x[3] * dt + 0.5 * ae * dt * dt
+            x[2] += an * dt
+            x[3] += ae * dt
+            q_vel = (cfg.acc_p_nse_m_s2**2 + cfg.unmodelled_accel_noise_m_s2**2) * cfg.ekf_dt_s * dt
+            q_bias = cfg.abias_p_nse_m_s3**2 * cfg.ekf_dt_s * dt
+            self._p = predict_pvb_covariance(self._p, dt, q_vel, q_bias)
+        while self._pending and self._pending[0].t_s <= imu.t_s + 1e-9:
+            self._fuse(self._pending.pop(0), imu.t_s)
+        self._correct_output(imu)
+
+    def _correct_output(self, imu: _ImuSample) -> None:
+        """EKF3 calcOutputStates: PI feedback of (filter - output at the same time) into the output history."""
+        cfg = self.config
+        dt = imu.dt_s
+        corr = self._corr
+        past = [imu.output[i] + (corr[i] - imu.corrections[i]) for i in range(5)]
+        yaw_gain = 0.5 / max(self.horizon_s, dt)
+        dyaw = wrap_angle_rad(self._yaw - past[4]) * yaw_gain * dt
+        self._out[4] = wrap_angle_rad(self._out[4] + dyaw)
+        corr[4] += dyaw
+        if not self._have_position:
+            return
+        tau = min(max(cfg.tau_output_s, 0.1), 0.5)
+        gain = dt / tau
+        for i in range(4):
+            err = self._x[i] - past[i]
+            self._integral[i] += err * dt
+            c = err * gain + self._integral[i] * 0.1 * dt / (tau * tau)
+            self._out[i] += c
+            corr[i] += c
+
+    # ----------------------------------------------------------------- fusion at the horizon
+
+    def _fuse(self, m: _Measurement, t_h_s: float) -> None:
+        if m.kind in ("yaw", "compass"):
+            self._fuse_yaw(m.values[0], m.noise)
+            return
+        if not self._have_position:
+            return
+        if m.kind == "vel":
+            self._fuse_velocity(m.values, m.noise, t_h_s)
+            return
+        if m.reset:
+            self._reset_position(m.values[0], m.values[1], self._p[0])
+            self._last_pos_pass_t_s = t_h_s
+            return
+        self._fuse_position(m.values, m.noise, t_h_s)
+
+    def _fuse_position(self, values: tuple[float, ...], noise_m: float, t_h_s: float) -> None:
+        """FuseVelPosNED for a horizontal position: gate, fuse, or reset after posRetryTime without a pass."""
+        cfg = self.config
+        x = self._x
+        r = noise_m * noise_m
+        inn_n, inn_e = values[0] - x[0], values[1] - x[1]
+        var = self._p[0] + r
+        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.pos_i_gate) ** 2 * 2.0 * var)
+        passed = ratio < 1.0
+        if passed:
+            self._last_pos_pass_t_s = t_h_s
+        vel_aiding = self._last_vel_fuse_t_s is not None and t_h_s - self._last_vel_fuse_t_s < 1.0
+        retry_s = cfg.pos_retry_use_vel_s if vel_aiding else cfg.pos_retry_no_vel_s
+        last = self._last_pos_pass_t_s if self._last_pos_pass_t_s is not None else t_h_s
+        self.pos_innovations.append((t_h_s, inn_n, inn_e, ratio, passed))
+        if not passed and t_h_s - last > retry_s:
+            self._reset_position(values[0], values[1], (0.5 * cfg.glitch_rad_m) ** 2)
+            self._last_pos_pass_t_s = t_h_s
+            self.pos_timeout_resets += 1
+            return
+        if not passed:
+            self.pos_rejected += 1
+            return
+        k, _, self._p = fuse_pvb_covariance(self._p, 0, r)
+        self._apply_gain(k, inn_n, inn_e)
+        self.pos_fused += 1
+
+    def _fuse_velocity(self, values: tuple[float, ...], noise_m_s: float, t_h_s: float) -> None:
+        cfg = self.config
+        x = self._x
+        r = noise_m_s * noise_m_s
+        inn_n, inn_e = values[0] - x[2], values[1] - x[3]
+        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.vel_i_gate) ** 2 * 2.0 * (self._p[3] + r))
+        if ratio >= 1.0:
+            self.vel_rejected += 1
+            return
+        k, _, self._p = fuse_pvb_covariance(self._p, 1, r)
+        self._apply_gain(k, inn_n, inn_e)
+        self._last_vel_fuse_t_s = t_h_s
+        self.vel_fused += 1
+
+    def _apply_gain(self, k: tuple[float, float, float], inn_n: float, inn_e: float) -> None:
+        x = self._x
+        lim = self.config.acc_bias_lim_m_s2
+        x[0] += k[0] * inn_n
+        x[1] += k[0] * inn_e
+        x[2] += k[1] * inn_n
+        x[3] += k[1] * inn_e
+        x[4] = min(max(x[4] + k[2] * inn_n, -lim), lim)
+        x[5] = min(max(x[5] + k[2] * inn_e, -lim), lim)
+
+    def _reset_position(self, north_m: float, east_m: float, variance_m2: float) -> None:
+        """ResetPositionNE: the filter jumps to the measurement and the output history moves with it."""
+        dn, de = north_m - self._x[0], east_m - self._x[1]
+        self._x[0], self._x[1] = north_m, east_m
+        p11, p12, p22 = self._p[3:]
+        self._p = (variance_m2, 0.0, 0.0, p11, p12, p22)
+        for i, delta in ((0, dn), (1, de)):
+            self._out[i] += delta
+            self._corr[i] += delta
+            self._integral[i] = 0.0
+
+    def _fuse_yaw(self, yaw_rad: float, noise_rad: float) -> None:
+        """fuseEulerYaw: one heading measurement against (yaw, gyro bias), with EK3_YAW_I_GATE."""
+        r = noise_rad * noise_rad
+        q00, q01, q11 = self._q
+        inn = wrap_angle_rad(yaw_rad - self._yaw)
+        s = q00 + r
+        if inn * inn / (gate_sigma(self.config.yaw_i_gate) ** 2 * s) >= 1.0:
+            self.yaw_rejected += 1
+            return
+        k0, k1 = q00 / s, q01 / s
+        self._yaw = wrap_angle_rad(self._yaw + k0 * inn)
+        self._gyro_bias = min(max(self._gyro_bias + k1 * inn, -GYRO_BIAS_LIMIT_RAD_S), GYRO_BIAS_LIMIT_RAD_S)
+        self._q = (q00 - q00 * q00 / s, q01 - q00 * q01 / s, q11 - q01 * q01 / s)
+        self.yaw_fused += 1
+
+    # ----------------------------------------------------------------- starting states
+
+    def _init_position(self, t_s: float, meas: tuple[float, float, float], noise_m: float) -> None:
+        """The first position: filter and output start there at rest (EKF3 ResetPosition/ResetVelocity)."""
+        cfg = self.config
+        self._have_position = True
+        self._x = [meas[0], meas[1], 0.0, 0.0, 0.0, 0.0]
+        bias0 = 0.2 * cfg.acc_bias_lim_m_s2
+        self._p = (noise_m * noise_m, 0.0, 0.0, cfg.velne_m_nse_m_s**2, 0.0, bias0 * bias0)
+        self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
+        self._corr[0:4] = [0.0, 0.0, 0.0, 0.0]
+        self._integral = [0.0, 0.0, 0.0, 0.0]
+        self._last_pos_pass_t_s = t_s
+        # IMU samples older than the start carry no output state worth comparing against.
+        for imu in self._imu:
+            imu.output = (meas[0], meas[1], 0.0, 0.0, imu.output[4])
+            imu.corrections = (0.0, 0.0, 0.0, 0.0, imu.corrections[4])
+        self._pending = [m for m in self._pending if m.kind in ("yaw", "compass")]
+
+    def _start_yaw(self, yaw_rad: float) -> None:
+        """Boot heading: the compass's. Aligned at once unless the yaw source is external navigation."""
+        self._yaw_started = True
+        self._yaw = self._out[4] = wrap_angle_rad(yaw_rad)
+        self._gyro_bias = 0.0
+        self._q = (self.config.compass_yaw_noise_rad**2, 0.0, self.config.gyro_bias_init_std_rad_s**2)
+        self._yaw_aligned = self.tuning.yaw_source != EK3_SRC_EXTNAV
+
+    def _align_yaw(self, yaw_rad: float, noise_rad: float) -> None:
+        """First external yaw (EK3_SRC1_YAW=6): filter and output heading jump to it ("yaw aligned")."""
+        delta = wrap_angle_rad(yaw_rad - self._yaw)
+        self._yaw = yaw_rad
+        self._out[4] = wrap_angle_rad(self._out[4] + delta)
+        self._corr[4] += delta
+        self._gyro_bias = 0.0
+        self._q = (noise_rad * noise_rad, 0.0, self.config.gyro_bias_init_std_rad_s**2)
+        self._yaw_started = True
+        self._yaw_aligned = True
+        self._pending = [m for m in self._pending if m.kind != "yaw"]
+
+    # ----------------------------------------------------------------- height (not in the filter)
+
+    def _predict_height(self, dt_s: float, baro_alt_m: float, normal: float) -> None:
+        """Baro height through a complementary filter with the inertial vertical motion, as before.
+
+        The barometer's white noise is smoothed by the inertial prediction (as in the real EKF), its
+        drift and bias are not: those are what a vision altitude estimate must cope with. The vertical
+        velocity error is a Gauss-Markov process (``velocity_error_std_m_s``, ``velocity_error_tau_s``).
+        """
+        cfg = self.config
+        if dt_s > 0.0 and cfg.velocity_error_std_m_s > 0.0:
+            if dt_s != self._vd_err_dt_s:
+                a = math.exp(-dt_s / cfg.velocity_error_tau_s)
+                self._vd_err_dt_s = dt_s
+                self._vd_err_ab = (a, cfg.velocity_error_std_m_s * math.sqrt(1.0 - a * a))
+            a, b = self._vd_err_ab
+            self._vd_err_m_s = a * self._vd_err_m_s + b * normal
+        vd = self._true_velocity[2] + self._vd_err_m_s
         if self._baro_down_m is None:
             self._baro_down_m = -baro_alt_m
         else:
-            self._baro_down_m += (true_velocity_ned_m_s[2] + float(self._vel_err.value[2])) * dt_s
+            self._baro_down_m += vd * dt_s
             self._baro_down_m += (-baro_alt_m - self._baro_down_m) * min(1.0, dt_s / self.config.baro_tau_s)
-        if not self.ext_nav_healthy(t_s) and not self._gps_ok and self._have_position:
-            walk = self.config.dead_reckoning_walk_m_s_per_sqrt_s
-            self._dr_walk = self._dr_walk + walk * math.sqrt(dt_s) * self._walk_normals.next()
-        decay = math.exp(-dt_s / 1.0)
-        self._corr_vel *= decay
-        if self._have_position:
-            # Corrections already moved the position; only the inertial error propagates.
-            self._pos += (np.asarray(true_velocity_ned_m_s) + self._vel_err.value + self._dr_walk) * dt_s
+        if self._ext_down_m is not None:
+            self._ext_down_m += vd * dt_s
+
+    def _fuse_height(self, down_m: float, init: bool) -> None:
+        """EK3_SRC1_POSZ=6: the external height, pulled part of the way per sample."""
+        if init or self._ext_down_m is None:
+            self._ext_down_m = down_m
+        else:
+            self._ext_down_m += self.config.ext_height_gain * (down_m - self._ext_down_m)
 
     # ----------------------------------------------------------------- outputs
 
+    def position_ned_m(self) -> tuple[float, float]:
+        """The reported horizontal position (output predictor)."""
+        return self._out[0], self._out[1]
+
+    def velocity_ned_m_s(self) -> tuple[float, float, float]:
+        """The reported velocity: output predictor horizontally, the baro/inertial channel vertically."""
+        vd = self._true_velocity[2] + self._vd_err_m_s
+        if not self._have_position:
+            return self._true_velocity[0], self._true_velocity[1], vd
+        return self._out[2], self._out[3], vd
+
     def velocity_error(self) -> np.ndarray:
         """EKF velocity minus true velocity (the velocity loop flies on the EKF's belief)."""
-        return self._vel_err.value + self._dr_walk + self._corr_vel
+        vn, ve, vd = self.velocity_ned_m_s()
+        t = self._true_velocity
+        return np.array([vn - t[0], ve - t[1], vd - t[2]])
+
+    @property
+    def yaw_rad(self) -> float | None:
+        """The reported heading (output predictor), None before the first :meth:`predict`."""
+        return self._out[4] if self._yaw_started else None
+
+    @property
+    def yaw_aligned(self) -> bool:
+        return self._yaw_started and self._yaw_aligned
+
+    @property
+    def gyro_bias_rad_s(self) -> float:
+        return self._gyro_bias
+
+    @property
+    def accel_bias_estimate_ned_m_s2(self) -> tuple[float, float]:
+        return self._x[4], self._x[5]
 
     def ext_nav_healthy(self, t_s: float) -> bool:
         return self._last_ext_t_s is not None and (t_s - self._last_ext_t_s) <= self.config.ext_nav_timeout_s
@@ -252,9 +844,11 @@ class FakeEkf:
         posz_source: int,
         yaw_source: int,
     ) -> EkfSnapshot:
+        """The report at ``t_s``. ``ahrs_yaw_rad`` is the heading before the first prediction; the true
+        velocity and yaw are not used for anything the daemon sees (kept for the callers' signature)."""
         h_valid = self.horizontal_valid(t_s, posxy_source)
-        if posz_source == EK3_SRC_EXTNAV and self._have_position:
-            down = float(self._pos[2])
+        if posz_source == EK3_SRC_EXTNAV and self._have_position and self._ext_down_m is not None:
+            down = self._ext_down_m
         elif posz_source == EK3_SRC_GPS and gps_down_m is not None:
             down = gps_down_m
         else:
@@ -262,13 +856,16 @@ class FakeEkf:
         v_valid = posz_source == EK3_SRC_BARO or (posz_source == EK3_SRC_GPS and gps_down_m is not None) or (
             posz_source == EK3_SRC_EXTNAV and h_valid
         )
-        vel = np.asarray(true_velocity_ned_m_s) + self.velocity_error()
-        if yaw_source == EK3_SRC_EXTNAV and self._yaw_ext_err_rad is not None:
-            yaw = wrap_angle_rad(true_yaw_rad + self._yaw_ext_err_rad)
-        else:
+        if self._t_s is None:
+            self._true_velocity = (float(true_velocity_ned_m_s[0]), float(true_velocity_ned_m_s[1]),
+                                   float(true_velocity_ned_m_s[2]))
+        vn, ve, vd = self.velocity_ned_m_s()
+        yaw = self.yaw_rad
+        if yaw is None:
             yaw = ahrs_yaw_rad
         healthy = self.ext_nav_healthy(t_s)
-        flags = EkfFlags.ATTITUDE
+        aligned = self.yaw_aligned if yaw_source == EK3_SRC_EXTNAV else True
+        flags = EkfFlags.ATTITUDE if aligned else 0
         if v_valid:
             flags |= EkfFlags.VELOCITY_VERT | EkfFlags.POS_VERT_ABS
         if h_valid:
@@ -283,17 +880,18 @@ class FakeEkf:
             variance = min(1.5, 0.1 + age_s / max(self.config.dead_reckoning_limit_s, 1e-3))
         else:
             variance = 0.1 if h_valid else 1.0
+        north, east = self.position_ned_m()
         return EkfSnapshot(
             horizontal_valid=h_valid,
             vertical_valid=v_valid,
             ext_nav_healthy=healthy,
-            north_m=float(self._pos[0]),
-            east_m=float(self._pos[1]),
+            north_m=float(north),
+            east_m=float(east),
             down_m=float(down),
-            vn_m_s=float(vel[0]),
-            ve_m_s=float(vel[1]),
-            vd_m_s=float(vel[2]),
-            yaw_rad=yaw,
+            vn_m_s=float(vn),
+            ve_m_s=float(ve),
+            vd_m_s=float(vd),
+            yaw_rad=float(yaw),
             flags=int(flags),
             pos_horiz_variance=variance,
         )

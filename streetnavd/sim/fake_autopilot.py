@@ -35,17 +35,18 @@ In-process, on the simulator's clock (the daemon talks to it over loopback UDP):
 
 from __future__ import annotations
 
+import inspect
 import math
 import select
 import threading
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from streetnavd.core.geometry import Pose
+from streetnavd.core.geometry import Pose, rotation_ned_from_body
 from streetnavd.log import get_logger
 from streetnavd.mavlink.connection import LinkUrl, dialect_module
 from streetnavd.mavlink.constants import (
@@ -66,7 +67,7 @@ from streetnavd.sim.autopilot_control import (
     FlightControl,
     MissionItem,
 )
-from streetnavd.sim.autopilot_ekf import EkfConfig, EkfSnapshot, FakeEkf, GeoOrigin
+from streetnavd.sim.autopilot_ekf import EkfConfig, EkfSnapshot, EkfTuning, FakeEkf, GeoOrigin
 from streetnavd.sim.autopilot_mission import MissionServer, Reply
 from streetnavd.sim.autopilot_params import EK3_SRC_EXTNAV, ParamTable
 from streetnavd.sim.fake_clock import Clock, MonotonicClock
@@ -84,12 +85,32 @@ from streetnavd.sim.sensors import (
     GpsModel,
     NormalStream,
 )
-from streetnavd.sim.vehicle import Vehicle, VehicleConfig
+from streetnavd.sim.vehicle import G_M_S2, Vehicle, VehicleConfig
 from streetnavd.sim.vehicle_wind import WindConfig, WindModel
 
 log = get_logger("streetnavd.fake_autopilot")
 
 _GYRO_NOISE_RAD_S = math.radians(0.05)
+#: Whether the airframe model's position loop can be told the EKF's position error (vehicle.py).
+_VEHICLE_TAKES_POSITION_ERROR = "position_error_ned_m" in inspect.signature(Vehicle.step).parameters
+#: SIM_STATE's receive delay on real SITL, against the least-delayed ATTITUDE (tools/fit_ekf.py on
+#: f1-shipped: median 18 ms from yaw, ~20 ms from body rates).
+SIM_STATE_DELAY_S = 0.019
+#: EKF3 tuning parameters the fake reads from its parameter table when the table has them
+#: (EK3 name -> EkfConfig field, scale to the field's unit).
+_EKF_CONFIG_PARAMS = {
+    "EK3_POS_I_GATE": ("pos_i_gate", 1.0),
+    "EK3_VEL_I_GATE": ("vel_i_gate", 1.0),
+    "EK3_YAW_I_GATE": ("yaw_i_gate", 1.0),
+    "EK3_ACC_P_NSE": ("acc_p_nse_m_s2", 1.0),
+    "EK3_ABIAS_P_NSE": ("abias_p_nse_m_s3", 1.0),
+    "EK3_GYRO_P_NSE": ("gyro_p_nse_rad_s", 1.0),
+    "EK3_GBIAS_P_NSE": ("gbias_p_nse_rad_s2", 1.0),
+    "EK3_ACC_BIAS_LIM": ("acc_bias_lim_m_s2", 1.0),
+    "EK3_GLITCH_RAD": ("glitch_rad_m", 1.0),
+    "EK3_TAU_OUTPUT": ("tau_output_s", 0.01),
+    "EK3_HGT_DELAY": ("hgt_delay_s", 0.001),
+}
 _GPS_ON_PARAMS = {"GPS1_TYPE": 1.0, "EK3_SRC1_POSXY": 3.0, "EK3_SRC1_VELXY": 3.0, "EK3_SRC1_POSZ": 1.0,
                   "EK3_SRC1_VELZ": 3.0}
 
@@ -127,23 +148,29 @@ class FakeAutopilotConfig:
     faults: tuple[Fault, ...] = ()
     #: UNIX time of vehicle time 0 (SYSTEM_TIME); None = wall clock at construction.
     unix_time_at_start_s: float | None = None
+    #: SIM_STATE / SIMSTATE on the links carry the truth of this long ago, as on a real SITL link (0: now).
+    #: ``truth()`` in-process is always current.
+    sim_state_delay_s: float = SIM_STATE_DELAY_S
 
     def __post_init__(self) -> None:
         if not 0.0 < self.physics_dt_s <= 0.02:
             raise ValueError("FakeAutopilotConfig.physics_dt_s must be in (0, 0.02] s")
+        if not 0.0 <= self.sim_state_delay_s <= 1.0:
+            raise ValueError("FakeAutopilotConfig.sim_state_delay_s must be in [0, 1] s")
         if not -90.0 <= self.origin_lat_deg <= 90.0 or not -180.0 <= self.origin_lon_deg <= 180.0:
             raise ValueError("FakeAutopilotConfig origin latitude/longitude out of range")
 
     @classmethod
     def ideal(cls, **overrides) -> FakeAutopilotConfig:
-        """No wind, no wobble, perfect sensors: for tests that measure the dynamics themselves."""
+        """No wind, no wobble, perfect sensors (and an EKF that knows how old each estimate is): for tests
+        that measure the dynamics themselves."""
         base = {
             "vehicle": VehicleConfig(vibration_peak_rad=0.0),
             "wind": WindConfig(),
             "ahrs": AhrsErrorConfig.perfect(),
             "baro": BaroErrorConfig.perfect(),
             "gps_errors": GpsErrorConfig(0.0, 0.0, 30.0, 0.0),
-            "ekf": EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0),
+            "ekf": EkfConfig.perfect(),
         }
         base.update(overrides)
         return cls(**base)
@@ -201,6 +228,16 @@ class AutopilotCounters:
     ext_nav_received: int = 0
     ext_nav_fused: int = 0
     ext_nav_ignored: int = 0
+    #: External positions the EKF's innovation gate (EK3_POS_I_GATE) refused, and its resets to the
+    #: measurement after refusing for posRetryTime; external yaws the yaw gate refused.
+    ext_nav_rejected: int = 0
+    ext_nav_timeout_resets: int = 0
+    ext_yaw_rejected: int = 0
+    #: External velocities (ODOMETRY velocity, VISION_SPEED_ESTIMATE): received, queued for fusion
+    #: (EK3_SRC1_VELXY=6), refused by the gate.
+    ext_vel_received: int = 0
+    ext_vel_fused: int = 0
+    ext_vel_rejected: int = 0
     odometry_bad_frame: int = 0
     ext_nav_resets: int = 0
     origin_set: int = 0
@@ -242,6 +279,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
         self._baro = BaroModel(self.config.baro, rngs[2])
         self._gps = GpsModel(self.config.gps_errors, rngs[3])
         self._ekf = FakeEkf(self.config.ekf, rngs[4])
+        self._configure_ekf()
         self._gyro_noise = NormalStream(rngs[5], 3)
         self.control = FlightControl(self.params)
         self.missions = MissionServer()
@@ -269,6 +307,10 @@ class FakeAutopilot(AutopilotMessageHandlers):
         self._pending: list[Reply] = []
         self._faults = sorted(self.config.faults, key=lambda f: f.at_s)
         self._ekf_snapshot: EkfSnapshot | None = None
+        delay_steps = math.ceil(self.config.sim_state_delay_s / self.config.physics_dt_s)
+        #: Recent truth for the links' SIM_STATE (t_s, north, east, down, roll, pitch, yaw, vn, ve, vd, p, q, r,
+        #: an, ae, ad, on_ground).
+        self._truth_history: deque[tuple] = deque(maxlen=delay_steps + 4)
         self._uid = int(np.random.default_rng(self.config.seed).integers(1, 2**62))
         self._last_tick_clock_s: float | None = None
         self._links: list[FakeLink] = []
@@ -367,6 +409,10 @@ class FakeAutopilot(AutopilotMessageHandlers):
         for f in ("sent", "received", "dropped_out", "dropped_in", "bad_data", "signature_rejected"):
             out[f"link_{f}"] = sum(getattr(link.counters, f) for link in self._links)
         out["ext_nav_resets"] = self._ekf.resets_absorbed + self._ekf.resets_jumped + self._counts.ext_nav_resets
+        out["ext_nav_rejected"] = self._ekf.pos_rejected
+        out["ext_nav_timeout_resets"] = self._ekf.pos_timeout_resets
+        out["ext_yaw_rejected"] = self._ekf.yaw_rejected
+        out["ext_vel_rejected"] = self._ekf.vel_rejected
         return out
 
     # ================================================================== physics
@@ -389,7 +435,13 @@ class FakeAutopilot(AutopilotMessageHandlers):
         if self.gps_enabled:
             self._gps.step(h)
         truth_v = self.vehicle.velocity_ned_m_s()
-        self._ekf.predict(h, truth_v, self._t_s, self._baro_alt_m())
+        s = self.vehicle.state
+        compass = self._ahrs_rpy()[2] if self._ekf.wants_compass(self._t_s) else None
+        # The IMU the EKF integrates: the last step's acceleration and gyro (with their error models there).
+        self._ekf.predict(h, truth_v, self._t_s, self._baro_alt_m(), accel_ned_m_s2=self.vehicle.accel_ned_m_s2(),
+                          gyro_yaw_rate_rad_s=self._gyro[2], true_yaw_rad=s.yaw_rad, compass_yaw_rad=compass)
+        if self.config.sim_state_delay_s > 0.0:
+            self._record_truth()
         if self.gps_enabled and not self.rebooting and self._t_s >= self._next_gps_s:
             self._next_gps_s = self._t_s + 1.0 / self.config.gps_rate_hz
             t = self.vehicle.state
@@ -402,27 +454,92 @@ class FakeAutopilot(AutopilotMessageHandlers):
         command = self.control.step(h, belief)
         if self.rebooting:
             command = type(command)(motors_on=False)
-        self.vehicle.step(h, command, self._wind_now, tuple(float(x) for x in self._ekf.velocity_error()))
+        self._step_vehicle(h, command)
         self._t_s += h
         gx, gy, gz = self._gyro_noise.next() * _GYRO_NOISE_RAD_S
         s = self.vehicle.state
         self._gyro = (s.p_rad_s + float(gx), s.q_rad_s + float(gy), s.r_rad_s + float(gz))
         self._drain_control_events()
 
+    def _step_vehicle(self, h: float, command) -> None:
+        """The airframe flies on the EKF's belief: its velocity error, and its position error where the
+        airframe model has a position loop."""
+        e = self._snapshot()
+        s = self.vehicle.state
+        vel_err = tuple(float(x) for x in self._ekf.velocity_error())
+        if not _VEHICLE_TAKES_POSITION_ERROR:
+            self.vehicle.step(h, command, self._wind_now, vel_err)
+            return
+        pos_err = (0.0, 0.0, 0.0)
+        if e.horizontal_valid:
+            pos_err = (e.north_m - s.north_m, e.east_m - s.east_m, e.down_m - s.down_m)
+        self.vehicle.step(h, command, self._wind_now, vel_err, position_error_ned_m=pos_err)
+
+    def _record_truth(self) -> None:
+        s = self.vehicle.state
+        p = self.vehicle.pose()
+        self._truth_history.append((self._t_s, s.north_m, s.east_m, s.down_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
+                                    s.vn_m_s, s.ve_m_s, s.vd_m_s, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.an_m_s2,
+                                    s.ae_m_s2, s.ad_m_s2, s.on_ground))
+
+    def _sim_state_truth(self) -> TruthView:
+        """What SIM_STATE / SIMSTATE carry: the truth of ``sim_state_delay_s`` ago (the latest sample at or
+        before then; the oldest kept when the history is shorter, e.g. just after start)."""
+        target = self._t_s - self.config.sim_state_delay_s
+        entry = None
+        for rec in reversed(self._truth_history):
+            entry = rec
+            if rec[0] <= target + 1e-9:
+                break
+        if entry is None:
+            return self._current_truth_view()
+        (_, n, e, d, roll, pitch, yaw, vn, ve, vd, p, q, r, an, ae, ad, on_ground) = entry
+        force = specific_force_body_m_s2(roll, pitch, yaw, (0.0, 0.0, 0.0) if on_ground else (an, ae, ad))
+        lat, lon, alt = self.truth_origin.to_geo(n, e, d)
+        return TruthView(n, e, d, roll, pitch, yaw, vn, ve, vd, p, q, r, force, lat, lon, alt)
+
+    def _current_truth_view(self) -> TruthView:
+        s = self.vehicle.state
+        pose = self.vehicle.pose()
+        lat, lon, alt = self.truth_origin.to_geo(s.north_m, s.east_m, s.down_m)
+        return TruthView(s.north_m, s.east_m, s.down_m, pose.roll_rad, pose.pitch_rad, pose.yaw_rad, s.vn_m_s,
+                         s.ve_m_s, s.vd_m_s, s.p_rad_s, s.q_rad_s, s.r_rad_s,
+                         self.vehicle.specific_force_body_m_s2(), lat, lon, alt)
+
     def _refresh_snapshot(self) -> None:
         s = self.vehicle.state
         gps_down = None
         if self.gps_enabled:
             gps_down = s.down_m + self._gps.error_ned_m()[2]
+        # The AHRS heading only matters before the EKF's first prediction (its boot heading).
+        ahrs_yaw = self._ahrs_rpy()[2] if self._ekf.yaw_rad is None else 0.0
         self._ekf_snapshot = self._ekf.snapshot(
             self._t_s,
             self.vehicle.velocity_ned_m_s(),
             self._baro_alt_m(),
             gps_down,
-            self._ahrs_rpy()[2],
+            ahrs_yaw,
             s.yaw_rad,
             *self._sources,
         )
+
+    def _configure_ekf(self) -> None:
+        """Hand the EKF the parameter-table values it reads (VISO_*, EK3_SRC1_*, EK3_* tuning if present)."""
+        p = self.params
+        overrides = {fld: float(p.get(name)) * scale for name, (fld, scale) in _EKF_CONFIG_PARAMS.items()
+                     if name in p}
+        if overrides:
+            self._ekf.config = replace(self.config.ekf, **overrides)
+        vel_noise = float(p.get("VISO_VEL_M_NSE")) if "VISO_VEL_M_NSE" in p else EkfTuning.viso_vel_noise_m_s
+        self._ekf.configure(EkfTuning(
+            viso_delay_s=float(p.get("VISO_DELAY_MS")) / 1000.0,
+            viso_pos_noise_m=float(p.get("VISO_POS_M_NSE")),
+            viso_yaw_noise_rad=float(p.get("VISO_YAW_M_NSE")),
+            viso_vel_noise_m_s=vel_noise,
+            posxy_source=int(p.get("EK3_SRC1_POSXY")),
+            velxy_source=int(p.get("EK3_SRC1_VELXY")),
+            yaw_source=int(p.get("EK3_SRC1_YAW")),
+        ))
 
     @property
     def _sources(self) -> tuple[int, int, int]:
@@ -628,6 +745,8 @@ class FakeAutopilot(AutopilotMessageHandlers):
 
     def _on_param_change(self, name: str, value: float) -> None:
         self._sources_cache = None
+        if name.startswith(("VISO_", "EK3_")):
+            self._configure_ekf()
         if name in ("ANGLE_MAX", "ATC_SLEW_YAW"):
             self.vehicle.config = self._vehicle_config_from_params(self.vehicle.config)
         elif name.startswith("SIM_WIND_"):
@@ -735,15 +854,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
             en, ee, ed = self._gps.error_ned_m()
             return self.truth_origin.to_geo(s.north_m + en, s.east_m + ee, s.down_m + ed)
 
-        pose = self.vehicle.pose()
-        specific_force = self.vehicle.specific_force_body_m_s2()
-        truth_ned = (s.north_m, s.east_m, s.down_m)
-        truth_rest = (pose.roll_rad, pose.pitch_rad, pose.yaw_rad, s.vn_m_s, s.ve_m_s, s.vd_m_s, s.p_rad_s,
-                      s.q_rad_s, s.r_rad_s, specific_force)
-
-        def truth() -> TruthView:
-            lat, lon, alt = self.truth_origin.to_geo(*truth_ned)
-            return TruthView(*truth_ned, *truth_rest, lat, lon, alt)
+        sim_truth = self._sim_state_truth if self.config.sim_state_delay_s > 0.0 else self._current_truth_view
 
         roll, pitch, _ = self._ahrs_rpy()
         mode = self.control.mode
@@ -783,7 +894,8 @@ class FakeAutopilot(AutopilotMessageHandlers):
             mission_state=(1 if n_items <= 1 else (3 if mode == CopterMode.AUTO else 2)),
             throttle_pct=(0 if not self.control.armed or s.on_ground else 50),
             uid=self._uid,
-            truth_fn=truth,
+            truth_fn=self._current_truth_view,
+            sim_truth_fn=sim_truth,
             home_geo_fn=self._home_geo,
             ekf_geo_fn=ekf_geo,
             gps_geo_fn=gps_geo,
@@ -811,6 +923,14 @@ class FakeAutopilot(AutopilotMessageHandlers):
         if not e.horizontal_valid:
             health &= ~SysSensor.XY_POSITION_CONTROL
         return int(present), int(enabled), int(health)
+
+
+def specific_force_body_m_s2(roll_rad: float, pitch_rad: float, yaw_rad: float,
+                             accel_ned_m_s2: tuple[float, float, float]) -> tuple[float, float, float]:
+    """What an accelerometer on the body reads (acceleration minus gravity, body FRD)."""
+    f_ned = np.array([accel_ned_m_s2[0], accel_ned_m_s2[1], accel_ned_m_s2[2] - G_M_S2])
+    f_body = rotation_ned_from_body(roll_rad, pitch_rad, yaw_rad).T @ f_ned
+    return (float(f_body[0]), float(f_body[1]), float(f_body[2]))
 
 
 #: Names of the autopilot's own counters (``counters()`` adds ``link_*`` totals).

@@ -2,7 +2,8 @@
 
 Kept apart from the physics and scheduling in ``fake_autopilot`` so the ArduPilot behaviour per
 message reads in one place: COMMAND_LONG/INT (ACK for every command), SET_MODE, setpoints with
-type_mask and frame handling, external navigation with ArduPilot's frame checks, the origin,
+type_mask and frame handling, external navigation with ArduPilot's frame checks and error derivation
+(VISION_POSITION_ESTIMATE, ODOMETRY, VISION_SPEED_ESTIMATE), the origin,
 parameters, the mission protocol, data-stream requests, TIMESYNC and a NAK for MAVLink FTP.
 
 The mixin uses the FakeAutopilot state it documents there (``_t_s``, ``control``, ``params``,
@@ -32,9 +33,9 @@ from streetnavd.mavlink.constants import (
 )
 from streetnavd.mavlink.params import decode_param_id
 from streetnavd.sim.autopilot_control import ARMABLE_MODES, Belief, MissionItem
-from streetnavd.sim.autopilot_ekf import GeoOrigin
+from streetnavd.sim.autopilot_ekf import GeoOrigin, ardupilot_pose_errors
 from streetnavd.sim.autopilot_mission import Reply, item_from_float
-from streetnavd.sim.autopilot_params import EK3_SRC_EXTNAV, EK3_SRC_GPS
+from streetnavd.sim.autopilot_params import EK3_SRC_GPS
 from streetnavd.sim.fake_link import FakeLink
 from streetnavd.sim.fake_messages import BUILDERS
 from streetnavd.sim.fake_telemetry import NAME_BY_ID
@@ -44,6 +45,19 @@ log = get_logger("streetnavd.fake_autopilot")
 #: Messages for these (target) components are for us.
 _FOR_US_COMPONENTS = (0, AUTOPILOT_COMPID)
 _FTP_ERR_FILE_NOT_FOUND = 10
+
+
+def rotate_by_quaternion(q_wxyz: tuple[float, float, float, float],
+                         v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``q * v`` (body to earth for a body-to-NED attitude quaternion), as ArduPilot's Quaternion * Vector3f."""
+    w, x, y, z = q_wxyz
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    vx, vy, vz = v
+    # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+    ccx, ccy, ccz = y * cz - z * cy, z * cx - x * cz, x * cy - y * cx
+    return (vx + 2.0 * (w * cx + ccx), vy + 2.0 * (w * cy + ccy), vz + 2.0 * (w * cz + ccz))
 
 
 @dataclass(frozen=True)
@@ -386,9 +400,12 @@ class AutopilotMessageHandlers:
     def _on_vision_position_estimate(self, link: FakeLink, msg) -> None:
         self._counts.ext_nav_received += 1
         reset = int(getattr(msg, "reset_counter", 0))
-        self._fuse_ext_nav((float(msg.x), float(msg.y), float(msg.z)), float(msg.yaw), reset)
+        pos_err, ang_err = ardupilot_pose_errors(list(getattr(msg, "covariance", ()) or ()))
+        self._fuse_ext_nav((float(msg.x), float(msg.y), float(msg.z)), float(msg.yaw), reset, pos_err, ang_err)
 
     def _on_odometry(self, link: FakeLink, msg) -> None:
+        """ODOMETRY as GCS_MAVLINK::handle_odometry: the pose as a vision position, the body-FRD velocity
+        rotated to NED by the message's own quaternion as a vision speed (fused with EK3_SRC1_VELXY=6)."""
         self._counts.ext_nav_received += 1
         if int(msg.frame_id) != ODOMETRY_FRAME_ID or int(msg.child_frame_id) != ODOMETRY_CHILD_FRAME_ID:
             # ArduPilot drops other frames silently (MAVLINK.md).
@@ -399,16 +416,34 @@ class AutopilotMessageHandlers:
             return
         w, x, y, z = (float(c) for c in msg.q)
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        self._fuse_ext_nav((float(msg.x), float(msg.y), float(msg.z)), yaw, int(msg.reset_counter))
+        pos_err, ang_err = ardupilot_pose_errors(list(msg.pose_covariance))
+        self._fuse_ext_nav((float(msg.x), float(msg.y), float(msg.z)), yaw, int(msg.reset_counter), pos_err, ang_err)
+        body_vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if all(math.isfinite(v) for v in body_vel):
+            self._fuse_ext_velocity(rotate_by_quaternion((w, x, y, z), body_vel))
 
-    def _fuse_ext_nav(self, pos: tuple[float, float, float], yaw: float, reset_counter: int) -> None:
+    def _on_vision_speed_estimate(self, link: FakeLink, msg) -> None:
+        """VISION_SPEED_ESTIMATE: a NED velocity; ArduPilot uses VISO_VEL_M_NSE, not the covariance."""
+        vel = (float(msg.x), float(msg.y), float(msg.z))
+        if all(math.isfinite(v) for v in vel):
+            self._fuse_ext_velocity(vel)
+
+    def _fuse_ext_velocity(self, vel_ned: tuple[float, float, float]) -> None:
+        self._counts.ext_vel_received += 1
+        if self._ekf.fuse_external_velocity(self._t_s, vel_ned):
+            self._counts.ext_vel_fused += 1
+
+    def _fuse_ext_nav(self, pos: tuple[float, float, float], yaw: float, reset_counter: int,
+                      pos_err_m: float = 0.0, ang_err_rad: float = 0.0) -> None:
         if self.gps_enabled and int(self.params.get("EK3_SRC1_POSXY")) == EK3_SRC_GPS:
             self._counts.ext_nav_ignored += 1
             return
         if not all(math.isfinite(v) for v in pos):
             self._counts.ext_nav_ignored += 1
             return
-        result = self._ekf.fuse_external(self._t_s, pos, reset_counter, int(self.params.get("VISO_TYPE")))
+        # The EKF takes the yaw when EK3_SRC1_YAW is 6 (its tuning says so).
+        result = self._ekf.fuse_external(self._t_s, pos, reset_counter, int(self.params.get("VISO_TYPE")),
+                                         pos_err_m, yaw if math.isfinite(yaw) else None, ang_err_rad)
         if result == "ignored":
             self._counts.ext_nav_ignored += 1
             return
@@ -416,8 +451,6 @@ class AutopilotMessageHandlers:
         if result == "init":
             log.info("external navigation in use", t_s=round(self._t_s, 3))
             self._statustext(Severity.INFO, "EKF3 IMU0 is using external nav data")
-        if int(self.params.get("EK3_SRC1_YAW")) == EK3_SRC_EXTNAV and math.isfinite(yaw):
-            self._ekf.fuse_external_yaw(yaw, self.vehicle.state.yaw_rad)
         self._refresh_snapshot()
 
     # ------------------------------------------------------------------ parameters
@@ -546,6 +579,7 @@ HANDLERS = {
     "SET_GPS_GLOBAL_ORIGIN": AutopilotMessageHandlers._on_set_gps_global_origin,
     "VISION_POSITION_ESTIMATE": AutopilotMessageHandlers._on_vision_position_estimate,
     "ODOMETRY": AutopilotMessageHandlers._on_odometry,
+    "VISION_SPEED_ESTIMATE": AutopilotMessageHandlers._on_vision_speed_estimate,
     "PARAM_REQUEST_LIST": AutopilotMessageHandlers._on_param_request_list,
     "PARAM_REQUEST_READ": AutopilotMessageHandlers._on_param_request_read,
     "PARAM_SET": AutopilotMessageHandlers._on_param_set,

@@ -6,7 +6,9 @@ LOCAL_POSITION_NED without a position, no HOME_POSITION before home is set). Bui
 that field mapping and units can be read and tested in one place.
 
 What the vehicle *knows* (AHRS, barometer, EKF) goes into ATTITUDE, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE; simulator *truth* goes only into SIM_STATE and SIMSTATE.
+GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE; simulator *truth* goes only into SIM_STATE and SIMSTATE, and
+there as a real SITL link shows it: ``sim_truth`` is the truth of a moment ago
+(``FakeAutopilotConfig.sim_state_delay_s``), older than the ATTITUDE sent with it.
 """
 
 from __future__ import annotations
@@ -80,13 +82,20 @@ class AutopilotView:
     throttle_pct: int
     uid: int
     truth_fn: Callable[[], TruthView]
+    sim_truth_fn: Callable[[], TruthView]
     home_geo_fn: Callable[[], tuple[float, float, float] | None]
     ekf_geo_fn: Callable[[], tuple[float, float, float] | None]
     gps_geo_fn: Callable[[], tuple[float, float, float] | None]
 
     @cached_property
     def truth(self) -> TruthView:
+        """The truth now (GPS_RAW_INT's ground speed and course)."""
         return self.truth_fn()
+
+    @cached_property
+    def sim_truth(self) -> TruthView:
+        """The truth SIM_STATE / SIMSTATE carry: delayed as on a real SITL link."""
+        return self.sim_truth_fn()
 
     @cached_property
     def home_geo(self) -> tuple[float, float, float] | None:
@@ -243,8 +252,9 @@ def _truth_quaternion(t: TruthView) -> tuple[float, float, float, float]:
 
 
 def sim_state(v: AutopilotView) -> Reply:
-    """SIM_STATE (108): simulator truth. lat/lon also as degE7 (the float fields are only ~1 m precise)."""
-    t = v.truth
+    """SIM_STATE (108): simulator truth (of ``sim_state_delay_s`` ago). lat/lon also as degE7 (the float
+    fields are only ~1 m precise)."""
+    t = v.sim_truth
     q1, q2, q3, q4 = _truth_quaternion(t)
     fx, fy, fz = t.specific_force_body_m_s2
     return Reply("sim_state", {"q1": q1, "q2": q2, "q3": q3, "q4": q4, "roll": t.roll_rad, "pitch": t.pitch_rad,
@@ -256,8 +266,9 @@ def sim_state(v: AutopilotView) -> Reply:
 
 
 def simstate(v: AutopilotView) -> Reply:
-    """ArduPilot SITL's SIMSTATE (164): truth attitude, body accelerations and rates, lat/lng degE7."""
-    t = v.truth
+    """ArduPilot SITL's SIMSTATE (164): truth attitude, body accelerations and rates, lat/lng degE7 (delayed
+    like SIM_STATE)."""
+    t = v.sim_truth
     fx, fy, fz = t.specific_force_body_m_s2
     return Reply("simstate", {"roll": t.roll_rad, "pitch": t.pitch_rad, "yaw": t.yaw_rad, "xacc": fx, "yacc": fy,
                               "zacc": fz, "xgyro": t.p_rad_s, "ygyro": t.q_rad_s, "zgyro": t.r_rad_s,

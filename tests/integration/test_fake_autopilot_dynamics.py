@@ -61,7 +61,9 @@ def test_velocity_step_reaches_90_percent_in_configured_time(lockstep_factory, t
         if reached is None and ls.ap.truth().velocity_ned_m_s[0] - v0 >= 0.9 * step_m_s:
             reached = ls.t_s - t0
     assert reached is not None
-    assert reached == pytest.approx(t90_s, rel=0.05)
+    # The loop flies on the EKF's velocity: a Kalman filter fed truth a tick (10 ms) old is a few mm/s off
+    # during the step, which moves the 90 % crossing of this first-order approach by a few percent.
+    assert reached == pytest.approx(t90_s, rel=0.08)
     # First order: no overshoot to speak of.
     assert ls.ap.truth().velocity_ned_m_s[0] == pytest.approx(step_m_s, abs=0.02)
 
@@ -280,18 +282,38 @@ def test_reset_counter_change_jumps_with_viso_type_1(lockstep_factory):
     assert ls.ap.truth().pose.north_m == pytest.approx(-10.0, abs=0.5)
 
 
-def test_a_jump_without_reset_is_fused_gradually(lockstep):
+def test_a_small_jump_without_reset_is_fused_gradually(lockstep):
     offset, reset = [0.0], [0]
     each = lockstep.ready_to_fly(_hover_with_estimates(lockstep, offset, reset))
+    lockstep.run(2.0, each)
     before = lockstep.ap.knowledge().position_ned_m
-    offset[0] = 2.0
-    lockstep.run(0.05, each)
+    offset[0] = 0.5
+    lockstep.run(0.1, each)
     mid = lockstep.ap.knowledge().position_ned_m[0] - before[0]
-    lockstep.run(1.0, each)
+    lockstep.run(5.0, each)
     late = lockstep.ap.knowledge().position_ned_m[0] - before[0]
-    # 20 Hz of estimates, 30 % of the innovation each: one or two fusions in 50 ms.
-    assert 0.3 < mid < 1.5
-    assert late == pytest.approx(2.0, abs=0.05)
+    # The EKF weighs it against its IMU (which says nothing moved): part of the way at first, all of it later.
+    assert 0.0 < mid < 0.35
+    assert late == pytest.approx(0.5, abs=0.05)
+    assert lockstep.ap.counters()["ext_nav_rejected"] == 0
+
+
+def test_a_large_jump_without_reset_is_refused_by_the_gate_then_taken_after_the_retry_time(lockstep):
+    offset, reset = [0.0], [0]
+    each = lockstep.ready_to_fly(_hover_with_estimates(lockstep, offset, reset))
+    lockstep.run(2.0, each)
+    before = lockstep.ap.knowledge().position_ned_m
+    offset[0] = 20.0
+    lockstep.run(6.5, each)
+    # EK3_POS_I_GATE (5 sigma; the gate widens as the unfused position grows uncertain, not enough for 20 m):
+    # every sample refused, the position stays.
+    assert lockstep.ap.knowledge().position_ned_m[0] - before[0] == pytest.approx(0.0, abs=0.05)
+    assert lockstep.ap.counters()["ext_nav_rejected"] > 100
+    assert lockstep.ap.counters()["ext_nav_timeout_resets"] == 0
+    # After 7 s without a position passing the gate, EKF3 resets its position to the measurement.
+    lockstep.run(1.0, each)
+    assert lockstep.ap.counters()["ext_nav_timeout_resets"] == 1
+    assert lockstep.ap.knowledge().position_ned_m[0] - before[0] == pytest.approx(20.0, abs=0.1)
 
 
 def test_odometry_needs_ardupilot_frames(lockstep):

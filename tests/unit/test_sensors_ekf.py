@@ -1,4 +1,7 @@
-"""The fake autopilot's EKF stand-in (streetnavd.sim.autopilot_ekf) on synthetic inputs."""
+"""The fake autopilot's EKF (streetnavd.sim.autopilot_ekf) on synthetic inputs: sources, validity, height.
+
+The filter's own behaviour (delay, gate, heading) is in test_autopilot_ekf.py.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +13,22 @@ from streetnavd.sim.autopilot_ekf import EkfConfig, FakeEkf, GeoOrigin
 from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_SRC_EXTNAV, EK3_SRC_GPS
 
 ORIGIN = GeoOrigin(56.469, 84.948, 120.0)
-EXACT = EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0)
+EXACT = EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)
+DT = 0.005
+
+
+def _fly(ekf: FakeEkf, t0_s: float, t1_s: float, meas=None, reset_counter: int = 0, viso_type: int = 3,
+         accel=(0.0, 0.0, 0.0)) -> float:
+    """Predict at 200 Hz from t0 to t1 (constant acceleration), an external position every 50 ms."""
+    t = t0_s
+    k = 0
+    while t < t1_s - 1e-9:
+        t += DT
+        k += 1
+        ekf.predict(DT, (0.0, 0.0, 0.0), t, 0.0, accel_ned_m_s2=accel)
+        if meas is not None and k % 10 == 0:
+            ekf.fuse_external(t, meas, reset_counter, viso_type)
+    return t
 
 
 def _snap(ekf: FakeEkf, t_s: float, baro_alt_m: float = 0.0, posz=EK3_SRC_BARO, posxy=EK3_SRC_EXTNAV):
@@ -44,39 +62,47 @@ def test_health_window_and_dead_reckoning_limit():
 
 
 def test_inertial_propagation_between_estimates():
+    """Between estimates the position follows the accelerometer (a perfect IMU here), not the true velocity."""
     ekf = FakeEkf(EXACT, np.random.default_rng(0))
     ekf.set_origin(ORIGIN)
     ekf.fuse_external(0.0, (0.0, 0.0, 0.0), 0, 3)
-    for k in range(100):
-        ekf.predict(0.01, (2.0, -1.0, 0.0), 0.01 * k, 0.0)
+    _fly(ekf, 0.0, 1.0, accel=(2.0, -1.0, 0.0))
     s = _snap(ekf, 1.0)
-    assert (s.north_m, s.east_m) == (pytest.approx(2.0), pytest.approx(-1.0))
+    assert (s.north_m, s.east_m) == (pytest.approx(1.0, abs=1e-6), pytest.approx(-0.5, abs=1e-6))
+    assert (s.vn_m_s, s.ve_m_s) == (pytest.approx(2.0, abs=1e-6), pytest.approx(-1.0, abs=1e-6))
 
 
-def test_fusion_pulls_part_way_per_estimate():
+def test_a_small_step_in_the_input_is_followed_smoothly():
+    """0.5 m off: not jumped to (the filter weighs it against the IMU, which says it did not move), reached
+    within seconds (after a Kalman filter's overshoot, ~20 % and more through the output predictor)."""
     ekf = FakeEkf(EXACT, np.random.default_rng(0))
     ekf.set_origin(ORIGIN)
     ekf.fuse_external(0.0, (0.0, 0.0, 0.0), 0, 3)
-    ekf.fuse_external(0.05, (10.0, 0.0, 0.0), 0, 3)
-    assert _snap(ekf, 0.05).north_m == pytest.approx(10.0 * EXACT.fusion_gain)
-    for k in range(2, 40):
-        ekf.fuse_external(0.05 * k, (10.0, 0.0, 0.0), 0, 3)
-    assert _snap(ekf, 2.0).north_m == pytest.approx(10.0, abs=1e-3)
+    t = _fly(ekf, 0.0, 2.0, (0.0, 0.0, 0.0))
+    t = _fly(ekf, t, t + 0.2, (0.5, 0.0, 0.0))
+    assert 0.0 < _snap(ekf, t).north_m < 0.4
+    t = _fly(ekf, t, t + 1.8, (0.5, 0.0, 0.0))
+    assert _snap(ekf, t).north_m > 0.5
+    t = _fly(ekf, t, t + 10.0, (0.5, 0.0, 0.0))
+    assert _snap(ekf, t).north_m == pytest.approx(0.5, abs=0.01)
+    assert ekf.pos_rejected == 0
 
 
 def test_reset_counter_absorbed_with_viso_type_3_and_jumps_with_1():
     for viso_type, expect_north in ((3, 5.0), (1, 15.0)):
         ekf = FakeEkf(EXACT, np.random.default_rng(0))
         ekf.set_origin(ORIGIN)
-        for k in range(40):
-            ekf.fuse_external(0.05 * k, (5.0, 0.0, 0.0), 7, viso_type)
-        result = ekf.fuse_external(2.0, (15.0, 0.0, 0.0), 8, viso_type)  # restart, 10 m off
+        ekf.fuse_external(0.0, (5.0, 0.0, 0.0), 7, viso_type)
+        t = _fly(ekf, 0.0, 2.0, (5.0, 0.0, 0.0), 7, viso_type)
+        result = ekf.fuse_external(t, (15.0, 0.0, 0.0), 8, viso_type)  # restart, 10 m off
         assert result == ("reset_absorbed" if viso_type == 3 else "reset_jump")
-        assert _snap(ekf, 2.0).north_m == pytest.approx(expect_north, abs=1e-6)
+        # The reset reaches the filter at its fusion horizon (VISO_TYPE 1: the position jumps, unsmoothed).
+        t = _fly(ekf, t, t + 0.2, (15.0, 0.0, 0.0), 8, viso_type)
+        assert _snap(ekf, t).north_m == pytest.approx(expect_north, abs=1e-3)
         # Later estimates are taken relative to the new anchor: moving 1 m moves the estimate 1 m.
-        for k in range(41, 80):
-            ekf.fuse_external(0.05 * k, (16.0, 0.0, 0.0), 8, viso_type)
-        assert _snap(ekf, 4.0).north_m == pytest.approx(expect_north + 1.0, abs=1e-3)
+        t = _fly(ekf, t, t + 12.0, (16.0, 0.0, 0.0), 8, viso_type)
+        assert _snap(ekf, t).north_m == pytest.approx(expect_north + 1.0, abs=0.02)
+        assert ekf.pos_rejected == 0
 
 
 def test_height_sources():

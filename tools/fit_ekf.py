@@ -1,0 +1,349 @@
+#!/usr/bin/env python3
+"""Replay ArduCopter SITL's own external-navigation flights through the fake autopilot's EKF, and measure
+SIM_STATE's transport delay on a real SITL link.
+
+    .venv/bin/python tools/fit_ekf.py [--data /work/shared/data/sitl] [--flights F2 F3] [--no-sim-state]
+
+For the sysid flights F2 (``extnav_truth/``: VISION_POSITION_ESTIMATE = truth, 20 Hz) and F3
+(``extnav_truth_delayed/``: the same 100 ms late with 0.3 m noise) it rebuilds the true trajectory from
+SIM_STATE (obs.jsonl.gz, timed by the ATTITUDE of the same batch on SITL's clock), feeds
+:class:`streetnavd.sim.autopilot_ekf.FakeEkf` the accelerometer that trajectory implies (200 Hz) and the
+vision messages SITL got (vision.jsonl.gz, at their send times, with their values), and prints the EKF's
+position rms against truth and its velocity lag beside SITL's own EKF (LOCAL_POSITION_NED, measured here
+the same way, and RESULTS.md's numbers). The gate: samples the fake rejected against the test ratios
+SITL logged (dataflash XKF4.SP = sqrt(position test ratio); >= 1 is a rejection).
+
+``--sim-state`` (default on) measures, on the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the
+daemon's received messages with receive times), when SIM_STATE's content was valid: ATTITUDE is stamped
+by time_boot_ms; the drift-corrected lower envelope of (receive - time_boot) is the least-delayed mapping;
+SIM_STATE's yaw and body rates are matched against ATTITUDE's in 5 s windows for the shift that explains
+them. The result is SIM_STATE's receive delay against that mapping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import math
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from streetnavd.sim.autopilot_ekf import EkfConfig, EkfTuning, FakeEkf, GeoOrigin
+from streetnavd.sim.autopilot_params import EK3_SRC_COMPASS, EK3_SRC_EXTNAV
+
+#: ArduPilot's flat-earth scaling (m per 1e-7 deg of latitude).
+LOCATION_SCALING_M = 0.011131884502145034
+FLIGHTS = {"F2": "extnav_truth", "F3": "extnav_truth_delayed", "F4": "odometry_velocity"}
+#: RESULTS.md, "Estimator vs truth": pos H rms (m), EKF vN / vE lag (s, min-RMS).
+SITL_RESULTS = {"F2": (0.085, -0.02, -0.02), "F3": (0.418, 0.055, 0.03), "F4": (0.138, -0.035, -0.035)}
+PHYSICS_DT_S = 0.005
+
+
+# ============================================================== loading
+
+
+def _jsonl(path: Path):
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as f:
+        for line in f:
+            yield json.loads(line)
+
+
+def least_delayed_mapping(boot_s: np.ndarray, recv_s: np.ndarray, window_s: float = 10.0) -> np.ndarray:
+    """(slope, intercept) of recv = boot + polyval: the drift-corrected lower envelope of recv - boot."""
+    off = recv_s - boot_s
+    pts = []
+    for a in np.arange(boot_s.min(), boot_s.max(), window_s):
+        sel = (boot_s >= a) & (boot_s < a + window_s)
+        if sel.sum() > 20:
+            pts.append((boot_s[sel].mean(), off[sel].min()))
+    pts = np.array(pts)
+    p = np.polyfit(pts[:, 0], pts[:, 1], 1)
+    p[1] += np.min(off - np.polyval(p, boot_s))
+    return p
+
+
+@dataclass
+class Flight:
+    name: str
+    t_s: np.ndarray  # truth times (host monotonic, least-delayed mapping of SITL's clock)
+    pos_ned_m: np.ndarray  # (n, 3)
+    vel_ned_m_s: np.ndarray  # (n, 3)
+    yaw_rad: np.ndarray  # unwrapped
+    ekf_t_s: np.ndarray  # LOCAL_POSITION_NED, same timeline
+    ekf_pos_m: np.ndarray  # (m, 2)
+    ekf_vel_m_s: np.ndarray  # (m, 2)
+    vision: list[dict]
+    window_s: tuple[float, float]
+    params: dict[str, float]
+
+
+def load_flight(root: Path, name: str) -> Flight:
+    folder = root / "sysid" / FLIGHTS[name]
+    origin = None
+    last_att_boot = None
+    truth, ekf, att_pairs = [], [], []
+    for d in _jsonl(folder / "obs.jsonl.gz"):
+        kind = d["mavpackettype"]
+        if kind == "ATTITUDE":
+            last_att_boot = (d["time_boot_ms"] / 1000.0, d["_tm"])
+            att_pairs.append(last_att_boot)
+        elif kind == "GPS_GLOBAL_ORIGIN" and origin is None:
+            origin = (d["latitude"], d["longitude"])
+        elif kind == "SIM_STATE" and last_att_boot is not None and d["_tm"] - last_att_boot[1] < 0.005:
+            truth.append((last_att_boot[0], d["lat_int"], d["lon_int"], d["alt"], d["vn"], d["ve"], d["vd"],
+                          d["yaw"]))
+        elif kind == "LOCAL_POSITION_NED":
+            ekf.append((d["time_boot_ms"] / 1000.0, d["x"], d["y"], d["vx"], d["vy"]))
+    assert origin is not None, "no GPS_GLOBAL_ORIGIN in obs.jsonl.gz"
+    att = np.array(att_pairs)
+    p = least_delayed_mapping(att[:, 0], att[:, 1])
+    tr = np.array(truth, dtype=float)
+    tr = tr[np.concatenate(([True], np.diff(tr[:, 0]) > 0))]
+    scale_e = LOCATION_SCALING_M * math.cos(math.radians(origin[0] * 1e-7))
+    north = (tr[:, 1] - origin[0]) * LOCATION_SCALING_M
+    east = (tr[:, 2] - origin[1]) * scale_e
+    down = -(tr[:, 3] - 120.0)
+    ek = np.array(ekf, dtype=float)
+    segments = list(_jsonl(folder / "segments.jsonl"))
+    window = (segments[0]["tm"], next(s["tm"] for s in segments if s["seg"] == "END"))
+    params = {d["name"]: d["value"] for d in _jsonl(folder / "params.jsonl.gz")}
+    return Flight(
+        name=name,
+        t_s=tr[:, 0] + np.polyval(p, tr[:, 0]),
+        pos_ned_m=np.column_stack([north, east, down]),
+        vel_ned_m_s=tr[:, 4:7],
+        yaw_rad=np.unwrap(tr[:, 7]),
+        ekf_t_s=ek[:, 0] + np.polyval(p, ek[:, 0]),
+        ekf_pos_m=ek[:, 1:3],
+        ekf_vel_m_s=ek[:, 3:5],
+        vision=list(_jsonl(folder / "vision.jsonl.gz")),
+        window_s=window,
+        params=params,
+    )
+
+
+# ============================================================== replay
+
+
+def replay(f: Flight, config: EkfConfig, seed: int = 0, viso_delay_s: float | None = None,
+           link_latency_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, FakeEkf]:
+    """The fake EKF on the flight's accelerometer and vision messages: (t, position (n,2), velocity (n,2))."""
+    p = f.params
+    tuning = EkfTuning(
+        viso_delay_s=(p.get("VISO_DELAY_MS", 10.0) / 1000.0) if viso_delay_s is None else viso_delay_s,
+        viso_pos_noise_m=p.get("VISO_POS_M_NSE", 0.2),
+        viso_yaw_noise_rad=p.get("VISO_YAW_M_NSE", 0.2),
+        viso_vel_noise_m_s=p.get("VISO_VEL_M_NSE", 0.1),
+        posxy_source=EK3_SRC_EXTNAV,
+        velxy_source=int(p.get("EK3_SRC1_VELXY", 0)),
+        yaw_source=int(p.get("EK3_SRC1_YAW", EK3_SRC_COMPASS)),
+    )
+    config = replace(config, pos_i_gate=p.get("EK3_POS_I_GATE", config.pos_i_gate),
+                     acc_p_nse_m_s2=config.acc_p_nse_m_s2, tau_output_s=p.get("EK3_TAU_OUTPUT", 25) / 100.0)
+    ekf = FakeEkf(config, np.random.default_rng(seed), tuning)
+    ekf.set_origin(GeoOrigin(56.469, 84.948, 120.0))
+    vis = [v for v in f.vision if v.get("msg", "VISION_POSITION_ESTIMATE") in ("VISION_POSITION_ESTIMATE", "ODOMETRY")]
+    vis_t = np.array([v["tm"] for v in vis]) + link_latency_s
+    t0 = max(f.t_s[0], vis_t[0]) + 0.05
+    grid = np.arange(t0, f.t_s[-1], PHYSICS_DT_S)
+    vel = np.column_stack([np.interp(grid, f.t_s, f.vel_ned_m_s[:, k]) for k in range(3)])
+    acc = np.vstack([np.zeros((1, 3)), np.diff(vel, axis=0) / PHYSICS_DT_S])
+    yaw = np.interp(grid, f.t_s, f.yaw_rad)
+    rate = np.concatenate(([0.0], np.diff(yaw) / PHYSICS_DT_S))
+    j = int(np.searchsorted(vis_t, grid[0]))
+    out_t, out_p, out_v = [], [], []
+    for i, t in enumerate(grid):
+        ekf.predict(PHYSICS_DT_S, tuple(vel[i]), float(t), 0.0, accel_ned_m_s2=tuple(acc[i]),
+                    gyro_yaw_rate_rad_s=float(rate[i]), true_yaw_rad=float(yaw[i]), compass_yaw_rad=float(yaw[i]))
+        while j < len(vis) and vis_t[j] <= t:
+            v = vis[j]
+            ekf.fuse_external(float(t), (v["x"], v["y"], v["z"]), 0, 1, None, v.get("yaw"), None)
+            if "vn" in v and tuning.velxy_source == EK3_SRC_EXTNAV:
+                ekf.fuse_external_velocity(float(t), (v["vn"], v["ve"], v["vd"]))
+            j += 1
+        n, e = ekf.position_ned_m()
+        vn, ve, _ = ekf.velocity_ned_m_s()
+        out_t.append(t)
+        out_p.append((n, e))
+        out_v.append((vn, ve))
+    return np.array(out_t), np.array(out_p), np.array(out_v), ekf
+
+
+# ============================================================== metrics
+
+
+def position_rms_m(f: Flight, t: np.ndarray, pos: np.ndarray) -> float:
+    sel = (t >= f.window_s[0]) & (t <= f.window_s[1])
+    dn = pos[sel, 0] - np.interp(t[sel], f.t_s, f.pos_ned_m[:, 0])
+    de = pos[sel, 1] - np.interp(t[sel], f.t_s, f.pos_ned_m[:, 1])
+    return float(np.sqrt(np.mean(dn**2 + de**2)))
+
+
+def velocity_lag_s(f: Flight, t: np.ndarray, vel: np.ndarray, axis: int) -> float:
+    """The shift L (5 ms steps) minimising rms(v_est(t) - v_truth(t - L)); L > 0: the estimate lags."""
+    sel = (t >= f.window_s[0]) & (t <= f.window_s[1])
+    lags = np.arange(-0.2, 0.3001, 0.005)
+    costs = [np.mean((vel[sel, axis] - np.interp(t[sel] - lag, f.t_s, f.vel_ned_m_s[:, axis])) ** 2) for lag in lags]
+    return float(lags[int(np.argmin(costs))])
+
+
+def sitl_gate(root: Path, name: str) -> tuple[int, int, float] | None:
+    """(XKF4 samples with SP >= 1, samples, max SP) on core 0 of SITL's dataflash, None without pymavlink."""
+    try:
+        from pymavlink import mavutil
+    except ImportError:
+        return None
+    src = root / "sysid" / FLIGHTS[name] / "dataflash.BIN.gz"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "df.BIN"
+        with gzip.open(src, "rb") as fin, open(path, "wb") as fout:
+            shutil.copyfileobj(fin, fout)
+        m = mavutil.mavlink_connection(str(path))
+        sp = []
+        while True:
+            msg = m.recv_match(type="XKF4")
+            if msg is None:
+                break
+            if msg.C == 0:
+                sp.append(msg.SP)
+    sp = np.array(sp)
+    return int((sp >= 1.0).sum()), len(sp), float(sp.max())
+
+
+# ============================================================== SIM_STATE delay
+
+
+def sim_state_delay(tlog_gz: Path) -> dict[str, float]:
+    """SIM_STATE's receive delay against the least-delayed ATTITUDE mapping, from yaw and body rates."""
+    from pymavlink import mavutil
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "f.tlog"
+        with gzip.open(tlog_gz, "rb") as fin, open(path, "wb") as fout:
+            shutil.copyfileobj(fin, fout)
+        m = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        att, sim = [], []
+        while True:
+            msg = m.recv_match(type=["ATTITUDE", "SIM_STATE"])
+            if msg is None:
+                break
+            if msg.get_srcComponent() != 1:
+                continue
+            if msg.get_type() == "ATTITUDE":
+                att.append((msg._timestamp, msg.time_boot_ms / 1000.0, msg.roll, msg.pitch, msg.yaw,
+                            msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+            else:
+                sim.append((msg._timestamp, msg.roll, msg.pitch, msg.yaw, msg.xgyro, msg.ygyro, msg.zgyro))
+    att, sim = np.array(att), np.array(sim)
+    boot = att[:, 1]
+    p = least_delayed_mapping(boot, att[:, 0])
+    att_latency = att[:, 0] - boot - np.polyval(p, boot)
+    raw_latency = att[:, 0] - boot - np.min(att[:, 0] - boot)
+    b0 = sim[:, 0] - p[1]
+    for _ in range(4):
+        b0 = sim[:, 0] - np.polyval(p, b0)
+    shifts = np.arange(-0.1, 0.3, 0.002)
+    att_yaw = np.unwrap(att[:, 4])
+
+    def windows(columns, detrend: bool, min_std: float) -> np.ndarray:
+        found = []
+        for a in np.arange(b0.min(), b0.max(), 5.0):
+            idx = np.where((b0 >= a) & (b0 < a + 5.0))[0]
+            if len(idx) < 100:
+                continue
+            spread = sum(np.std(np.diff(np.unwrap(sim[idx, ks])) if ks == 3 else sim[idx, ks]) for ks, _ in columns)
+            if spread < min_std:
+                continue
+            costs = []
+            for d in shifts:
+                e = 0.0
+                for ks, ka in columns:
+                    ref = att_yaw if ka == 4 else att[:, ka]
+                    r = sim[idx, ks] - np.interp(b0[idx] - d, boot, ref)
+                    if ka == 4:
+                        r = (r + np.pi) % (2 * np.pi) - np.pi
+                    e += np.mean((r - r.mean()) ** 2) if detrend else np.mean(r**2)
+                costs.append(e)
+            k = int(np.argmin(costs))
+            if 0 < k < len(shifts) - 1:
+                found.append(shifts[k])
+        return np.array(found)
+
+    yaw_w = windows(((3, 4),), True, math.radians(0.3))
+    rate_w = windows(((4, 5), (5, 6)), True, math.radians(3.0))
+    roll_w = windows(((1, 2), (2, 3)), True, math.radians(1.0))
+    return {
+        "attitude_latency_p50_s": float(np.median(att_latency)),
+        "attitude_latency_p95_s": float(np.percentile(att_latency, 95)),
+        "attitude_latency_no_drift_correction_p50_s": float(np.median(raw_latency)),
+        "clock_drift_ppm": float(p[0] * 1e6),
+        "yaw_windows": len(yaw_w),
+        "yaw_p50_s": float(np.median(yaw_w)),
+        "yaw_p25_s": float(np.percentile(yaw_w, 25)),
+        "yaw_p75_s": float(np.percentile(yaw_w, 75)),
+        "yaw_p5_s": float(np.percentile(yaw_w, 5)),
+        "yaw_p95_s": float(np.percentile(yaw_w, 95)),
+        "rates_p50_s": float(np.median(rate_w)),
+        "rates_p25_s": float(np.percentile(rate_w, 25)),
+        "rates_p75_s": float(np.percentile(rate_w, 75)),
+        "roll_pitch_p50_s": float(np.median(roll_w)),
+    }
+
+
+# ============================================================== main
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/sitl"))
+    ap.add_argument("--flights", nargs="*", default=["F2", "F3"], choices=sorted(FLIGHTS))
+    ap.add_argument("--no-sim-state", action="store_true", help="skip the SIM_STATE delay measurement")
+    ap.add_argument("--no-gate", action="store_true", help="skip reading SITL's dataflash for the gate")
+    ap.add_argument("--clean-imu", action="store_true",
+                    help="replay with SITL's noiseless IMU (SIM_ACC_RND 0) instead of the fake's default IMU errors")
+    args = ap.parse_args(argv)
+    base = EkfConfig()
+    if args.clean_imu:
+        base = replace(base, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)
+    print("flight | EKF pos H rms (m): fake / SITL here / RESULTS.md | vN lag (s): fake / SITL here / RESULTS.md "
+          "| vE lag | gate rejections: fake / SITL (XKF4 SP>=1 of samples, max SP)")
+    for name in args.flights:
+        f = load_flight(args.data, name)
+        t, pos, vel, ekf = replay(f, base)
+        fake = (position_rms_m(f, t, pos), velocity_lag_s(f, t, vel, 0), velocity_lag_s(f, t, vel, 1))
+        sitl = (position_rms_m(f, f.ekf_t_s, f.ekf_pos_m), velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 0),
+                velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 1))
+        ref = SITL_RESULTS[name]
+        gate = None if args.no_gate else sitl_gate(args.data, name)
+        gate_txt = "n/a" if gate is None else f"{gate[0]} of {gate[1]} (max SP {gate[2]:.2f})"
+        print(f"{name} | {fake[0]:.3f} / {sitl[0]:.3f} / {ref[0]:.3f} "
+              f"| {fake[1]:+.3f} / {sitl[1]:+.3f} / {ref[1]:+.3f} | {fake[2]:+.3f} / {sitl[2]:+.3f} / {ref[2]:+.3f} "
+              f"| {ekf.pos_rejected} of {ekf.pos_fused + ekf.pos_rejected} / {gate_txt}")
+    if not args.no_sim_state:
+        r = sim_state_delay(args.data / "f1-shipped" / "mavlink.tlog.gz")
+        print("\nSIM_STATE delay on f1-shipped (the daemon's tlog), against the least-delayed ATTITUDE mapping:")
+        print(f"  clock drift SITL vs host {r['clock_drift_ppm']:.0f} ppm; ATTITUDE's own receive latency p50 "
+              f"{r['attitude_latency_p50_s'] * 1e3:.1f} ms, p95 {r['attitude_latency_p95_s'] * 1e3:.1f} ms "
+              f"(without drift correction p50 {r['attitude_latency_no_drift_correction_p50_s'] * 1e3:.1f} ms)")
+        print(f"  from yaw ({r['yaw_windows']} windows of 5 s): median {r['yaw_p50_s'] * 1e3:.0f} ms, IQR "
+              f"{r['yaw_p25_s'] * 1e3:.0f}..{r['yaw_p75_s'] * 1e3:.0f} ms, p5..p95 {r['yaw_p5_s'] * 1e3:.0f}.."
+              f"{r['yaw_p95_s'] * 1e3:.0f} ms")
+        print(f"  from body rates: median {r['rates_p50_s'] * 1e3:.0f} ms (IQR {r['rates_p25_s'] * 1e3:.0f}.."
+              f"{r['rates_p75_s'] * 1e3:.0f}); ATTITUDE's rates lag its angles by ~14 ms (sysid), so ~"
+              f"{(r['rates_p50_s'] + 0.014) * 1e3:.0f} ms for the content")
+        print(f"  from roll/pitch: median {r['roll_pitch_p50_s'] * 1e3:.0f} ms (biased in f1 by the EKF's own "
+              "tilt errors: the dataflash shows the same apparent shift between SIM and ATT on SITL's clock)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
