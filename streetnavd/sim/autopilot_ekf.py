@@ -386,6 +386,12 @@ class FakeEkf:
         (VISO_DELAY_MS or EK3_HGT_DELAY). A sample older than that is fused at the horizon, i.e. late."""
         return max(self.tuning.viso_delay_s, self.config.hgt_delay_s, self.config.ekf_dt_s)
 
+    def ext_nav_assumed_age_s(self) -> float:
+        """How old the filter takes an external sample to be when it fuses it: the corrections of
+        :meth:`ext_nav_valid_time_s`, but no older than the horizon (EKF3 writeExtNavData: ``MAX(timeStamp_ms,
+        imuDataDelayed.time_ms)``), so VISO_DELAY_MS = the true delay is exact when it is the longest delay."""
+        return min(1.0 - self.ext_nav_valid_time_s(1.0), self.horizon_s)
+
     def ext_nav_valid_time_s(self, receive_t_s: float) -> float:
         """When ArduPilot takes an external-navigation sample received at ``receive_t_s`` to be valid."""
         if self.config.exact_timing:
