@@ -15,6 +15,15 @@ class GuidanceParams:
     min_speed_m_s: float = 4.0  # the lower bound of Eq. 4
     thr1_m: float = 20.0
     thr2_m: float = 1.0
+    #: A waypoint is also passed once the estimate crosses the line through it square to the leg
+    #: within this distance: a real copter answers 0.5-0.9 s late (ArduCopter SITL) and the
+    #: estimate wanders a few metres with the manoeuvres, so a 1 m circle is often missed, and
+    #: turning back for it is how the SITL flights looped (docs/sitl-forensics.md: 2-13 passes a
+    #: waypoint, 1 253 m flown for 425 m).
+    capture_radius_m: float = 4.0
+    #: The vehicle's response lag to a velocity command (s): braking starts this much earlier
+    #: (ArduCopter SITL: 10 % of a step after 0.55-0.9 s).
+    response_lag_s: float = 0.7
     #: Within this distance of the waypoint the yaw is held at the leg heading: the bearing to a
     #: point a metre away swings wildly with every centimetre of estimate, and so would the camera.
     yaw_hold_radius_m: float = 8.0  # and a fix that moves the estimate past it must not spin the vehicle
@@ -29,8 +38,12 @@ class GuidanceParams:
     #: ... except when stopping because the navigation is lost (VO outage): brake harder.
     stop_decel_m_s2: float = 3.0
     #: Holding over a point (mission complete, waiting for a fix): speed per metre, and its cap.
-    hold_gain_1_s: float = 0.6
+    #: With the vehicle's lag (above) in the loop a proportional hold rings at higher gains (0.6
+    #: orbited 10 m on SITL with a wandering estimate); 0.3 keeps 60+ deg of phase margin.
+    hold_gain_1_s: float = 0.3
     hold_max_speed_m_s: float = 3.0
+    #: ... and within this of the point it commands nothing (the estimate's own wander).
+    hold_deadband_m: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -84,12 +97,33 @@ def speed_m_s(d_next_m: float, d_prev_m: float, p: GuidanceParams) -> float:
     return max(lam * p.cruise_speed_m_s, p.min_speed_m_s)
 
 
+def braking_speed_m_s(d_m: float, p: GuidanceParams) -> float:
+    """The speed that still stops within ``d_m``: it runs on for ``response_lag_s`` before
+    braking at ``max_decel_m_s2`` (v * lag + v^2 / 2a = d)."""
+    a, lag = p.max_decel_m_s2, p.response_lag_s
+    return a * (math.sqrt(lag * lag + 2.0 * d_m / a) - lag)
+
+
+def passed_waypoint(north_m: float, east_m: float, wp_north_m: float, wp_east_m: float, prev_north_m: float,
+                    prev_east_m: float, p: GuidanceParams) -> bool:
+    """Within thr2 of the waypoint (the paper), or past the line through it square to the leg
+    within ``capture_radius_m`` (see GuidanceParams)."""
+    dn, de = north_m - wp_north_m, east_m - wp_east_m
+    d = math.hypot(dn, de)
+    if d < p.thr2_m:
+        return True
+    if d >= p.capture_radius_m:
+        return False
+    ln, le = wp_north_m - prev_north_m, wp_east_m - prev_east_m
+    return ln * dn + le * de > 0.0  # beyond the waypoint along the leg
+
+
 def hold_over(north_m: float, east_m: float, alt_m: float, target_alt_m: float, wp_north_m: float,
               wp_east_m: float, yaw_rad: float, p: GuidanceParams) -> Setpoint:
     """Hover over a point: a gentle proportional pull back to it, yaw held, altitude held."""
     dn, de = wp_north_m - north_m, wp_east_m - east_m
     d = math.hypot(dn, de)
-    v = min(p.hold_gain_1_s * d, p.hold_max_speed_m_s)
+    v = min(p.hold_gain_1_s * max(0.0, d - p.hold_deadband_m), p.hold_max_speed_m_s)
     vn, ve = (v * dn / d, v * de / d) if d > 1e-6 else (0.0, 0.0)
     climb = max(-p.max_climb_m_s, min(p.max_climb_m_s, p.alt_gain_1_s * (target_alt_m - alt_m)))
     return Setpoint(vn, ve, -climb, yaw_rad)
@@ -114,8 +148,8 @@ def velocity_to_waypoint(
     v = speed_m_s(d_next, d_prev, p)
     if stop_there:
         # Eq. 4's lower bound keeps the vehicle moving through waypoints; where it must stop, the
-        # approach respects a braking distance (the response lag eats part of it).
-        v = min(v, math.sqrt(2.0 * p.max_decel_m_s2 * max(0.0, d_next - p.thr2_m / 2)) + 0.3)
+        # approach respects a braking distance, the response lag's run included.
+        v = min(v, braking_speed_m_s(max(0.0, d_next - p.thr2_m / 2), p) + 0.3)
     if d_next < 1e-6:
         vn = ve = 0.0
     else:

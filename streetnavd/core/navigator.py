@@ -21,7 +21,14 @@ import numpy as np
 
 from streetnavd.core.estimator import EstimatorConfig, PositionEstimator
 from streetnavd.core.geometry import CameraModel, wrap_angle_rad
-from streetnavd.core.guidance import GuidanceParams, Setpoint, hold_over, slew_limited, velocity_to_waypoint
+from streetnavd.core.guidance import (
+    GuidanceParams,
+    Setpoint,
+    hold_over,
+    passed_waypoint,
+    slew_limited,
+    velocity_to_waypoint,
+)
 
 if TYPE_CHECKING:  # the mission types only; core never reads files
     from streetnavd.mission import Mission
@@ -293,7 +300,7 @@ class Navigator:
             if sh.ok:
                 self._learn_heading(sh.yaw_rad, yaw_rad, self.config.street_heading_gain)
                 self.health.street_heading_frames += 1
-        if fly and not self.complete and self._passed(d):
+        if fly and not self.complete and self._passed(d, wp):
             if self._should_wait_for_fix(wp, t_s):
                 waiting = True
             else:
@@ -413,11 +420,13 @@ class Navigator:
             self._wait_since_s = t_s
         return t_s - self._wait_since_s < self.config.landmark_wait_s
 
-    def _passed(self, d_m: float) -> bool:
+    def _passed(self, d_m: float, wp: Any) -> bool:
         if self.config.advance == "closest_approach":
             self._closest_m = min(self._closest_m, d_m)
             return self._closest_m < self.guidance.thr1_m and d_m > self._closest_m + self.config.pass_hysteresis_m
-        return d_m < self.guidance.thr2_m
+        pn, pe = self._previous_point()
+        est = self.estimator
+        return passed_waypoint(est.north_m, est.east_m, wp.north_m, wp.east_m, pn, pe, self.guidance)
 
     def _near_start(self, fly: bool) -> bool:
         m = self.mission

@@ -6,7 +6,14 @@ import math
 
 import pytest
 
-from streetnavd.core.guidance import GuidanceParams, heading_rad, speed_m_s, velocity_to_waypoint
+from streetnavd.core.guidance import (
+    GuidanceParams,
+    heading_rad,
+    hold_over,
+    passed_waypoint,
+    speed_m_s,
+    velocity_to_waypoint,
+)
 
 P = GuidanceParams()
 
@@ -40,5 +47,23 @@ def test_braking_only_where_the_vehicle_stops_and_yaw_hold():
     through = velocity_to_waypoint(0.5, 0, 100.0, 100.0, 0, 0, 30, 0, P)
     assert through.speed_m_s == pytest.approx(4.0)  # Eq. 4's lower bound: keep moving through
     stop = velocity_to_waypoint(3.0, 0, 100.0, 100.0, 0, 0, 30, 0, P, stop_there=True)
-    assert stop.speed_m_s == pytest.approx(math.sqrt(2 * 1.5 * 2.5) + 0.3)
+    v = stop.speed_m_s - 0.3  # run on for the response lag, then brake: stops 2.5 m on (d - thr2/2)
+    assert v * P.response_lag_s + v * v / (2 * P.max_decel_m_s2) == pytest.approx(2.5)
+    assert v < math.sqrt(2 * 1.5 * 2.5)  # slower than braking at once would allow
     assert stop.yaw_rad == pytest.approx(math.pi)  # the leg heading (south), not the noisy bearing
+
+
+def test_a_waypoint_is_passed_inside_thr2_or_past_its_square_line_within_the_capture_radius():
+    # leg from (0, 0) north to the waypoint at (30, 0)
+    assert passed_waypoint(29.5, 0.3, 30, 0, 0, 0, P)  # inside thr2 = 1 m
+    assert not passed_waypoint(28.0, 0.0, 30, 0, 0, 0, P)  # 2 m short of it: not yet
+    assert passed_waypoint(30.5, 2.0, 30, 0, 0, 0, P)  # past the line, 2.1 m off: no turning back
+    assert not passed_waypoint(30.5, 5.0, 30, 0, 0, 0, P)  # past it but beyond the capture radius
+    assert not passed_waypoint(29.8, 3.0, 30, 0, 0, 0, P)  # within the radius but short of the line
+
+
+def test_holding_is_gentle_and_still_inside_the_deadband():
+    sp = hold_over(0.2, 0.0, 100.0, 100.0, 0.0, 0.0, 0.0, P)
+    assert sp.speed_m_s == 0.0  # 0.2 m: the estimate's own wander
+    sp = hold_over(5.0, 0.0, 100.0, 100.0, 0.0, 0.0, 0.0, P)
+    assert sp.vn_m_s == pytest.approx(-P.hold_gain_1_s * (5.0 - P.hold_deadband_m))

@@ -193,27 +193,39 @@ def test_vo_only_drifts_and_misses_the_waypoints():
 def test_speed_profile_follows_eq4():
     _, log, mission = _fly(use_landmarks=True)
     g = GuidanceParams()
-    wp1 = mission.waypoints[0]
+    wp1, wp2 = mission.waypoints[0], mission.waypoints[1]  # the longest leg: 80 m
 
     def dist(r):
+        return np.hypot(r.north_m - wp2.north_m, r.east_m - wp2.east_m)
+
+    def from_prev(r):
         return np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m)
 
-    first_leg = [r for r, _ in log if r.waypoint_index == 0]
-    far = [r for r in first_leg if dist(r) > 35 and np.hypot(r.north_m, r.east_m) > 25]  # beyond braking
+    first_leg = [r for r, _ in log if r.waypoint_index == 1]
+    # beyond braking (10 m/s runs on 0.7 s, 7 m, and stops at 1.5 m/s^2 in 33 m) and past thr1
+    far = [r for r in first_leg if dist(r) > 42 and from_prev(r) > 25]
     assert far and all(r.diagnostics["speed_target_m_s"] == pytest.approx(10.0) for r in far)
     assert max(r.setpoint.speed_m_s for r in far) > 8.0  # still accelerating at max_accel_m_s2
     # The target speed is Eq. 4 (lambda = d / thr1, lower bound V_min) outside the braking
-    # distance, and the braking cap inside it (the vehicle stops over the waypoint).
-    checked = 0
+    # distance, and the braking cap inside it: a speed v (less the 0.3 m/s margin) that, run on
+    # for the response lag and then braked at max_decel, stops 0.5 m (thr2 / 2) short of d.
+    checked = braking = 0
     for r in first_leg:
         d = dist(r)
-        d_eq4 = min(d, np.hypot(r.north_m, r.east_m))  # the nearer of the next and previous point (start)
+        d_eq4 = min(d, from_prev(r))  # the nearer of the next and previous point
         eq4 = 10.0 if d_eq4 > 20.0 else max(d_eq4 / 20.0 * 10.0, 4.0)
-        brake = math.sqrt(2.0 * g.max_decel_m_s2 * max(0.0, d - 0.5)) + 0.3
+        v = r.diagnostics["speed_target_m_s"]
         if d > 1.0:
-            assert r.diagnostics["speed_target_m_s"] == pytest.approx(min(eq4, brake), abs=1e-6)
+            if v == pytest.approx(eq4, abs=1e-6):
+                run = (eq4 - 0.3) * g.response_lag_s + (eq4 - 0.3) ** 2 / (2 * g.max_decel_m_s2)
+                assert run <= d - 0.5 + 1e-6  # Eq. 4 only where it still stops in time
+            else:
+                vb = v - 0.3
+                assert v < eq4
+                assert vb * g.response_lag_s + vb**2 / (2 * g.max_decel_m_s2) == pytest.approx(d - 0.5, abs=1e-6)
+                braking += 1
             checked += 1
-    assert checked > 50
+    assert checked > 50 and braking > 10
     # The command follows the target at most max_accel_m_s2 per second.
     for (a, _), (b, _) in itertools.pairwise(log):
         dv = math.hypot(b.setpoint.vn_m_s - a.setpoint.vn_m_s, b.setpoint.ve_m_s - a.setpoint.ve_m_s)
