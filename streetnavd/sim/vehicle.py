@@ -156,6 +156,11 @@ class VehicleConfig:
     #: Quadratic air drag (acceleration per (m/s)^2 of air-relative speed), on top of ``drag_per_s``
     #: (fitted: SITL leans 12 deg at 5 m/s and 29.8 deg at 10 m/s; linear drag alone cannot do both).
     drag_quadratic_per_m: float = 0.031
+    #: A step of the EKF's position error larger than this in one physics step is an EKF position
+    #: reset (VISO reset, gate timeout, lane switch), not a correction: the position target moves
+    #: with it, as AC_PosControl::handle_ekf_xy_reset does (ArduPilot reads the reset's size from the
+    #: EKF; the airframe, told only the error, infers it from the jump).
+    ekf_reset_jump_m: float = 1.0
 
     def __post_init__(self) -> None:
         if self.dynamics not in DYNAMICS_MODELS:
@@ -196,6 +201,7 @@ class VehicleConfig:
             "atc_ang_p_per_s",
             "drag_quadratic_per_m",
             "yaw_damping_per_s",
+            "ekf_reset_jump_m",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0.0:
@@ -388,6 +394,9 @@ class ControllerState:
 
     #: False until the horizontal controller runs (on the ground, falling, horizontal_free).
     xy_active: bool = False
+    #: The EKF position error of the last step (to tell a reset from a correction).
+    ekf_error_n_m: float = 0.0
+    ekf_error_e_m: float = 0.0
     #: AC_PosControl _pos_target, _vel_desired, _accel_desired (the shaped kinematic target).
     pos_target_n_m: float = 0.0
     pos_target_e_m: float = 0.0
@@ -628,12 +637,19 @@ class Vehicle:
         ad = _clamp((command.velocity_ned_m_s[2] - vd_seen) / cfg.vertical_tau_s, cfg.accel_z_max_m_s2)
         thrust_m_s2 = max(0.3 * G_M_S2, G_M_S2 - ad)
 
+        jump_n = position_error_ned_m[0] - c.ekf_error_n_m
+        jump_e = position_error_ned_m[1] - c.ekf_error_e_m
+        c.ekf_error_n_m, c.ekf_error_e_m = position_error_ned_m[0], position_error_ned_m[1]
         if command.horizontal_free:
             c.xy_active = False
             an_t = ae_t = 0.0
         else:
             if not c.xy_active:
                 self._init_xy_controller(pn_seen, pe_seen, vn_seen, ve_seen, thrust_m_s2)
+            elif math.hypot(jump_n, jump_e) > cfg.ekf_reset_jump_m:
+                # handle_ekf_xy_reset: the target moves with the estimate's reset.
+                c.pos_target_n_m += jump_n
+                c.pos_target_e_m += jump_e
             an_t, ae_t = self._update_xy_controller(dt_s, command, pn_seen, pe_seen, vn_seen, ve_seen, thrust_m_s2)
         s.an_cmd_m_s2, s.ae_cmd_m_s2 = an_t, ae_t
         s.dist_n_m_s2 = s.dist_e_m_s2 = 0.0

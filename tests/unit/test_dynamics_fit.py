@@ -148,6 +148,23 @@ def test_the_controllers_hold_the_believed_position_not_the_true_one():
     assert v.state.east_m == pytest.approx(0.5, abs=0.05)
 
 
+def test_an_ekf_position_reset_moves_the_target_not_the_vehicle():
+    """handle_ekf_xy_reset: holding a velocity, a 10 m jump of the estimate does not pull the vehicle back."""
+    v = _hovering()
+    cmd = MotionCommand(velocity_ned_m_s=(3.0, 0.0, 0.0), yaw_rad=0.0)
+    for _ in range(round(6.0 / DT)):
+        v.step(DT, cmd)
+    for _ in range(round(3.0 / DT)):
+        v.step(DT, cmd, position_error_ned_m=(10.0, 0.0, 0.0))
+    assert v.state.vn_m_s == pytest.approx(3.0, abs=0.05)
+    # A slow drift of the estimate is not a reset: the vehicle follows the belief.
+    v = _hovering()
+    hold = MotionCommand(yaw_rad=0.0)
+    for k in range(round(10.0 / DT)):
+        v.step(DT, hold, position_error_ned_m=(min(2.0, 0.4 * k * DT), 0.0, 0.0))
+    assert v.state.north_m == pytest.approx(-2.0, abs=0.1)
+
+
 def test_a_commanded_yaw_slews_at_atc_slew_yaw_and_overshoots_a_little():
     v = _hovering()
     cmd = MotionCommand(yaw_rad=math.radians(90.0))
