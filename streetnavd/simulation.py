@@ -39,6 +39,12 @@ from streetnavd.vehicle_link import VehicleLink
 log = get_logger("streetnavd.sim")
 
 
+#: The guidance as flown against real ArduCopter SITL (main ec9dd12, ../shared/data/sitl): a
+#: waypoint passed only inside thr2, braking without the response lag, a stiffer hold. For
+#: showing what the fake autopilot does with it (``streetnavd sim --legacy-guidance``).
+LEGACY_GUIDANCE = {"capture_radius_m": 0.0, "response_lag_s": 0.0, "hold_gain_1_s": 0.6, "hold_deadband_m": 0.0}
+
+
 @dataclass
 class SimOptions:
     seed: int = 0
@@ -87,6 +93,8 @@ class SimOptions:
     vibration_deg: float | None = None
     #: Wind (2 m/s mean, 0.7 m/s gusts by default). False: still air, as ArduPilot SITL by default.
     wind: bool = True
+    #: GuidanceParams fields to override (LEGACY_GUIDANCE: the guidance flown on real SITL).
+    guidance_overrides: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -130,6 +138,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     link = VehicleLink(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191, signing_key=opts.signing_key,
                        require_signing=opts.signing_key is not None)
     nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks))
+    if opts.guidance_overrides:
+        nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
     effects = SensorEffects(motion_blur=opts.motion_blur)
     m = scenario.mission
     terrain = terrain_for(scenario.world.config.seed, (m.start_north_m, m.start_east_m)) if opts.terrain else None
@@ -273,6 +283,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "mean_distance_m": round(float(np.mean(hover_d)), 3),
                                         "max_distance_m": round(float(np.max(hover_d)), 3)},
         dynamics=opts.dynamics,
+        guidance_overrides=dict(opts.guidance_overrides),
         vibration_deg=(round(math.degrees(ap_cfg.vehicle.vibration_peak_rad), 3)),
         wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
         camera_latency_source="measured" if core.latency_from_images else "configured",

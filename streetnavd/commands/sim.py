@@ -63,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     """The simulated vehicle's options (also tools/evaluate.py's)."""
-    g = parser.add_argument_group("simulated vehicle")
+    g = parser.add_argument_group("simulated vehicle (and the guidance flying it)")
     g.add_argument("--dynamics", choices=("arducopter", "ideal"), default="arducopter",
                    help="airframe and controllers: arducopter (fitted to ArduCopter SITL: 0.5-0.9 s delay, "
                         "2.5 m/s^2, 30 deg lean; default) or ideal (the earlier first-order stand-in)")
@@ -80,6 +80,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                    help="fake autopilot parameter at boot, e.g. EK3_SRC1_YAW=6 (repeatable)")
     g.add_argument("--hover-s", type=bounded_float(0.0, 300.0), default=0.0,
                    help="after the mission, hover this long and report how well it holds (report key hover)")
+    g.add_argument("--legacy-guidance", action="store_true",
+                   help="the guidance flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
+                        "braking without the vehicle's lag, hold gain 0.6): to see the loops it made")
     g.add_argument("--sitl-like", action="store_true",
                    help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
@@ -95,7 +98,10 @@ def vehicle_options(args: argparse.Namespace) -> dict:
         core["camera_latency_s"] = args.assumed_latency_ms / 1000.0
     if args.no_latency_estimation:
         core["estimate_camera_latency"] = False
-    return {"dynamics": args.dynamics, "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
+    from streetnavd.simulation import LEGACY_GUIDANCE
+
+    return {"dynamics": args.dynamics, "guidance_overrides": dict(LEGACY_GUIDANCE) if args.legacy_guidance else {},
+            "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
             "camera_latency_s": None if latency is None else latency / 1000.0,
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core}
