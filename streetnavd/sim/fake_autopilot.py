@@ -93,9 +93,13 @@ log = get_logger("streetnavd.fake_autopilot")
 _GYRO_NOISE_RAD_S = math.radians(0.05)
 #: Whether the airframe model's position loop can be told the EKF's position error (vehicle.py).
 _VEHICLE_TAKES_POSITION_ERROR = "position_error_ned_m" in inspect.signature(Vehicle.step).parameters
-#: SIM_STATE's receive delay on real SITL, against the least-delayed ATTITUDE (tools/fit_ekf.py on
-#: f1-shipped: median 18 ms from yaw, ~20 ms from body rates).
-SIM_STATE_DELAY_S = 0.019
+#: How much older SITL's SIM_STATE content is than the ATTITUDE sent with it: none to speak of. On the
+#: streetnavd flight f1 SIM_STATE reached the daemon ~19 ms (median; yaw and body rates, tools/fit_ekf.py)
+#: after the least-delayed ATTITUDE mapping, but ATTITUDE itself arrived 17 ms late there (the daemon's read
+#: loop), leaving 1-3 ms for SIM_STATE (sysid observer: ~2 ms; docs/sitl-forensics.md, velocity-matched
+#: against SITL's 400 Hz truth: 0.44 ms, less than one physics step here). The read lateness that all
+#: messages share is the link's (FakeLink.delay_s), not SIM_STATE's.
+SIM_STATE_DELAY_S = 0.0
 #: EKF3 tuning parameters the fake reads from its parameter table when the table has them
 #: (EK3 name -> EkfConfig field, scale to the field's unit).
 _EKF_CONFIG_PARAMS = {
@@ -148,8 +152,8 @@ class FakeAutopilotConfig:
     faults: tuple[Fault, ...] = ()
     #: UNIX time of vehicle time 0 (SYSTEM_TIME); None = wall clock at construction.
     unix_time_at_start_s: float | None = None
-    #: SIM_STATE / SIMSTATE on the links carry the truth of this long ago, as on a real SITL link (0: now).
-    #: ``truth()`` in-process is always current.
+    #: SIM_STATE / SIMSTATE on the links carry the truth of this long ago, older than the ATTITUDE sent with
+    #: them (default: as SITL, see SIM_STATE_DELAY_S). ``truth()`` in-process is always current.
     sim_state_delay_s: float = SIM_STATE_DELAY_S
 
     def __post_init__(self) -> None:

@@ -7,8 +7,8 @@ that field mapping and units can be read and tested in one place.
 
 What the vehicle *knows* (AHRS, barometer, EKF) goes into ATTITUDE, LOCAL_POSITION_NED,
 GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE; simulator *truth* goes only into SIM_STATE and SIMSTATE, and
-there as a real SITL link shows it: ``sim_truth`` is the truth of a moment ago
-(``FakeAutopilotConfig.sim_state_delay_s``), older than the ATTITUDE sent with it.
+there as the truth of ``FakeAutopilotConfig.sim_state_delay_s`` ago (``sim_truth``: SITL sends the truth
+of the ATTITUDE's instant, so 0 by default; a delay makes it older than the ATTITUDE sent with it).
 """
 
 from __future__ import annotations

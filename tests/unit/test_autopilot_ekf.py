@@ -303,3 +303,39 @@ def test_source_1_follows_the_compass_through_a_turn_on_the_gyro():
     err = [abs(y - heading((i + 1) * DT)) for i, y in enumerate(yaws)]
     assert max(err[round(10.0 / DT):]) < 0.01  # the turn comes from the gyro, not a lagging compass
     assert ekf.yaw_fused > 150
+
+
+# ============================================================== SIM_STATE on the links
+
+
+def test_sim_state_carries_the_truth_of_sim_state_delay_s_ago_truth_stays_current():
+    from streetnavd.mavlink.constants import CopterMode
+    from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
+    from streetnavd.sim.fake_messages import BUILDERS
+
+    ap = FakeAutopilot(FakeAutopilotConfig.ideal(seed=1, sim_state_delay_s=0.06))
+    assert ap._ekf.set_origin(ORIGIN)
+
+    def fly_s(seconds: float) -> list[tuple[float, float, float]]:
+        seen = []
+        for _ in range(round(seconds / 0.02)):
+            p = ap.truth().pose
+            ap._fuse_ext_nav((p.north_m, p.east_m, p.down_m), p.yaw_rad, 0)
+            ap.advance(0.02)
+            seen.append((ap.t_s, ap.truth().pose.north_m, ap.truth().velocity_ned_m_s[0]))
+        return seen
+
+    fly_s(0.5)
+    assert ap.control.set_mode(CopterMode.GUIDED, ap._belief()) is None
+    assert ap._cmd_arm(True, False, ap._belief()) == 0
+    assert ap.control.takeoff(10.0, ap._belief()) is None
+    fly_s(8.0)
+    ap.control.guided_velocity(ap.t_s, (3.0, 0.0, 0.0), None, None)
+    history = fly_s(1.5)  # accelerating north
+    msg = BUILDERS["SIM_STATE"](ap._view()).fields
+    then = next(rec for rec in history if rec[0] == pytest.approx(ap.t_s - 0.06))
+    assert msg["vn"] == pytest.approx(then[2], abs=1e-9)
+    assert ap.truth().velocity_ned_m_s[0] - msg["vn"] > 0.02  # in-process truth: now
+    assert ap.truth_origin.to_ned(msg["lat"], msg["lon"], msg["alt"])[0] == pytest.approx(then[1], abs=1e-3)
+    simstate = BUILDERS["SIMSTATE"](ap._view()).fields
+    assert simstate["lat"] == msg["lat_int"]
