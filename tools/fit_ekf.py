@@ -13,11 +13,17 @@ position rms against truth and its velocity lag beside SITL's own EKF (LOCAL_POS
 the same way, and RESULTS.md's numbers). The gate: samples the fake rejected against the test ratios
 SITL logged (dataflash XKF4.SP = sqrt(position test ratio); >= 1 is a rejection).
 
-``--sim-state`` (default on) measures, on the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the
-daemon's received messages with receive times), when SIM_STATE's content was valid: ATTITUDE is stamped
-by time_boot_ms; the drift-corrected lower envelope of (receive - time_boot) is the least-delayed mapping;
-SIM_STATE's yaw and body rates are matched against ATTITUDE's in 5 s windows for the shift that explains
-them. The result is SIM_STATE's receive delay against that mapping.
+The fake is replayed twice: with SITL's IMU (no noise, no bias: SIM_ACC*_RND 0, the like-for-like fit)
+and with the fake's default IMU errors. Output of the committed version: F2 0.102 m rms (SITL 0.085), vN lag
+-0.015 s (-0.020); F3 0.412 m (0.418), +0.050 s (+0.055); F3 gate: 0 rejections in both, sqrt test ratio
+max 0.81 / p99 0.62 (SITL XKF4.SP max 0.82, p99 0.62).
+
+Then (``--no-sim-state`` skips it) the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the daemon's
+received messages with receive times): ATTITUDE is stamped by time_boot_ms; the drift-corrected lower
+envelope of (receive - time_boot) is the least-delayed mapping; SIM_STATE's yaw, body rates and roll/pitch
+are matched against ATTITUDE's in 5 s windows for the shift that explains them: SIM_STATE's receive delay
+against that mapping. ATTITUDE's own latency over the same mapping, and the clean sysid observer log, say
+how much of it is SIM_STATE's own (about 1 ms) and how much the daemon's read loop (17 ms).
 """
 
 from __future__ import annotations
@@ -222,16 +228,16 @@ def sitl_gate(root: Path, name: str) -> tuple[int, int, float] | None:
 # ============================================================== SIM_STATE delay
 
 
-def sim_state_delay(tlog_gz: Path) -> dict[str, float]:
-    """SIM_STATE's receive delay against the least-delayed ATTITUDE mapping, from yaw and body rates."""
+def read_tlog(tlog_gz: Path) -> tuple[np.ndarray, np.ndarray]:
+    """ATTITUDE (recv, boot, roll, pitch, yaw, rates) and SIM_STATE (recv, roll, pitch, yaw, rates) from a tlog."""
     from pymavlink import mavutil
 
+    att, sim = [], []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "f.tlog"
         with gzip.open(tlog_gz, "rb") as fin, open(path, "wb") as fout:
             shutil.copyfileobj(fin, fout)
         m = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-        att, sim = [], []
         while True:
             msg = m.recv_match(type=["ATTITUDE", "SIM_STATE"])
             if msg is None:
@@ -243,7 +249,25 @@ def sim_state_delay(tlog_gz: Path) -> dict[str, float]:
                             msg.rollspeed, msg.pitchspeed, msg.yawspeed))
             else:
                 sim.append((msg._timestamp, msg.roll, msg.pitch, msg.yaw, msg.xgyro, msg.ygyro, msg.zgyro))
-    att, sim = np.array(att), np.array(sim)
+    return np.array(att), np.array(sim)
+
+
+def read_obs(obs_gz: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The same from a sysid observer log (obs.jsonl.gz, receive time ``_tm``)."""
+    att, sim = [], []
+    for d in _jsonl(obs_gz):
+        if d["mavpackettype"] == "ATTITUDE":
+            att.append((d["_tm"], d["time_boot_ms"] / 1000.0, d["roll"], d["pitch"], d["yaw"], d["rollspeed"],
+                        d["pitchspeed"], d["yawspeed"]))
+        elif d["mavpackettype"] == "SIM_STATE":
+            sim.append((d["_tm"], d["roll"], d["pitch"], d["yaw"], d["xgyro"], d["ygyro"], d["zgyro"]))
+    return np.array(att), np.array(sim)
+
+
+def sim_state_delay(att: np.ndarray, sim: np.ndarray) -> dict[str, float]:
+    """SIM_STATE's receive delay against the least-delayed ATTITUDE mapping: for 5 s windows, the shift d
+    such that SIM_STATE received at r matches ATTITUDE at time_boot = mapping^-1(r) - d, from yaw (window
+    offset removed), body rates and roll/pitch. Also ATTITUDE's own receive latency over that mapping."""
     boot = att[:, 1]
     p = least_delayed_mapping(boot, att[:, 0])
     att_latency = att[:, 0] - boot - np.polyval(p, boot)
@@ -254,14 +278,14 @@ def sim_state_delay(tlog_gz: Path) -> dict[str, float]:
     shifts = np.arange(-0.1, 0.3, 0.002)
     att_yaw = np.unwrap(att[:, 4])
 
-    def windows(columns, detrend: bool, min_std: float) -> np.ndarray:
+    def windows(columns, min_spread: float) -> np.ndarray:
         found = []
         for a in np.arange(b0.min(), b0.max(), 5.0):
             idx = np.where((b0 >= a) & (b0 < a + 5.0))[0]
             if len(idx) < 100:
                 continue
             spread = sum(np.std(np.diff(np.unwrap(sim[idx, ks])) if ks == 3 else sim[idx, ks]) for ks, _ in columns)
-            if spread < min_std:
+            if spread < min_spread:
                 continue
             costs = []
             for d in shifts:
@@ -271,35 +295,69 @@ def sim_state_delay(tlog_gz: Path) -> dict[str, float]:
                     r = sim[idx, ks] - np.interp(b0[idx] - d, boot, ref)
                     if ka == 4:
                         r = (r + np.pi) % (2 * np.pi) - np.pi
-                    e += np.mean((r - r.mean()) ** 2) if detrend else np.mean(r**2)
+                    e += np.mean((r - r.mean()) ** 2)
                 costs.append(e)
             k = int(np.argmin(costs))
             if 0 < k < len(shifts) - 1:
                 found.append(shifts[k])
         return np.array(found)
 
-    yaw_w = windows(((3, 4),), True, math.radians(0.3))
-    rate_w = windows(((4, 5), (5, 6)), True, math.radians(3.0))
-    roll_w = windows(((1, 2), (2, 3)), True, math.radians(1.0))
-    return {
-        "attitude_latency_p50_s": float(np.median(att_latency)),
-        "attitude_latency_p95_s": float(np.percentile(att_latency, 95)),
-        "attitude_latency_no_drift_correction_p50_s": float(np.median(raw_latency)),
-        "clock_drift_ppm": float(p[0] * 1e6),
-        "yaw_windows": len(yaw_w),
-        "yaw_p50_s": float(np.median(yaw_w)),
-        "yaw_p25_s": float(np.percentile(yaw_w, 25)),
-        "yaw_p75_s": float(np.percentile(yaw_w, 75)),
-        "yaw_p5_s": float(np.percentile(yaw_w, 5)),
-        "yaw_p95_s": float(np.percentile(yaw_w, 95)),
-        "rates_p50_s": float(np.median(rate_w)),
-        "rates_p25_s": float(np.percentile(rate_w, 25)),
-        "rates_p75_s": float(np.percentile(rate_w, 75)),
-        "roll_pitch_p50_s": float(np.median(roll_w)),
-    }
+    out = {"attitude_latency_p50_s": float(np.median(att_latency)),
+           "attitude_latency_p95_s": float(np.percentile(att_latency, 95)),
+           "attitude_latency_no_drift_correction_p50_s": float(np.median(raw_latency)),
+           "clock_drift_ppm": float(p[0] * 1e6)}
+    for name, cols, spread in (("yaw", ((3, 4),), math.radians(0.3)), ("rates", ((4, 5), (5, 6)), math.radians(3.0)),
+                               ("roll_pitch", ((1, 2), (2, 3)), math.radians(1.0))):
+        w = windows(cols, spread)
+        out[f"{name}_windows"] = len(w)
+        for q in (5, 25, 50, 75, 95):
+            out[f"{name}_p{q}_s"] = float(np.percentile(w, q)) if len(w) else math.nan
+    return out
+
+
+def _ms(x: float) -> str:
+    return f"{x * 1e3:.0f}"
+
+
+def print_sim_state_delay(root: Path) -> None:
+    f1 = sim_state_delay(*read_tlog(root / "f1-shipped" / "mavlink.tlog.gz"))
+    cal = sim_state_delay(*read_obs(root / "sysid" / "extnav_truth" / "obs.jsonl.gz"))
+    # ATTITUDE's rates (filtered gyro) lag its angles; on the clean sysid flight roll/pitch give the content.
+    rate_lag_s = cal["roll_pitch_p50_s"] - cal["rates_p50_s"]
+    print("\nSIM_STATE's receive delay against the least-delayed ATTITUDE mapping (drift-corrected lower envelope of "
+          "receive - time_boot_ms):")
+    print(f"  f1-shipped (daemon tlog): clock drift {f1['clock_drift_ppm']:.0f} ppm; ATTITUDE's own latency p50 "
+          f"{_ms(f1['attitude_latency_p50_s'])} ms, p95 {_ms(f1['attitude_latency_p95_s'])} ms (p50 "
+          f"{_ms(f1['attitude_latency_no_drift_correction_p50_s'])} ms without drift correction)")
+    print(f"    yaw ({f1['yaw_windows']} windows of 5 s): median {_ms(f1['yaw_p50_s'])} ms, "
+          f"IQR {_ms(f1['yaw_p25_s'])}..{_ms(f1['yaw_p75_s'])}, "
+          f"p5..p95 {_ms(f1['yaw_p5_s'])}..{_ms(f1['yaw_p95_s'])} ms")
+    print(f"    body rates ({f1['rates_windows']} windows): median {_ms(f1['rates_p50_s'])} ms + {_ms(rate_lag_s)} ms "
+          f"(ATTITUDE's rates lag its angles, sysid F2) = {_ms(f1['rates_p50_s'] + rate_lag_s)} ms, IQR "
+          f"{_ms(f1['rates_p25_s'] + rate_lag_s)}..{_ms(f1['rates_p75_s'] + rate_lag_s)}")
+    print(f"    roll/pitch: median {_ms(f1['roll_pitch_p50_s'])} ms, IQR {_ms(f1['roll_pitch_p25_s'])}.."
+          f"{_ms(f1['roll_pitch_p75_s'])} (biased: f1's EKF attitude error follows the manoeuvres)")
+    content = 0.5 * (f1["yaw_p50_s"] + f1["rates_p50_s"] + rate_lag_s) - f1["attitude_latency_p50_s"]
+    print(f"    => older than the ATTITUDE of its batch by ~{_ms(content)} ms; the rest is the daemon's read latency")
+    print(f"  sysid F2 (observer): ATTITUDE latency p50 {_ms(cal['attitude_latency_p50_s'])} ms; SIM_STATE roll/pitch "
+          f"median {_ms(cal['roll_pitch_p50_s'])} ms "
+          f"(IQR {_ms(cal['roll_pitch_p25_s'])}..{_ms(cal['roll_pitch_p75_s'])}) => "
+          f"~{_ms(cal['roll_pitch_p50_s'] - cal['attitude_latency_p50_s'])} ms older than its ATTITUDE")
 
 
 # ============================================================== main
+
+
+def fake_gate_sqrt_ratio(ekf: FakeEkf, f: Flight) -> tuple[float, float]:
+    """(max, p99) of sqrt(position test ratio) in the sequence window: XKF4.SP's counterpart."""
+    r = np.array([math.sqrt(x[3]) for x in ekf.pos_innovations if f.window_s[0] <= x[0] <= f.window_s[1]])
+    return float(r.max()), float(np.percentile(r, 99))
+
+
+def velocity_rms_m_s(f: Flight, t: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
+    sel = (t >= f.window_s[0]) & (t <= f.window_s[1])
+    return tuple(float(np.sqrt(np.mean((vel[sel, k] - np.interp(t[sel], f.t_s, f.vel_ned_m_s[:, k])) ** 2)))
+                 for k in (0, 1))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -308,40 +366,39 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--flights", nargs="*", default=["F2", "F3"], choices=sorted(FLIGHTS))
     ap.add_argument("--no-sim-state", action="store_true", help="skip the SIM_STATE delay measurement")
     ap.add_argument("--no-gate", action="store_true", help="skip reading SITL's dataflash for the gate")
-    ap.add_argument("--clean-imu", action="store_true",
-                    help="replay with SITL's noiseless IMU (SIM_ACC_RND 0) instead of the fake's default IMU errors")
     args = ap.parse_args(argv)
-    base = EkfConfig()
-    if args.clean_imu:
-        base = replace(base, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)
-    print("flight | EKF pos H rms (m): fake / SITL here / RESULTS.md | vN lag (s): fake / SITL here / RESULTS.md "
-          "| vE lag | gate rejections: fake / SITL (XKF4 SP>=1 of samples, max SP)")
+    # SITL's IMU has no noise or bias (SIM_ACC*_RND 0, SIM_ACC*_BIAS 0): that is the like-for-like fit.
+    variants = (("SITL's IMU", replace(EkfConfig(), dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)),
+                ("the fake's IMU", EkfConfig()))
+    print("EKF against SIM_STATE truth, sequence window. fake (SITL's IMU) / fake (the fake's default IMU errors) / "
+          "SITL measured here / RESULTS.md")
     for name in args.flights:
         f = load_flight(args.data, name)
-        t, pos, vel, ekf = replay(f, base)
-        fake = (position_rms_m(f, t, pos), velocity_lag_s(f, t, vel, 0), velocity_lag_s(f, t, vel, 1))
-        sitl = (position_rms_m(f, f.ekf_t_s, f.ekf_pos_m), velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 0),
-                velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 1))
         ref = SITL_RESULTS[name]
+        rows = {}
+        for label, cfg in variants:
+            t, pos, vel, ekf = replay(f, cfg)
+            rows[label] = (position_rms_m(f, t, pos), velocity_lag_s(f, t, vel, 0), velocity_lag_s(f, t, vel, 1),
+                           *velocity_rms_m_s(f, t, vel), ekf)
+        sitl = (position_rms_m(f, f.ekf_t_s, f.ekf_pos_m), velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 0),
+                velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 1), *velocity_rms_m_s(f, f.ekf_t_s, f.ekf_vel_m_s))
+        a, b = rows["SITL's IMU"], rows["the fake's IMU"]
+        print(f"{name} ({FLIGHTS[name]}):")
+        print(f"  position rms (m)  {a[0]:.3f} / {b[0]:.3f} / {sitl[0]:.3f} / {ref[0]:.3f}   "
+              f"(fake vs SITL {100 * (a[0] / ref[0] - 1):+.0f} %)")
+        print(f"  vN lag (s)        {a[1]:+.3f} / {b[1]:+.3f} / {sitl[1]:+.3f} / {ref[1]:+.3f}")
+        print(f"  vE lag (s)        {a[2]:+.3f} / {b[2]:+.3f} / {sitl[2]:+.3f} / {ref[2]:+.3f}")
+        print(f"  vN, vE rms (m/s)  {a[3]:.3f}, {a[4]:.3f} / {b[3]:.3f}, {b[4]:.3f} / {sitl[3]:.3f}, {sitl[4]:.3f}")
+        ekf = a[5]
+        smax, s99 = fake_gate_sqrt_ratio(ekf, f)
+        line = (f"  gate: fake rejected {ekf.pos_rejected} of {ekf.pos_fused + ekf.pos_rejected} "
+                f"(sqrt test ratio max {smax:.2f}, p99 {s99:.2f})")
         gate = None if args.no_gate else sitl_gate(args.data, name)
-        gate_txt = "n/a" if gate is None else f"{gate[0]} of {gate[1]} (max SP {gate[2]:.2f})"
-        print(f"{name} | {fake[0]:.3f} / {sitl[0]:.3f} / {ref[0]:.3f} "
-              f"| {fake[1]:+.3f} / {sitl[1]:+.3f} / {ref[1]:+.3f} | {fake[2]:+.3f} / {sitl[2]:+.3f} / {ref[2]:+.3f} "
-              f"| {ekf.pos_rejected} of {ekf.pos_fused + ekf.pos_rejected} / {gate_txt}")
+        if gate is not None:
+            line += f"; SITL XKF4.SP >= 1 in {gate[0]} of {gate[1]} logged samples (max SP {gate[2]:.2f})"
+        print(line)
     if not args.no_sim_state:
-        r = sim_state_delay(args.data / "f1-shipped" / "mavlink.tlog.gz")
-        print("\nSIM_STATE delay on f1-shipped (the daemon's tlog), against the least-delayed ATTITUDE mapping:")
-        print(f"  clock drift SITL vs host {r['clock_drift_ppm']:.0f} ppm; ATTITUDE's own receive latency p50 "
-              f"{r['attitude_latency_p50_s'] * 1e3:.1f} ms, p95 {r['attitude_latency_p95_s'] * 1e3:.1f} ms "
-              f"(without drift correction p50 {r['attitude_latency_no_drift_correction_p50_s'] * 1e3:.1f} ms)")
-        print(f"  from yaw ({r['yaw_windows']} windows of 5 s): median {r['yaw_p50_s'] * 1e3:.0f} ms, IQR "
-              f"{r['yaw_p25_s'] * 1e3:.0f}..{r['yaw_p75_s'] * 1e3:.0f} ms, p5..p95 {r['yaw_p5_s'] * 1e3:.0f}.."
-              f"{r['yaw_p95_s'] * 1e3:.0f} ms")
-        print(f"  from body rates: median {r['rates_p50_s'] * 1e3:.0f} ms (IQR {r['rates_p25_s'] * 1e3:.0f}.."
-              f"{r['rates_p75_s'] * 1e3:.0f}); ATTITUDE's rates lag its angles by ~14 ms (sysid), so ~"
-              f"{(r['rates_p50_s'] + 0.014) * 1e3:.0f} ms for the content")
-        print(f"  from roll/pitch: median {r['roll_pitch_p50_s'] * 1e3:.0f} ms (biased in f1 by the EKF's own "
-              "tilt errors: the dataflash shows the same apparent shift between SIM and ATT on SITL's clock)")
+        print_sim_state_delay(args.data)
     return 0
 
 
