@@ -59,6 +59,12 @@ from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_S
 
 #: EKF3's bound on the gyro bias states (GYRO_BIAS_LIMIT, rad/s).
 GYRO_BIAS_LIMIT_RAD_S = 0.5
+# EKF_STATUS_REPORT flag groups as plain ints (enum arithmetic costs more than the filter, at 200 Hz).
+_FLAG_ATTITUDE = int(EkfFlags.ATTITUDE)
+_FLAGS_VERTICAL = int(EkfFlags.VELOCITY_VERT | EkfFlags.POS_VERT_ABS)
+_FLAGS_HORIZONTAL = int(EkfFlags.VELOCITY_HORIZ | EkfFlags.POS_HORIZ_REL | EkfFlags.PRED_POS_HORIZ_REL)
+_FLAGS_ABSOLUTE = int(EkfFlags.POS_HORIZ_ABS | EkfFlags.PRED_POS_HORIZ_ABS)
+_FLAG_CONST_POS = int(EkfFlags.CONST_POS_MODE)
 
 
 @dataclass(frozen=True)
@@ -871,15 +877,15 @@ class FakeEkf:
             yaw = ahrs_yaw_rad
         healthy = self.ext_nav_healthy(t_s)
         aligned = self.yaw_aligned if yaw_source == EK3_SRC_EXTNAV else True
-        flags = EkfFlags.ATTITUDE if aligned else 0
+        flags = _FLAG_ATTITUDE if aligned else 0
         if v_valid:
-            flags |= EkfFlags.VELOCITY_VERT | EkfFlags.POS_VERT_ABS
+            flags |= _FLAGS_VERTICAL
         if h_valid:
-            flags |= EkfFlags.VELOCITY_HORIZ | EkfFlags.POS_HORIZ_REL | EkfFlags.PRED_POS_HORIZ_REL
+            flags |= _FLAGS_HORIZONTAL
             if self.origin is not None:
-                flags |= EkfFlags.POS_HORIZ_ABS | EkfFlags.PRED_POS_HORIZ_ABS
+                flags |= _FLAGS_ABSOLUTE
         elif not self._have_position:
-            flags |= EkfFlags.CONST_POS_MODE
+            flags |= _FLAG_CONST_POS
         # Variance grows while dead-reckoning; ArduPilot's failsafe threshold is 0.8.
         if self._last_ext_t_s is not None and posxy_source == EK3_SRC_EXTNAV:
             age_s = max(0.0, t_s - self._last_ext_t_s - self.config.ext_nav_timeout_s)
