@@ -66,6 +66,8 @@ ARMABLE_MODES = frozenset(
     {CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.POSHOLD}
 )
 
+#: GUID_OPTIONS bit 4, DoNotStabilizePositionXY (ModeGuided::stabilizing_pos_xy).
+GUID_OPTIONS_NO_POSITION_XY = 16
 POS_P_PER_S = 0.8
 POS_Z_P_PER_S = 1.0
 TAKEOFF_DONE_M = 0.3
@@ -365,7 +367,9 @@ class FlightControl:
             if belief.landed and vel[2] >= 0.0:
                 return MotionCommand(velocity_ned_m_s=(0.0, 0.0, 0.0))
             yaw, yaw_rate, follow = self._yaw_for(belief, target, travel=(vel[0], vel[1]))
-            return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow)
+            stabilize = not int(self.params.get("GUID_OPTIONS")) & GUID_OPTIONS_NO_POSITION_XY
+            return MotionCommand(velocity_ned_m_s=vel, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, yaw_follows_travel=follow,
+                                 stabilize_position=stabilize)
         if target.kind == "takeoff":
             if abs(belief.down_m - target.down_m) < TAKEOFF_DONE_M:
                 self._taking_off = False

@@ -46,6 +46,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ARMING_CHECK", 1, ParamType.INT32, "0 skips the pre-arm checks"),
     ParamSpec("DISARM_DELAY", 10, ParamType.INT8, "auto-disarm after this many s landed (0: never)"),
     ParamSpec("GUID_TIMEOUT", 3.0, ParamType.REAL32, "GUIDED velocity/yaw-rate command lifetime (s)"),
+    ParamSpec("GUID_OPTIONS", 0, ParamType.INT32,
+              "bit 4 (16): velocity targets do not stabilise position (no pull back to the integrated target)"),
     ParamSpec("FS_GCS_ENABLE", 0, ParamType.INT8),
     ParamSpec("FS_GCS_TIMEOUT", 5.0, ParamType.REAL32),
     ParamSpec("FS_EKF_ACTION", 1, ParamType.INT8, "on EKF position loss when armed: 1 LAND, 2 ALT_HOLD"),

@@ -336,7 +336,10 @@ class MotionCommand:
     instead of tracking ``velocity_ned_m_s`` horizontally; the "ideal" model ignores it and tracks
     the velocity (the flight-mode logic's square-root position controller). ``horizontal_free``
     means no horizontal control at all (level attitude, the vehicle drifts with the air, as in
-    ALT_HOLD with centred sticks or when the EKF has no position).
+    ALT_HOLD with centred sticks or when the EKF has no position). ``stabilize_position`` False
+    (GUIDED with GUID_OPTIONS bit 4, DoNotStabilizePositionXY): the "arducopter" model keeps its
+    position target on the believed position while tracking a velocity (AC_PosControl
+    stop_pos_xy_stabilisation), so a jump of the EKF's position is not flown back.
     """
 
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -347,6 +350,7 @@ class MotionCommand:
     yaw_follows_travel: bool = False
     position_offset_ne_m: tuple[float, float] | None = None
     speed_max_m_s: float | None = None
+    stabilize_position: bool = True
 
 
 @dataclass
@@ -712,6 +716,8 @@ class Vehicle:
             v_cmd = (command.velocity_ned_m_s[0], command.velocity_ned_m_s[1])
             accel = shape_vel_accel_xy(v_cmd, vel, accel, cfg.wpnav_accel_m_s2, cfg.psc_jerk_xy_m_s3, dt_s)
         c.accel_desired_n_m_s2, c.accel_desired_e_m_s2 = accel
+        if command.position_offset_ne_m is None and not command.stabilize_position:
+            c.pos_target_n_m, c.pos_target_e_m = pn, pe  # stop_pos_xy_stabilisation
         # Position loop (AC_P_2D, square-root limited by the correction acceleration).
         c.pos_error_n_m, c.pos_error_e_m = c.pos_target_n_m - pn, c.pos_target_e_m - pe
         corr_n, corr_e = sqrt_controller_xy(

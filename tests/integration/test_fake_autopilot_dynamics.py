@@ -360,3 +360,38 @@ def test_do_reposition_command_int_flies_to_a_location(lockstep):
     p = lockstep.ap.truth().pose
     assert math.hypot(p.north_m - 30.0, p.east_m + 20.0) < 0.3
     assert p.down_m == pytest.approx(-12.0, abs=0.3)
+
+
+@pytest.mark.parametrize("guid_options", [0, 16])
+def test_guided_velocity_holds_the_integrated_position_target_unless_guid_options_bit_4(lockstep_factory,
+                                                                                       guid_options):
+    """ArduCopter GUIDED integrates the velocity target into a position target and holds the EKF's
+    position on it (ModeGuided::velaccel_control_run, GUID_OPTIONS 0): when the external position
+    is corrected by 1.5 m, the vehicle flies back until the EKF says it is where it was, although
+    the velocity commanded is zero. With GUID_OPTIONS bit 4 (DoNotStabilizePositionXY) the target
+    follows the EKF's position (stop_pos_xy_stabilisation); the vehicle still moves by what the EKF
+    took of the correction as velocity, which the velocity loop cancels."""
+    ls = lockstep_factory(FakeAutopilotConfig.ideal(params={"GUID_OPTIONS": guid_options}))
+    offset, reset = [0.0], [0]
+    each = _hover_with_estimates(ls, offset, reset)
+    ls.ready_to_fly(each)
+    ls.take_off(10.0, each)
+
+    def hover():
+        each()
+        _velocity(ls, 0.0, 0.0, mask=TYPE_MASK_VELOCITY)
+
+    ls.run(3.0, hover)
+    before_ekf = ls.ap.knowledge().position_ned_m[0]
+    offset[0] = 1.5  # our estimate now says 1.5 m further north than before
+    ls.run(10.0, hover)
+    ekf = ls.ap.knowledge().position_ned_m[0]
+    target = ls.ap.vehicle.controller.pos_target_n_m
+    if guid_options & 16:
+        # On the belief (to the last physics step). The vehicle is flown back all the same, through
+        # the velocity loop (here 1.7 m): the EKF takes a correction in partly as velocity. So the
+        # option is no cure for corrections; they have to reach the EKF smoothly.
+        assert target == pytest.approx(ekf, abs=0.02)
+    else:
+        assert ekf - before_ekf == pytest.approx(0.0, abs=0.25)  # flown back onto the target
+        assert target == pytest.approx(before_ekf, abs=0.05)
