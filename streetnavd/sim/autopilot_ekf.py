@@ -465,8 +465,9 @@ class FakeEkf:
         return result
 
     def fuse_external_yaw(self, t_s: float, yaw_rad: float, ang_err_rad: float | None = None) -> None:
-        """External-navigation yaw received at ``t_s`` (EK3_SRC1_YAW=6). The first one aligns the heading."""
-        noise = floored_noise(ang_err_rad or None, self.tuning.viso_yaw_noise_rad, 1.5)
+        """External-navigation yaw received at ``t_s`` (EK3_SRC1_YAW=6). The first one aligns the heading.
+        Its noise: the reported error floored at VISO_YAW_M_NSE, and at 5 deg (EKF3 writeExtNavData)."""
+        noise = max(floored_noise(ang_err_rad or None, self.tuning.viso_yaw_noise_rad, 1.5), math.radians(5.0))
         if not self._yaw_aligned:
             self._align_yaw(wrap_angle_rad(yaw_rad), noise)
             return
