@@ -761,7 +761,7 @@ class DaemonCore:
     def link_counters(self) -> dict[str, int]:
         """The link's counts of bad input (malformed, non-finite, unsigned, handler errors) and reconnects."""
         st = self.link.state
-        out = {k: int(getattr(st, k, 0)) for k in ("bad_data", "bad_values", "signature_rejections",
+        out = {k: int(getattr(st, k, 0)) for k in ("bad_data", "bad_prefix", "bad_values", "signature_rejections",
                                                    "handler_errors", "foreign_component")}
         out["reconnects"] = int(getattr(self.link, "reconnects", 0))
         return out

@@ -78,6 +78,9 @@ class AutopilotState:
     statustext: deque = field(default_factory=lambda: deque(maxlen=20))
     acks: deque = field(default_factory=lambda: deque(maxlen=20))
     bad_data: int = 0
+    #: Of those, bytes outside any frame ("Bad prefix": pymavlink reports up to 8 a time), such as
+    #: ArduPilot SITL's console text on SERIAL0 at boot (23 on every SITL flight: harmless).
+    bad_prefix: int = 0
     signature_rejections: int = 0
     bad_values: int = 0  # well-formed messages with NaN/inf where numbers belong: dropped
     foreign_component: int = 0  # telemetry from a component other than the autopilot: ignored
@@ -262,8 +265,14 @@ class VehicleLink:
         st = self.state
         if kind == "BAD_DATA":
             st.bad_data += 1
-            if "signature" in str(getattr(msg, "reason", "")).lower():
+            reason = str(getattr(msg, "reason", "")).lower()
+            if "signature" in reason:
                 st.signature_rejections += 1
+            elif "bad prefix" in reason:
+                st.bad_prefix += 1
+                if st.bad_prefix <= 3:  # say what it is once or twice (console text reads as text)
+                    raw = bytes(getattr(msg, "data", b""))
+                    _log.info("link_noise", first_bytes=raw[:32].hex(), text=raw[:32].decode("ascii", "replace"))
             return
         src = msg.get_srcSystem()
         if src != self.system_id:

@@ -56,3 +56,32 @@ def test_altitude_is_followed_while_global_position_int_is_missing(link):
     assert link.state.alt_m == pytest.approx(81.0)
     link._handle(_altitude(1, 78.0), 5.6)  # ... until it has been gone for a second
     assert link.state.alt_m == pytest.approx(78.0) and link.state.alt_t_s == 5.6
+
+
+def test_console_text_between_frames_is_counted_as_noise_not_lost_frames():
+    """ArduPilot SITL writes its boot text on SERIAL0, the daemon's port (23 BAD_DATA on every SITL
+    flight, docs/sitl-forensics.md): bytes outside any frame are counted apart (bad_prefix), and
+    the frames around them still arrive."""
+    import socket
+
+    rx = VehicleLink("udpin:127.0.0.1:0")
+    try:
+        port = rx.conn.port.getsockname()[1]
+        d = dialect_module()
+        mav = d.MAVLink(None, srcSystem=1, srcComponent=1)
+        hb = mav.heartbeat_encode(2, 3, 0, 4, 3).pack(mav)
+        text = b"Init ArduCopter V4.7.0-dev\nFree RAM: 131072\n"
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(text + hb, ("127.0.0.1", port))
+        tx.close()
+        got = []
+        for _ in range(50):
+            got += [m.get_type() for m in rx.poll(0.0)]
+            if "HEARTBEAT" in got:
+                break
+        assert "HEARTBEAT" in got
+        # (a datagram's leading text is one BAD_DATA here; a TCP stream gives one per <= 8 bytes)
+        assert rx.state.bad_prefix == rx.state.bad_data >= 1
+        assert rx.state.signature_rejections == 0
+    finally:
+        rx.conn.close()
