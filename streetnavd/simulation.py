@@ -173,6 +173,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     settled_since: float | None = None
     mission_start_t: float | None = None
     hover_d: list[float] = []  # true distance from the last waypoint while hovering (hover_measure_s)
+    tilt_deg: list[float] = []  # the true tilt at each navigated mission frame's exposure
     n_ticks = round(opts.max_time_s / opts.tick_s)
     try:
         for k in range(n_ticks):
@@ -204,6 +205,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 if r is not None:
                     if mission_start_t is None and r.flying:
                         mission_start_t = t
+                    if r.flying:
+                        tilt_deg.append(math.degrees(math.acos(min(1.0, math.cos(pose_exp.roll_rad)
+                                                                   * math.cos(pose_exp.pitch_rad)))))
                     ev.add(FrameRecord(t_exp, (r.north_m, r.east_m), (pose_exp.north_m, pose_exp.east_m), r.mode,
                                        r.fix_applied, ms, climb=not r.flying,
                                        fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp)))
@@ -283,6 +287,10 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "mean_distance_m": round(float(np.mean(hover_d)), 3),
                                         "max_distance_m": round(float(np.max(hover_d)), 3)},
         dynamics=opts.dynamics,
+        # The camera's true tilt over the mission's frames: what the navigator was right at.
+        tilt_deg=None if not tilt_deg else {"p50": round(float(np.percentile(tilt_deg, 50)), 2),
+                                            "p95": round(float(np.percentile(tilt_deg, 95)), 2),
+                                            "max": round(float(np.max(tilt_deg)), 2)},
         guidance_overrides=dict(opts.guidance_overrides),
         vibration_deg=(round(math.degrees(ap_cfg.vehicle.vibration_peak_rad), 3)),
         wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
