@@ -665,8 +665,10 @@ class DaemonCore:
         # The heading is the navigator's (the AHRS's corrected by what the fixes and the kerbs
         # measured), the frame the positions are in: an autopilot that fuses it (EK3_SRC1_YAW=6)
         # learns the true heading; sent back as it came, it would only confirm its own.
+        vel = getattr(result, "velocity_ne_m_s", None)
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
-                                result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2)
+                                result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,
+                                velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0))
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint
         if self.flight_log is not None:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from streetnavd.attitude_history import AttitudeHistory, AttitudeSample
+from streetnavd.core.geometry import rotation_ned_from_body
 from streetnavd.core.guidance import Setpoint
 from streetnavd.errors import InputError
 from streetnavd.log import get_logger
@@ -417,8 +418,13 @@ class VehicleLink:
 
     def send_estimate(self, usec: int, north_m: float, east_m: float, down_m: float, roll_rad: float,
                       pitch_rad: float, yaw_rad: float, cov_ne_m2: np.ndarray, sigma_down_m: float = 1.0,
-                      sigma_att_rad: float = 0.05, valid: bool = True) -> None:
-        """Position estimate in local NED with its covariance (VISION_POSITION_ESTIMATE or ODOMETRY)."""
+                      sigma_att_rad: float = 0.05, valid: bool = True,
+                      velocity_ned_m_s: tuple[float, float, float] | None = None) -> None:
+        """Position estimate in local NED with its covariance (VISION_POSITION_ESTIMATE or ODOMETRY).
+
+        ODOMETRY also carries ``velocity_ned_m_s`` when given, in the body frame (child frame
+        BODY_FRD, rotated by the attitude sent with it, as ArduPilot's handle_odometry rotates it
+        back): fused with EK3_SRC1_VELXY=6, it gives the EKF a velocity that does not lag."""
         if self.estimate_kind == "odometry":
             quality = 0 if not valid else max(1, min(100, round(100 * math.exp(-math.sqrt(
                 max(0.0, float(np.trace(cov_ne_m2)) / 2.0)) / 3.0))))
@@ -426,7 +432,11 @@ class VehicleLink:
                 quality = -1
             q = _quaternion(roll_rad, pitch_rad, yaw_rad)
             nan = float("nan")
-            self.mav.odometry_send(usec, 20, 12, north_m, east_m, down_m, q, nan, nan, nan, nan, nan, nan,
+            vb = (nan, nan, nan)
+            if velocity_ned_m_s is not None and all(math.isfinite(v) for v in velocity_ned_m_s):
+                vb = tuple(float(x) for x in rotation_ned_from_body(roll_rad, pitch_rad, yaw_rad).T
+                           @ np.asarray(velocity_ned_m_s, dtype=float))
+            self.mav.odometry_send(usec, 20, 12, north_m, east_m, down_m, q, *vb, nan, nan, nan,
                                    [nan] * 21, [nan] * 21, self.reset_counter, 0, quality)
             self._count("ODOMETRY")
             return

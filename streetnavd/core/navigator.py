@@ -108,6 +108,8 @@ class NavResult:
     health: str = "ok"
     flying: bool = True  # False while climbing to the mission height (estimate only, no guidance)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    #: The estimate's horizontal velocity (NED, m/s; VO's, smoothed) or None: ODOMETRY carries it.
+    velocity_ne_m_s: tuple[float, float] | None = None
 
 
 @dataclass
@@ -364,6 +366,7 @@ class Navigator:
             setpoint=setpoint, fix_applied=fix_applied, mission_complete=self.complete,
             vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, health=health, flying=fly,
             diagnostics=diag,
+            velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
         )
 
     def _vo_health(self, vo: Any, t_s: float) -> str:

@@ -175,7 +175,7 @@ def test_static_estimates_carry_the_missions_start_heading():
         def attitude_at(self, t):
             return AttitudeSample(t, 0.0, 0.0, math.radians(85.0))
 
-        def send_estimate(self, t_us, n, e, d, roll, pitch, yaw, cov):
+        def send_estimate(self, t_us, n, e, d, roll, pitch, yaw, cov, **kw):
             self.yaws.append(math.degrees(yaw))
             super().send_estimate()
 

@@ -3,6 +3,8 @@ ALTITUDE stands in for GLOBAL_POSITION_INT (PX4 without a global position)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from streetnavd.mavlink.connection import dialect_module
@@ -85,3 +87,31 @@ def test_console_text_between_frames_is_counted_as_noise_not_lost_frames():
         assert rx.state.signature_rejections == 0
     finally:
         rx.conn.close()
+
+
+def test_odometry_carries_the_velocity_in_the_body_frame_of_its_attitude():
+    """ODOMETRY (frame LOCAL_FRD 20, child BODY_FRD 12) with the estimate's velocity: rotated back
+    by the message's own attitude, as ArduPilot's handle_odometry does, it is the NED velocity."""
+    import numpy as np
+
+    from streetnavd.core.geometry import rotation_ned_from_body
+
+    rx = VehicleLink("udpin:127.0.0.1:0")
+    port = rx.conn.port.getsockname()[1]
+    tx = VehicleLink(f"udpout:127.0.0.1:{port}", estimate="odometry")
+    try:
+        roll, pitch, yaw = 0.3, -0.2, 2.0
+        tx.send_estimate(1_000_000, 10.0, -5.0, -100.0, roll, pitch, yaw, np.eye(2), velocity_ned_m_s=(6.0, -8.0, 0.0))
+        tx.send_estimate(1_050_000, 10.0, -5.0, -100.0, roll, pitch, yaw, np.eye(2))  # no velocity: NaN
+        got = []
+        for _ in range(100):
+            got += [m for m in rx.poll(0.0) if m.get_type() == "ODOMETRY"]
+            if len(got) == 2:
+                break
+        assert len(got) == 2 and got[0].frame_id == 20 and got[0].child_frame_id == 12
+        v_ned = rotation_ned_from_body(roll, pitch, yaw) @ np.array([got[0].vx, got[0].vy, got[0].vz])
+        assert v_ned == pytest.approx([6.0, -8.0, 0.0], abs=1e-4)
+        assert all(math.isnan(v) for v in (got[1].vx, got[1].vy, got[1].vz))
+    finally:
+        rx.conn.close()
+        tx.close()

@@ -93,7 +93,7 @@ class AttitudeLink(RecordingLink):
     def use_gyro_heading(self, anchor):
         self.hist.use_gyro_heading(anchor)
 
-    def send_estimate(self, usec, n, e, d, roll, pitch, yaw, cov):
+    def send_estimate(self, usec, n, e, d, roll, pitch, yaw, cov, **kw):
         self.sent_yaws.append(("estimate", round(yaw, 12)))
         self.last_sent = yaw
         super().send_estimate()
