@@ -93,6 +93,9 @@ class SimOptions:
     vibration_deg: float | None = None
     #: Wind (2 m/s mean, 0.7 m/s gusts by default). False: still air, as ArduPilot SITL by default.
     wind: bool = True
+    #: What carries the estimate (the config's mavlink.estimate): vision_position_estimate or
+    #: odometry (with VO's velocity; fused as velocity with EK3_SRC1_VELXY=6).
+    estimate_message: str = "vision_position_estimate"
     #: GuidanceParams fields to override (LEGACY_GUIDANCE: the guidance flown on real SITL).
     guidance_overrides: Mapping[str, float] = field(default_factory=dict)
 
@@ -135,7 +138,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     ap = FakeAutopilot(ap_cfg, links=["udpin:127.0.0.1:0"], clock=clock, signing_key=opts.signing_key,
                        require_signing=opts.signing_key is not None)
     port = ap.link_ports()[0]
-    link = VehicleLink(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191, signing_key=opts.signing_key,
+    link = VehicleLink(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191, estimate=opts.estimate_message,
+                       signing_key=opts.signing_key,
                        require_signing=opts.signing_key is not None)
     nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks))
     if opts.guidance_overrides:
@@ -287,6 +291,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "mean_distance_m": round(float(np.mean(hover_d)), 3),
                                         "max_distance_m": round(float(np.max(hover_d)), 3)},
         dynamics=opts.dynamics,
+        estimate_message=opts.estimate_message,
         # The camera's true tilt over the mission's frames: what the navigator was right at.
         tilt_deg=None if not tilt_deg else {"p50": round(float(np.percentile(tilt_deg, 50)), 2),
                                             "p95": round(float(np.percentile(tilt_deg, 95)), 2),

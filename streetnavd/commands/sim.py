@@ -80,6 +80,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                    help="fake autopilot parameter at boot, e.g. EK3_SRC1_YAW=6 (repeatable)")
     g.add_argument("--hover-s", type=bounded_float(0.0, 300.0), default=0.0,
                    help="after the mission, hover this long and report how well it holds (report key hover)")
+    g.add_argument("--estimate", choices=("vision_position_estimate", "odometry"), default="vision_position_estimate",
+                   help="what carries the estimate (mavlink.estimate); odometry also carries VO's velocity, "
+                        "fused with --autopilot-param EK3_SRC1_VELXY=6")
     g.add_argument("--legacy-guidance", action="store_true",
                    help="the guidance flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
                         "braking without the vehicle's lag, hold gain 0.6): to see the loops it made")
@@ -104,7 +107,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
             "camera_latency_s": None if latency is None else latency / 1000.0,
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
-            "core_overrides": core}
+            "core_overrides": core, "estimate_message": args.estimate}
 
 
 def run(args: argparse.Namespace) -> int:
