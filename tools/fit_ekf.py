@@ -2,10 +2,12 @@
 """Replay ArduCopter SITL's own external-navigation flights through the fake autopilot's EKF, and measure
 SIM_STATE's transport delay on a real SITL link.
 
-    .venv/bin/python tools/fit_ekf.py [--data /work/shared/data/sitl] [--flights F2 F3] [--no-sim-state]
+    .venv/bin/python tools/fit_ekf.py [--data /work/shared/data/sitl] [--flights F2 F3 F4] [--no-sim-state]
+                                      [--no-gate] [--no-f1]
 
-For the sysid flights F2 (``extnav_truth/``: VISION_POSITION_ESTIMATE = truth, 20 Hz) and F3
-(``extnav_truth_delayed/``: the same 100 ms late with 0.3 m noise) it rebuilds the true trajectory from
+For the sysid flights F2 (``extnav_truth/``: VISION_POSITION_ESTIMATE = truth, 20 Hz), F3
+(``extnav_truth_delayed/``: the same 100 ms late with 0.3 m noise) and F4 (``odometry_velocity/``: ODOMETRY
+with velocity, EK3_SRC1_VELXY 6) it rebuilds the true trajectory from
 SIM_STATE (obs.jsonl.gz, timed by the ATTITUDE of the same batch on SITL's clock), feeds
 :class:`streetnavd.sim.autopilot_ekf.FakeEkf` the accelerometer that trajectory implies (200 Hz) and the
 vision messages SITL got (vision.jsonl.gz, at their send times, with their values), and prints the EKF's
@@ -14,9 +16,19 @@ the same way, and RESULTS.md's numbers). The gate: samples the fake rejected aga
 SITL logged (dataflash XKF4.SP = sqrt(position test ratio); >= 1 is a rejection).
 
 The fake is replayed twice: with SITL's IMU (no noise, no bias: SIM_ACC*_RND 0, the like-for-like fit)
-and with the fake's default IMU errors. Output of the committed version: F2 0.102 m rms (SITL 0.085), vN lag
--0.015 s (-0.020); F3 0.412 m (0.418), +0.050 s (+0.055); F3 gate: 0 rejections in both, sqrt test ratio
-max 0.81 / p99 0.62 (SITL XKF4.SP max 0.82, p99 0.62).
+and with the fake's default IMU errors. Output of the committed version (SITL's IMU; SITL in brackets): F2
+0.101 m rms (0.085), vN lag -0.020 s (-0.020); F3 0.412 m (0.418), +0.055 s (+0.055), vE +0.025 (+0.030);
+F4 0.098 m (0.138); F3 gate: 0 rejections in both, sqrt test ratio max 0.80 / p99 0.62 (SITL XKF4.SP max
+0.82, p99 0.62).
+
+The EKF's tilt error (ATTITUDE roll/pitch - SIM_STATE's, rms in the sequence window, where the sysid
+flights lean to 30 deg): F2 0.03 / 0.04 deg (SITL 0.06 / 0.05), F3 0.15 / 0.21 (0.19 / 0.30), F4 0.03 / 0.05
+(0.07 / 0.08). And the point of it, the streetnavd flight f1 (``--no-f1`` skips it): the daemon's own
+VISION_POSITION_ESTIMATE messages from ``f1-shipped/mavlink.tlog.gz`` (at their send times, with the posErr
+their covariance gives) replayed open loop through the fake EKF driven by SIM_STATE's motion (timed like
+the truth below): its tilt error in flight is 0.98 / 0.90 deg rms roll / pitch against SITL's own ATTITUDE
+error of 1.22 / 1.07 deg (-20 / -15 %), correlated with it at 0.89 / 0.87; its position 4.99 m rms above
+90 m (SITL's EKF 5.11 m), innovations 2.15 / 2.19 m rms (SITL 2.16 / 2.20).
 
 Then (``--no-sim-state`` skips it) the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the daemon's
 received messages with receive times): ATTITUDE is stamped by time_boot_ms; the drift-corrected lower
@@ -56,6 +68,10 @@ PHYSICS_DT_S = 0.005
 # ============================================================== loading
 
 
+def wrap_rad(x: np.ndarray) -> np.ndarray:
+    return np.remainder(np.asarray(x) + np.pi, 2.0 * np.pi) - np.pi
+
+
 def _jsonl(path: Path):
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "rt") as f:
@@ -84,6 +100,10 @@ class Flight:
     pos_ned_m: np.ndarray  # (n, 3)
     vel_ned_m_s: np.ndarray  # (n, 3)
     yaw_rad: np.ndarray  # unwrapped
+    roll_rad: np.ndarray  # SIM_STATE's
+    pitch_rad: np.ndarray
+    #: ATTITUDE - SIM_STATE (roll, pitch) of the same batch (n, 2): SITL's EKF attitude error.
+    sitl_att_err_rad: np.ndarray
     ekf_t_s: np.ndarray  # LOCAL_POSITION_NED, same timeline
     ekf_pos_m: np.ndarray  # (m, 2)
     ekf_vel_m_s: np.ndarray  # (m, 2)
@@ -95,18 +115,18 @@ class Flight:
 def load_flight(root: Path, name: str) -> Flight:
     folder = root / "sysid" / FLIGHTS[name]
     origin = None
-    last_att_boot = None
+    last_att = None
     truth, ekf, att_pairs = [], [], []
     for d in _jsonl(folder / "obs.jsonl.gz"):
         kind = d["mavpackettype"]
         if kind == "ATTITUDE":
-            last_att_boot = (d["time_boot_ms"] / 1000.0, d["_tm"])
-            att_pairs.append(last_att_boot)
+            last_att = (d["time_boot_ms"] / 1000.0, d["_tm"], d["roll"], d["pitch"])
+            att_pairs.append(last_att[:2])
         elif kind == "GPS_GLOBAL_ORIGIN" and origin is None:
             origin = (d["latitude"], d["longitude"])
-        elif kind == "SIM_STATE" and last_att_boot is not None and d["_tm"] - last_att_boot[1] < 0.005:
-            truth.append((last_att_boot[0], d["lat_int"], d["lon_int"], d["alt"], d["vn"], d["ve"], d["vd"],
-                          d["yaw"]))
+        elif kind == "SIM_STATE" and last_att is not None and d["_tm"] - last_att[1] < 0.005:
+            truth.append((last_att[0], d["lat_int"], d["lon_int"], d["alt"], d["vn"], d["ve"], d["vd"],
+                          d["yaw"], d["roll"], d["pitch"], last_att[2], last_att[3]))
         elif kind == "LOCAL_POSITION_NED":
             ekf.append((d["time_boot_ms"] / 1000.0, d["x"], d["y"], d["vx"], d["vy"]))
     assert origin is not None, "no GPS_GLOBAL_ORIGIN in obs.jsonl.gz"
@@ -128,6 +148,9 @@ def load_flight(root: Path, name: str) -> Flight:
         pos_ned_m=np.column_stack([north, east, down]),
         vel_ned_m_s=tr[:, 4:7],
         yaw_rad=np.unwrap(tr[:, 7]),
+        roll_rad=tr[:, 8],
+        pitch_rad=tr[:, 9],
+        sitl_att_err_rad=wrap_rad(tr[:, 10:12] - tr[:, 8:10]),
         ekf_t_s=ek[:, 0] + np.polyval(p, ek[:, 0]),
         ekf_pos_m=ek[:, 1:3],
         ekf_vel_m_s=ek[:, 3:5],
@@ -140,9 +163,58 @@ def load_flight(root: Path, name: str) -> Flight:
 # ============================================================== replay
 
 
+@dataclass
+class Replay:
+    t_s: np.ndarray
+    pos_m: np.ndarray  # (n, 2) reported position
+    vel_m_s: np.ndarray  # (n, 2) reported velocity
+    att_err_rad: np.ndarray  # (n, 2) reported roll, pitch - truth (the EKF's tilt error as ATTITUDE shows it)
+    ekf: FakeEkf
+
+
+#: Above the ground level of the log's start by this much, the vehicle is flying (EKF3's onGround off).
+IN_AIR_M = 0.5
+
+
+def run_ekf(config: EkfConfig, tuning: EkfTuning, truth_t_s: np.ndarray, pos_ned_m: np.ndarray,
+            vel_ned_m_s: np.ndarray, yaw_rad: np.ndarray, pitch_rad: np.ndarray, messages: list[tuple],
+            seed: int = 0) -> Replay:
+    """The fake EKF driven by a true motion (200 Hz accelerometer and gyro from the truth's velocity and yaw,
+    no feedback into the motion; on the ground below IN_AIR_M) and fed ``messages``: (receive time,
+    (x, y, z), reset_counter, VISO_TYPE, posErr or None, yaw or None, velocity NED or None), sorted by time."""
+    ekf = FakeEkf(config, np.random.default_rng(seed), tuning)
+    ekf.set_origin(GeoOrigin(56.469, 84.948, 120.0))
+    msg_t = np.array([m[0] for m in messages])
+    t0 = max(truth_t_s[0], msg_t[0]) + 0.05
+    grid = np.arange(t0, truth_t_s[-1], PHYSICS_DT_S)
+    vel = np.column_stack([np.interp(grid, truth_t_s, vel_ned_m_s[:, k]) for k in range(3)])
+    acc = np.vstack([np.zeros((1, 3)), np.diff(vel, axis=0) / PHYSICS_DT_S])
+    yaw = np.interp(grid, truth_t_s, yaw_rad)
+    pitch = np.interp(grid, truth_t_s, pitch_rad)
+    rate = np.concatenate(([0.0], np.diff(yaw) / PHYSICS_DT_S))
+    on_ground = -np.interp(grid, truth_t_s, pos_ned_m[:, 2]) < -pos_ned_m[0, 2] + IN_AIR_M
+    j = int(np.searchsorted(msg_t, grid[0]))
+    out_p, out_v, out_a = [], [], []
+    for i, t in enumerate(grid):
+        ekf.predict(PHYSICS_DT_S, tuple(vel[i]), float(t), 0.0, accel_ned_m_s2=tuple(acc[i]),
+                    gyro_yaw_rate_rad_s=float(rate[i]), true_yaw_rad=float(yaw[i]), compass_yaw_rad=float(yaw[i]),
+                    on_ground=bool(on_ground[i]))
+        while j < len(messages) and msg_t[j] <= t:
+            _, xyz, reset_counter, viso_type, pos_err, yaw_m, vel_m = messages[j]
+            ekf.fuse_external(float(t), xyz, reset_counter, viso_type, pos_err, yaw_m, None)
+            if vel_m is not None and tuning.velxy_source == EK3_SRC_EXTNAV:
+                ekf.fuse_external_velocity(float(t), vel_m)
+            j += 1
+        out_p.append(ekf.position_ned_m())
+        vn, ve, _ = ekf.velocity_ned_m_s()
+        out_v.append((vn, ve))
+        out_a.append(ekf.attitude_error_rad(float(pitch[i]), float(yaw[i])))
+    return Replay(grid, np.array(out_p), np.array(out_v), np.array(out_a), ekf)
+
+
 def replay(f: Flight, config: EkfConfig, seed: int = 0, viso_delay_s: float | None = None,
-           link_latency_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, FakeEkf]:
-    """The fake EKF on the flight's accelerometer and vision messages: (t, position (n,2), velocity (n,2))."""
+           link_latency_s: float = 0.0) -> Replay:
+    """The fake EKF on a sysid flight's accelerometer and vision messages."""
     p = f.params
     tuning = EkfTuning(
         viso_delay_s=(p.get("VISO_DELAY_MS", 10.0) / 1000.0) if viso_delay_s is None else viso_delay_s,
@@ -154,34 +226,13 @@ def replay(f: Flight, config: EkfConfig, seed: int = 0, viso_delay_s: float | No
         yaw_source=int(p.get("EK3_SRC1_YAW", EK3_SRC_COMPASS)),
     )
     config = replace(config, pos_i_gate=p.get("EK3_POS_I_GATE", config.pos_i_gate),
-                     acc_p_nse_m_s2=config.acc_p_nse_m_s2, tau_output_s=p.get("EK3_TAU_OUTPUT", 25) / 100.0)
-    ekf = FakeEkf(config, np.random.default_rng(seed), tuning)
-    ekf.set_origin(GeoOrigin(56.469, 84.948, 120.0))
+                     acc_p_nse_m_s2=p.get("EK3_ACC_P_NSE", config.acc_p_nse_m_s2),
+                     gyro_p_nse_rad_s=p.get("EK3_GYRO_P_NSE", config.gyro_p_nse_rad_s),
+                     tau_output_s=p.get("EK3_TAU_OUTPUT", 25) / 100.0)
     vis = [v for v in f.vision if v.get("msg", "VISION_POSITION_ESTIMATE") in ("VISION_POSITION_ESTIMATE", "ODOMETRY")]
-    vis_t = np.array([v["tm"] for v in vis]) + link_latency_s
-    t0 = max(f.t_s[0], vis_t[0]) + 0.05
-    grid = np.arange(t0, f.t_s[-1], PHYSICS_DT_S)
-    vel = np.column_stack([np.interp(grid, f.t_s, f.vel_ned_m_s[:, k]) for k in range(3)])
-    acc = np.vstack([np.zeros((1, 3)), np.diff(vel, axis=0) / PHYSICS_DT_S])
-    yaw = np.interp(grid, f.t_s, f.yaw_rad)
-    rate = np.concatenate(([0.0], np.diff(yaw) / PHYSICS_DT_S))
-    j = int(np.searchsorted(vis_t, grid[0]))
-    out_t, out_p, out_v = [], [], []
-    for i, t in enumerate(grid):
-        ekf.predict(PHYSICS_DT_S, tuple(vel[i]), float(t), 0.0, accel_ned_m_s2=tuple(acc[i]),
-                    gyro_yaw_rate_rad_s=float(rate[i]), true_yaw_rad=float(yaw[i]), compass_yaw_rad=float(yaw[i]))
-        while j < len(vis) and vis_t[j] <= t:
-            v = vis[j]
-            ekf.fuse_external(float(t), (v["x"], v["y"], v["z"]), 0, 1, None, v.get("yaw"), None)
-            if "vn" in v and tuning.velxy_source == EK3_SRC_EXTNAV:
-                ekf.fuse_external_velocity(float(t), (v["vn"], v["ve"], v["vd"]))
-            j += 1
-        n, e = ekf.position_ned_m()
-        vn, ve, _ = ekf.velocity_ned_m_s()
-        out_t.append(t)
-        out_p.append((n, e))
-        out_v.append((vn, ve))
-    return np.array(out_t), np.array(out_p), np.array(out_v), ekf
+    messages = [(v["tm"] + link_latency_s, (v["x"], v["y"], v["z"]), 0, 1, None, v.get("yaw"),
+                 (v["vn"], v["ve"], v["vd"]) if "vn" in v else None) for v in vis]
+    return run_ekf(config, tuning, f.t_s, f.pos_ned_m, f.vel_ned_m_s, f.yaw_rad, f.pitch_rad, messages, seed)
 
 
 # ============================================================== metrics
@@ -360,16 +411,160 @@ def velocity_rms_m_s(f: Flight, t: np.ndarray, vel: np.ndarray) -> tuple[float, 
                  for k in (0, 1))
 
 
+# ============================================================== attitude (tilt) error
+
+
+def rms_deg(x: np.ndarray) -> tuple[float, float]:
+    """Per column rms of (n, 2) radians, in degrees."""
+    return tuple(float(math.degrees(math.sqrt(np.mean(x[:, k] ** 2)))) for k in (0, 1))
+
+
+def window_attitude_rms_deg(f: Flight, t: np.ndarray, att_err: np.ndarray) -> tuple[float, float]:
+    sel = (t >= f.window_s[0]) & (t <= f.window_s[1])
+    return rms_deg(att_err[sel])
+
+
+@dataclass
+class TlogFlight:
+    """A streetnavd flight's tlog: the truth (SIM_STATE, timed by its batch's ATTITUDE on the least-delayed
+    mapping of SITL's clock, i.e. host UNIX time), SITL's EKF attitude error and the estimates the daemon
+    sent (VISION_POSITION_ESTIMATE at the tlog's send times, same clock)."""
+
+    t_s: np.ndarray
+    pos_ned_m: np.ndarray  # (n, 3)
+    vel_ned_m_s: np.ndarray  # (n, 3)
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    yaw_rad: np.ndarray  # unwrapped
+    sitl_att_err_rad: np.ndarray  # (n, 2) ATTITUDE - SIM_STATE, same batch
+    ekf_t_s: np.ndarray  # LOCAL_POSITION_NED
+    ekf_pos_m: np.ndarray  # (m, 2)
+    messages: list[tuple]  # run_ekf's message tuples
+
+
+#: f1-shipped's EKF parameters (dataflash PARM, docs/sitl-forensics.md section 3): VISO_TYPE 1, VISO_DELAY_MS 10,
+#: VISO_POS_M_NSE 0.2, EK3_SRC1_POSXY 6, VELXY 0, YAW 1; the EK3 noises at their defaults.
+F1_TUNING = EkfTuning(viso_delay_s=0.010, viso_pos_noise_m=0.2, posxy_source=EK3_SRC_EXTNAV, velxy_source=0,
+                      yaw_source=EK3_SRC_COMPASS)
+F1_VISO_TYPE = 1
+#: SITL's ATTITUDE - SIM_STATE on f1 in flight (docs/sitl-forensics.md: 1.23 / 1.07 deg rms).
+F1_IN_FLIGHT_M = 5.0
+
+
+def load_tlog_flight(tlog_gz: Path, origin: tuple[float, float, float] = (56.469, 84.948, 120.0)) -> TlogFlight:
+    import pymap3d
+    from pymavlink import mavutil
+
+    from streetnavd.sim.autopilot_ekf import ardupilot_pose_errors
+
+    att, sim, vpe, lpn = [], [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "f.tlog"
+        with gzip.open(tlog_gz, "rb") as fin, open(path, "wb") as fout:
+            shutil.copyfileobj(fin, fout)
+        m = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        while True:
+            msg = m.recv_match(type=["ATTITUDE", "SIM_STATE", "VISION_POSITION_ESTIMATE", "LOCAL_POSITION_NED"])
+            if msg is None:
+                break
+            kind = msg.get_type()
+            if kind == "VISION_POSITION_ESTIMATE":
+                pos_err, _ = ardupilot_pose_errors(list(msg.covariance))
+                vpe.append((msg._timestamp, (msg.x, msg.y, msg.z), int(msg.reset_counter), F1_VISO_TYPE,
+                            pos_err or None, None, None))
+            elif msg.get_srcComponent() != 1:
+                continue
+            elif kind == "ATTITUDE":
+                att.append((msg._timestamp, msg.time_boot_ms / 1000.0, msg.roll, msg.pitch))
+            elif kind == "SIM_STATE":
+                sim.append((msg._timestamp, msg.roll, msg.pitch, msg.yaw, msg.lat_int * 1e-7, msg.lon_int * 1e-7,
+                            msg.alt, msg.vn, msg.ve, msg.vd))
+            else:
+                lpn.append((msg.time_boot_ms / 1000.0, msg.x, msg.y))
+    a, s = np.array(att), np.array(sim)
+    mapping = least_delayed_mapping(a[:, 1], a[:, 0])
+    batch = np.searchsorted(a[:, 0], s[:, 0], side="right") - 1
+    keep = batch >= 0
+    s, batch = s[keep], batch[keep]
+    boot = a[batch, 1]
+    keep = np.concatenate(([True], np.diff(boot) > 0))
+    s, batch, boot = s[keep], batch[keep], boot[keep]
+    n, e, d = pymap3d.geodetic2ned(s[:, 4], s[:, 5], s[:, 6], *origin)
+    lp = np.array(lpn)
+    return TlogFlight(
+        t_s=boot + np.polyval(mapping, boot),
+        pos_ned_m=np.column_stack([n, e, d]),
+        vel_ned_m_s=s[:, 7:10],
+        roll_rad=s[:, 1],
+        pitch_rad=s[:, 2],
+        yaw_rad=np.unwrap(s[:, 3]),
+        sitl_att_err_rad=wrap_rad(a[batch, 2:4] - s[:, 1:3]),
+        ekf_t_s=lp[:, 0] + np.polyval(mapping, lp[:, 0]),
+        ekf_pos_m=lp[:, 1:3],
+        messages=sorted(vpe, key=lambda x: x[0]),
+    )
+
+
+def f1_replay(fl: TlogFlight, config: EkfConfig, tuning: EkfTuning = F1_TUNING) -> dict[str, float]:
+    """The daemon's estimates of f1 through the fake EKF on the true motion, open loop: its attitude error in
+    flight beside SITL's own, and the position error and innovations beside SITL's EKF."""
+    r = run_ekf(config, tuning, fl.t_s, fl.pos_ned_m, fl.vel_ned_m_s, fl.yaw_rad, fl.pitch_rad, fl.messages)
+    h = -np.interp(r.t_s, fl.t_s, fl.pos_ned_m[:, 2])
+    fly = h > F1_IN_FLIGHT_M
+    fake = rms_deg(r.att_err_rad[fly])
+    sitl_fly = -fl.pos_ned_m[:, 2] > F1_IN_FLIGHT_M
+    sitl = rms_deg(fl.sitl_att_err_rad[sitl_fly])
+    # Correlation of the two error series (same instants: the fake's at SITL's samples).
+    fake_at = np.column_stack([np.interp(fl.t_s, r.t_s, r.att_err_rad[:, k]) for k in (0, 1)])
+    both = sitl_fly & (fl.t_s >= r.t_s[0])
+    corr = [float(np.corrcoef(fake_at[both, k], fl.sitl_att_err_rad[both, k])[0, 1]) for k in (0, 1)]
+    high = h > 90.0
+    err = r.pos_m - np.column_stack([np.interp(r.t_s, fl.t_s, fl.pos_ned_m[:, k]) for k in (0, 1)])
+    sitl_high = -np.interp(fl.ekf_t_s, fl.t_s, fl.pos_ned_m[:, 2]) > 90.0
+    sitl_err = fl.ekf_pos_m - np.column_stack([np.interp(fl.ekf_t_s, fl.t_s, fl.pos_ned_m[:, k]) for k in (0, 1)])
+    inn = np.array([(x[1], x[2]) for x in r.ekf.pos_innovations
+                    if -np.interp(x[0], fl.t_s, fl.pos_ned_m[:, 2]) > 90.0])
+    return {"fake_roll_deg": fake[0], "fake_pitch_deg": fake[1], "sitl_roll_deg": sitl[0], "sitl_pitch_deg": sitl[1],
+            "corr_roll": corr[0], "corr_pitch": corr[1],
+            "fake_pos_rms_m": float(np.sqrt(np.mean(np.sum(err[high] ** 2, axis=1)))),
+            "sitl_pos_rms_m": float(np.sqrt(np.mean(np.sum(sitl_err[sitl_high] ** 2, axis=1)))),
+            "fake_innovation_rms_n_m": float(np.sqrt(np.mean(inn[:, 0] ** 2))),
+            "fake_innovation_rms_e_m": float(np.sqrt(np.mean(inn[:, 1] ** 2))),
+            "rejected": r.ekf.pos_rejected, "fused": r.ekf.pos_fused}
+
+
+def print_f1_replay(root: Path, configs: list[tuple[str, EkfConfig]]) -> None:
+    fl = load_tlog_flight(root / "f1-shipped" / "mavlink.tlog.gz")
+    print(f"\nf1-shipped: the daemon's {len(fl.messages)} VISION_POSITION_ESTIMATE (tlog send times) through the "
+          f"fake EKF on SIM_STATE's motion, open loop; attitude error in flight (> {F1_IN_FLIGHT_M:.0f} m), "
+          "ATTITUDE - truth:")
+    for label, cfg in configs:
+        o = f1_replay(fl, cfg)
+        print(f"  {label}: roll / pitch rms {o['fake_roll_deg']:.2f} / {o['fake_pitch_deg']:.2f} deg; SITL "
+              f"{o['sitl_roll_deg']:.2f} / {o['sitl_pitch_deg']:.2f} (fake vs SITL "
+              f"{100 * (o['fake_roll_deg'] / o['sitl_roll_deg'] - 1):+.0f} / "
+              f"{100 * (o['fake_pitch_deg'] / o['sitl_pitch_deg'] - 1):+.0f} %); correlation with SITL's "
+              f"{o['corr_roll']:.2f} / {o['corr_pitch']:.2f}")
+        print(f"    EKF position rms above 90 m: fake {o['fake_pos_rms_m']:.2f} m, SITL {o['sitl_pos_rms_m']:.2f} m; "
+              f"fake innovations rms N/E {o['fake_innovation_rms_n_m']:.2f} / {o['fake_innovation_rms_e_m']:.2f} m "
+              f"(SITL 2.16 / 2.20); rejected {o['rejected']} of {o['rejected'] + o['fused']}")
+
+
+# ============================================================== main
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=Path("/work/shared/data/sitl"))
-    ap.add_argument("--flights", nargs="*", default=["F2", "F3"], choices=sorted(FLIGHTS))
+    ap.add_argument("--flights", nargs="*", default=["F2", "F3", "F4"], choices=sorted(FLIGHTS))
     ap.add_argument("--no-sim-state", action="store_true", help="skip the SIM_STATE delay measurement")
     ap.add_argument("--no-gate", action="store_true", help="skip reading SITL's dataflash for the gate")
+    ap.add_argument("--no-f1", action="store_true", help="skip the f1-shipped replay")
     args = ap.parse_args(argv)
-    # SITL's IMU has no noise or bias (SIM_ACC*_RND 0, SIM_ACC*_BIAS 0): that is the like-for-like fit.
-    variants = (("SITL's IMU", replace(EkfConfig(), dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)),
-                ("the fake's IMU", EkfConfig()))
+    # SITL's IMU has no noise or bias (SIM_ACC*_RND 0, SIM_ACC*_BIAS 0, SIM_GYR*_RND 0): the like-for-like fit.
+    sitl_imu = replace(EkfConfig(), dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0,
+                       gyro_noise_rad_s_per_sqrt_hz=0.0, gyro_bias_std_rad_s=0.0)
+    variants = (("SITL's IMU", sitl_imu), ("the fake's IMU", EkfConfig()))
     print("EKF against SIM_STATE truth, sequence window. fake (SITL's IMU) / fake (the fake's default IMU errors) / "
           "SITL measured here / RESULTS.md")
     for name in args.flights:
@@ -377,11 +572,13 @@ def main(argv: list[str] | None = None) -> int:
         ref = SITL_RESULTS[name]
         rows = {}
         for label, cfg in variants:
-            t, pos, vel, ekf = replay(f, cfg)
+            r = replay(f, cfg)
+            t, pos, vel = r.t_s, r.pos_m, r.vel_m_s
             rows[label] = (position_rms_m(f, t, pos), velocity_lag_s(f, t, vel, 0), velocity_lag_s(f, t, vel, 1),
-                           *velocity_rms_m_s(f, t, vel), ekf)
+                           *velocity_rms_m_s(f, t, vel), r.ekf, window_attitude_rms_deg(f, t, r.att_err_rad))
         sitl = (position_rms_m(f, f.ekf_t_s, f.ekf_pos_m), velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 0),
                 velocity_lag_s(f, f.ekf_t_s, f.ekf_vel_m_s, 1), *velocity_rms_m_s(f, f.ekf_t_s, f.ekf_vel_m_s))
+        sitl_att = window_attitude_rms_deg(f, f.t_s, f.sitl_att_err_rad)
         a, b = rows["SITL's IMU"], rows["the fake's IMU"]
         print(f"{name} ({FLIGHTS[name]}):")
         print(f"  position rms (m)  {a[0]:.3f} / {b[0]:.3f} / {sitl[0]:.3f} / {ref[0]:.3f}   "
@@ -389,6 +586,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  vN lag (s)        {a[1]:+.3f} / {b[1]:+.3f} / {sitl[1]:+.3f} / {ref[1]:+.3f}")
         print(f"  vE lag (s)        {a[2]:+.3f} / {b[2]:+.3f} / {sitl[2]:+.3f} / {ref[2]:+.3f}")
         print(f"  vN, vE rms (m/s)  {a[3]:.3f}, {a[4]:.3f} / {b[3]:.3f}, {b[4]:.3f} / {sitl[3]:.3f}, {sitl[4]:.3f}")
+        print(f"  tilt error roll, pitch rms (deg, ATTITUDE - truth)  {a[6][0]:.3f}, {a[6][1]:.3f} / "
+              f"{b[6][0]:.3f}, {b[6][1]:.3f} / {sitl_att[0]:.3f}, {sitl_att[1]:.3f}")
         ekf = a[5]
         smax, s99 = fake_gate_sqrt_ratio(ekf, f)
         line = (f"  gate: fake rejected {ekf.pos_rejected} of {ekf.pos_fused + ekf.pos_rejected} "
@@ -397,6 +596,8 @@ def main(argv: list[str] | None = None) -> int:
         if gate is not None:
             line += f"; SITL XKF4.SP >= 1 in {gate[0]} of {gate[1]} logged samples (max SP {gate[2]:.2f})"
         print(line)
+    if not args.no_f1:
+        print_f1_replay(args.data, [("fake EKF, SITL's IMU", sitl_imu), ("fake EKF, the fake's IMU", EkfConfig())])
     if not args.no_sim_state:
         print_sim_state_delay(args.data)
     return 0

@@ -6,9 +6,31 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
 - **Inertial prediction.** Horizontal position and velocity are propagated with the accelerometer, never
   with the true velocity: the IMU reads the true acceleration in the body frame plus a turn-on bias
   (``accel_bias_std_m_s2``) and white noise (``dead_reckoning_walk_m_s_per_sqrt_s``, the velocity random
-  walk), and the filter rotates it to NED with *its own* yaw. States per horizontal axis: position,
-  velocity, accelerometer bias (EK3_ACC_P_NSE, EK3_ABIAS_P_NSE, EK3_ACC_BIAS_LIM); both axes see the same
-  measurements, so they share one 3x3 covariance.
+  walk), and the filter rotates it to NED with *its own* attitude: its own yaw, and its own tilt. States:
+  position, velocity, **lean** (the tilt error) per horizontal axis, and the accelerometer bias in body axes
+  as EKF3's delta-velocity bias (EK3_ACC_P_NSE, EK3_GYRO_P_NSE, EK3_ABIAS_P_NSE, EK3_ACC_BIAS_LIM). Both axes
+  see the same measurements through the same dynamics, but for the yaw that turns the body bias into NED:
+  one 4x4 Hermitian covariance over complex north + i east states is the whole 8x8
+  (:func:`predict_pvlb_covariance`). On the ground the horizontal bias is not learnt (EKF3's
+  dvelBiasAxisInhibit): the tilt alone takes the position corrections there, and the bias is left
+  uncorrelated with it for the flight, where yaw turns and the changing lift separate the two. (A bias in
+  NED, or one learnt on the ground, stays locked to the tilt: the f1 replay's tilt error then came out
+  three times SITL's.)
+- **Attitude (tilt) and the INS coupling** (EKF3's quaternion states with ``v_dot = R(q) f_body + g``). The
+  filter carries its own attitude = truth + its tilt error, an error-state formulation: the error moves
+  with what the true gyros get wrong (``gyro_noise_rad_s_per_sqrt_hz`` white, ``gyro_bias_std_rad_s`` per
+  seed: small, real gyros are good) and with the corrections the Kalman gain makes from position (and
+  velocity) innovations. The lean ``(lean_n, lean_e)`` is how far the EKF's up axis leans towards north /
+  east of the true one (an NED rotation error ``phi = (lean_e, -lean_n, .)``); rotating the specific force
+  with that attitude makes an NED acceleration error of ``(g - a_down) * lean`` (:func:`lean_accel_error_ned`):
+  a roll error to the right makes the EKF believe an acceleration to the right. So a wandering external
+  position is partly explained as tilt (EK3_GYRO_P_NSE 0.015 rad/s per EKF step lets the tilt move), and
+  that tilt is what ATTITUDE reports (:meth:`FakeEkf.attitude_error_rad`): the loop a camera that levels its
+  images with ATTITUDE closes through the EKF. The tilt starts levelled on the accelerometer (its error is
+  ``-bias / g``) with EKF3's initial 0.1 rad uncertainty. Not modelled: the tilt's coupling into the
+  vertical channel through the horizontal specific force (height is not in the filter), the x/y gyro bias
+  states (EK3_GBIAS_P_NSE acts on the heading only), and the yaw's share in explaining position
+  innovations (the heading below is corrected by its yaw source only).
 - **Delayed fusion horizon.** EKF3 runs its filter behind real time, at the oldest sample of its IMU
   buffer (the longest sensor delay: VISO_DELAY_MS or EK3_HGT_DELAY, plus one EKF step), and fuses each
   measurement when the horizon reaches the time it was valid. An external-navigation sample is taken as
@@ -16,7 +38,7 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
   jitter/transport-lag correction of the message's usec) - VISO_DELAY_MS - half an EKF step.
 - **Output predictor** (EKF3 calcOutputStates). What the autopilot reports and flies on is a current-time
   state integrated from the same IMU and pulled towards the delayed filter by a PI feedback with the time
-  constant EK3_TAU_OUTPUT (0.25 s); the heading with the gain 0.5 / horizon.
+  constant EK3_TAU_OUTPUT (0.25 s); the attitude (heading and lean) with the gain 0.5 / horizon.
 - **External position** (VISION_POSITION_ESTIMATE / ODOMETRY): measurement noise is the reported error
   floored at VISO_POS_M_NSE (GCS_Common's ``posErr``, see :func:`ardupilot_pose_errors`); an innovation
   gate of EK3_POS_I_GATE (500 = 5 sigma) rejects outliers (counted in ``pos_rejected``); after no
@@ -39,8 +61,9 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
   without it the position dead-reckons on the IMU and is declared lost after ``dead_reckoning_limit_s``.
 
 Pure: the truth the IMU model needs (acceleration, yaw, gyro, true vertical velocity), the barometer and
-the AHRS heading are passed in; randomness comes from the generator given at construction. Cheap: one
-prediction per physics step is a few dozen float operations.
+the AHRS heading are passed in (the true pitch and yaw also to express the lean as roll/pitch errors);
+randomness comes from the generator given at construction. Cheap: one prediction per physics step is about
+a hundred float operations.
 """
 
 from __future__ import annotations
@@ -59,6 +82,8 @@ from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_S
 
 #: EKF3's bound on the gyro bias states (GYRO_BIAS_LIMIT, rad/s).
 GYRO_BIAS_LIMIT_RAD_S = 0.5
+#: GRAVITY_MSS (m/s^2).
+GRAVITY_M_S2 = 9.80665
 # EKF_STATUS_REPORT flag groups as plain ints (enum arithmetic costs more than the filter, at 200 Hz).
 _FLAG_ATTITUDE = int(EkfFlags.ATTITUDE)
 _FLAGS_VERTICAL = int(EkfFlags.VELOCITY_VERT | EkfFlags.POS_VERT_ABS)
@@ -80,17 +105,27 @@ class EkfConfig:
     accel_bias_std_m_s2: float = 0.02
     #: EK3_ACC_P_NSE: accelerometer process noise (m/s^2) per EKF step.
     acc_p_nse_m_s2: float = 0.35
-    #: Added to it in quadrature: the velocity uncertainty EKF3's attitude and delta-velocity-bias states
-    #: contribute, which this filter does not carry. Fitted on SITL sysid F3 (the EKF velocity lag behind a
-    #: 100 ms late, noisy position: 55 ms in SITL, tools/fit_ekf.py).
-    unmodelled_accel_noise_m_s2: float = 0.45
+    #: Added to it in quadrature: velocity uncertainty of EKF3 states this filter does not carry. 0.45 was
+    #: fitted on SITL sysid F3 (the EKF velocity lag behind a 100 ms late, noisy position) before the filter
+    #: had its tilt; with the tilt states the lag comes out as SITL's without it (+55 / +25 ms against +55 /
+    #: +30 ms, tools/fit_ekf.py), so 0: the tilt was the missing freedom.
+    unmodelled_accel_noise_m_s2: float = 0.0
     #: EK3_ABIAS_P_NSE: accelerometer bias process noise (m/s^3).
     abias_p_nse_m_s3: float = 0.02
     #: EK3_ACC_BIAS_LIM (m/s^2).
     acc_bias_lim_m_s2: float = 1.0
-    #: EK3_GYRO_P_NSE (rad/s) and EK3_GBIAS_P_NSE (rad/s^2).
+    #: EK3_GYRO_P_NSE (rad/s): gyro process noise per EKF step, on the heading and on the tilt (lean) states;
+    #: EK3_GBIAS_P_NSE (rad/s^2), the heading's gyro bias.
     gyro_p_nse_rad_s: float = 0.015
     gbias_p_nse_rad_s2: float = 0.001
+    #: The true x/y gyros (what moves the attitude error between corrections): white rate noise as an angle
+    #: random walk (rad/s per sqrt(Hz)) and a turn-on bias per seed and axis (rad/s). A MEMS gyro after
+    #: calibration; SITL's are perfect (SIM_GYR*_RND 0).
+    gyro_noise_rad_s_per_sqrt_hz: float = math.radians(0.005)
+    gyro_bias_std_rad_s: float = math.radians(0.01)
+    #: EKF3 CovarianceInit: the initial rotation-vector uncertainty (0.1 rad per axis); the tilt starts
+    #: levelled on the accelerometer (its error is what the accelerometer bias makes of it).
+    tilt_init_std_rad: float = 0.1
     #: EKF3's initial gyro bias uncertainty (InitialGyroBiasUncertainty, 2.5 deg/s).
     gyro_bias_init_std_rad_s: float = math.radians(2.5)
     #: EKF3's prediction step (EKF_TARGET_DT, 12 ms): its process noises are per step of this length.
@@ -132,8 +167,9 @@ class EkfConfig:
 
     @classmethod
     def perfect(cls, **overrides) -> EkfConfig:
-        """A perfect IMU (no noise, no bias, no vertical velocity error) and exact timing."""
+        """A perfect IMU (no accelerometer or gyro noise or bias, no vertical velocity error) and exact timing."""
         base = {"dead_reckoning_walk_m_s_per_sqrt_s": 0.0, "accel_bias_std_m_s2": 0.0,
+                "gyro_noise_rad_s_per_sqrt_hz": 0.0, "gyro_bias_std_rad_s": 0.0,
                 "velocity_error_std_m_s": 0.0, "exact_timing": True}
         base.update(overrides)
         return cls(**base)
@@ -191,6 +227,10 @@ class EkfSnapshot:
     yaw_rad: float
     flags: int
     pos_horiz_variance: float
+    #: The reported attitude's tilt error (output predictor): how far its up axis leans towards north / east
+    #: of the true one (rad). :func:`euler_error_from_lean` turns it into roll/pitch errors.
+    lean_n_rad: float = 0.0
+    lean_e_rad: float = 0.0
 
 
 # ============================================================== pure helpers
@@ -220,41 +260,87 @@ def gate_sigma(gate_percent: float) -> float:
     return max(0.01 * gate_percent, 1.0)
 
 
-def predict_pvb_covariance(
-    p: tuple[float, float, float, float, float, float], dt_s: float, q_vel: float, q_bias: float
-) -> tuple[float, float, float, float, float, float]:
-    """P' = F P F^T + Q for the per-axis state (position, velocity, accel bias) with F = [[1, dt, -dt^2/2],
-    [0, 1, -dt], [0, 0, 1]] (the bias is subtracted from the measured acceleration). ``p`` and the result
-    are the upper triangle (p00, p01, p02, p11, p12, p22)."""
-    p00, p01, p02, p11, p12, p22 = p
+def predict_pvlb_covariance(p: tuple[complex, ...], dt_s: float, lift_m_s2: float, bias_to_ned: complex,
+                            q_vel: float, q_lean: float, q_bias: float) -> tuple[complex, ...]:
+    """P' = F P F^H + Q for the horizontal state (position, velocity, lean, accelerometer bias).
+
+    Both horizontal axes at once as complex numbers (north + i east; the bias in body axes, forward + i
+    right): the two axes see the same measurements through the same dynamics except for the yaw that turns
+    the body-frame bias into NED, a multiplication by ``bias_to_ned`` = exp(i yaw). The errors stay circular
+    (no axis is special), so a 4x4 Hermitian ``P`` (the per-axis covariance; imaginary parts are the N-E
+    cross terms, ``E[x x^H] / 2``) is the whole 8x8 covariance. F = [[1, dt, L dt^2/2, -w dt^2/2],
+    [0, 1, L dt, -w dt], [0, 0, 1, 0], [0, 0, 0, 1]] with L = ``lift_m_s2`` (the upward specific force,
+    g - a_down: a lean makes an acceleration error L * lean, :func:`lean_accel_error_ned`) and w =
+    ``bias_to_ned`` (the bias is subtracted from the measured acceleration before it is rotated). ``p`` and
+    the result are the upper triangle row by row (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33).
+    """
+    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
     d = dt_s
     h = 0.5 * d * d
-    a00 = p00 + d * p01 - h * p02
-    a01 = p01 + d * p11 - h * p12
-    a02 = p02 + d * p12 - h * p22
-    a11 = p11 - d * p12
-    a12 = p12 - d * p22
-    return (a00 + d * a01 - h * a02, a01 - d * a02, a02, a11 - d * a12 + q_vel, a12, p22 + q_bias)
+    hl, dl = h * lift_m_s2, d * lift_m_s2
+    hw, dw = h * bias_to_ned, d * bias_to_ned
+    hwc, dwc = hw.conjugate(), dw.conjugate()
+    # A = F P (rows 0 and 1; rows 2 and 3 are P's own); P is Hermitian, P[j][i] = conj(P[i][j]).
+    a00 = p00 + d * p01.conjugate() + hl * p02.conjugate() - hw * p03.conjugate()
+    a01 = p01 + d * p11 + hl * p12.conjugate() - hw * p13.conjugate()
+    a02 = p02 + d * p12 + hl * p22 - hw * p23.conjugate()
+    a03 = p03 + d * p13 + hl * p23 - hw * p33
+    a11 = p11 + dl * p12.conjugate() - dw * p13.conjugate()
+    a12 = p12 + dl * p22 - dw * p23.conjugate()
+    a13 = p13 + dl * p23 - dw * p33
+    n00 = a00 + d * a01 + hl * a02 - hwc * a03
+    n11 = a11 + dl * a12 - dwc * a13 + q_vel
+    return (complex(n00.real, 0.0), a01 + dl * a02 - dwc * a03, a02, a03,
+            complex(n11.real, 0.0), a12, a13,
+            p22 + q_lean, p23, p33 + q_bias)
 
 
-def fuse_pvb_covariance(
-    p: tuple[float, float, float, float, float, float], index: int, r: float
-) -> tuple[tuple[float, float, float], float, tuple[float, float, float, float, float, float]]:
-    """Scalar measurement of state ``index`` (0 position, 1 velocity) with variance ``r``:
-    (Kalman gain over the three states, innovation variance, updated covariance)."""
-    p00, p01, p02, p11, p12, p22 = p
-    row = (p00, p01, p02) if index == 0 else (p01, p11, p12)
-    s = row[index] + r
-    k = (row[0] / s, row[1] / s, row[2] / s)
-    new = (
-        p00 - row[0] * row[0] / s,
-        p01 - row[0] * row[1] / s,
-        p02 - row[0] * row[2] / s,
-        p11 - row[1] * row[1] / s,
-        p12 - row[1] * row[2] / s,
-        p22 - row[2] * row[2] / s,
-    )
+#: Index of element (i, j), i <= j, of the Hermitian 4x4 in the upper-triangle tuple.
+_UT = ((0, 1, 2, 3), (1, 4, 5, 6), (2, 5, 7, 8), (3, 6, 8, 9))
+
+
+def _element(p: tuple[complex, ...], i: int, j: int) -> complex:
+    return p[_UT[i][j]] if i <= j else p[_UT[j][i]].conjugate()
+
+
+def fuse_pvlb_covariance(p: tuple[complex, ...], index: int, r: float
+                         ) -> tuple[tuple[complex, ...], float, tuple[complex, ...]]:
+    """A measurement of state ``index`` (0 position, 1 velocity) on both axes, variance ``r`` per axis:
+    (Kalman gain over the four states, the same for both axes as a complex number; innovation variance per
+    axis; updated covariance). Correct with ``state += gain * (innovation north + i innovation east)``."""
+    col = tuple(_element(p, j, index) for j in range(4))
+    s = col[index].real + r
+    k = tuple(c / s for c in col)
+    new = tuple(_element(p, i, j) - col[i] * col[j].conjugate() / s for i in range(4) for j in range(i, 4))
     return k, s, new
+
+
+def lean_accel_error_ned(lean_n_rad: float, lean_e_rad: float, lift_m_s2: float) -> tuple[float, float]:
+    """The horizontal NED acceleration error of rotating the specific force with an attitude whose up axis
+    leans ``lean_*`` towards north / east: EKF3's ``R(q) f_body`` with q = truth rotated by the NED rotation
+    vector phi = (lean_e, -lean_n, 0) is ``f + phi x f``, horizontally ``-f_down * (lean_n, lean_e)``, and
+    ``-f_down`` is the upward specific force ``lift_m_s2`` (g - a_down; g in hover)."""
+    return lift_m_s2 * lean_n_rad, lift_m_s2 * lean_e_rad
+
+
+def lean_from_euler_error(d_roll_rad: float, d_pitch_rad: float, pitch_rad: float, yaw_rad: float
+                          ) -> tuple[float, float]:
+    """(lean_n, lean_e) of an attitude whose ZYX roll and pitch are ``d_*`` off (small errors) at the true
+    ``pitch``/``yaw``: the NED rotation vector of a roll error is along the body x axis (cos(yaw) cos(pitch),
+    sin(yaw) cos(pitch), -sin(pitch)), of a pitch error along (-sin(yaw), cos(yaw), 0)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    phi_n = d_roll_rad * c * math.cos(pitch_rad) - d_pitch_rad * s
+    phi_e = d_roll_rad * s * math.cos(pitch_rad) + d_pitch_rad * c
+    return -phi_e, phi_n
+
+
+def euler_error_from_lean(lean_n_rad: float, lean_e_rad: float, pitch_rad: float, yaw_rad: float
+                          ) -> tuple[float, float]:
+    """The inverse of :func:`lean_from_euler_error`: (roll error, pitch error) of a lean at that attitude."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    phi_n, phi_e = lean_e_rad, -lean_n_rad
+    cos_pitch = max(math.cos(pitch_rad), 1e-3)
+    return (c * phi_n + s * phi_e) / cos_pitch, -s * phi_n + c * phi_e
 
 
 class _NormalBlock:
@@ -299,9 +385,13 @@ class _ImuSample:
     dt_s: float
     fx_m_s2: float  # horizontal specific force, body axes (forward, right)
     fy_m_s2: float
+    lift_m_s2: float  # upward specific force (g - a_down)
     gyro_z_rad_s: float
-    output: tuple[float, float, float, float, float]  # (pn, pe, vn, ve, yaw) at t_s
-    corrections: tuple[float, float, float, float, float]  # cumulative output corrections at t_s
+    d_lean_n_rad: float  # what the x/y gyro errors turn the attitude by over dt_s, as lean
+    d_lean_e_rad: float
+    on_ground: bool  # the vehicle's land detector (EKF3 onGround: no horizontal accelerometer bias learning)
+    output: tuple[float, ...]  # (pn, pe, vn, ve, yaw, lean_n, lean_e) at t_s
+    corrections: tuple[float, ...]  # cumulative output corrections at t_s
 
 
 class FakeEkf:
@@ -322,6 +412,12 @@ class FakeEkf:
         self._vd_err_ab = (1.0, 0.0)
         std = config.accel_bias_std_m_s2
         self.accel_bias_body_m_s2 = tuple(float(b) for b in rng.normal(0.0, std, 2)) if std > 0 else (0.0, 0.0)
+        # The x/y gyros draw from a child generator: adding them leaves the other error sequences of a seed.
+        gyro_rng = rng.spawn(1)[0]
+        g_std = config.gyro_bias_std_rad_s
+        self.gyro_bias_body_rad_s = (tuple(float(b) for b in gyro_rng.normal(0.0, g_std, 2)) if g_std > 0
+                                     else (0.0, 0.0))
+        self._gyro_normals = _NormalBlock(gyro_rng) if config.gyro_noise_rad_s_per_sqrt_hz > 0 else None
         self.reset()
 
     # ----------------------------------------------------------------- lifecycle
@@ -337,15 +433,19 @@ class FakeEkf:
         self._anchor = (0.0, 0.0, 0.0)
         self._imu: deque[_ImuSample] = deque()
         self._pending: list[_Measurement] = []  # sorted by validity time
-        # Delayed filter: per axis (position, velocity, accel bias), one covariance for both axes.
-        self._x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, bn, be
-        self._p = (1.0, 0.0, 0.0, 1.0, 0.0, 0.01)
+        # Delayed filter: per axis (position, velocity, lean, accel bias), one covariance for both axes. The
+        # lean is the filter's attitude error itself (error-state: its attitude is truth + lean).
+        # The accelerometer bias is in body axes (forward, right), as EKF3's delta-velocity bias states.
+        self._x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, lean_n, lean_e, bx, by
+        self._p: tuple[complex, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.01, 0.0, 0.01)
+        #: EKF3's on-ground inhibition of the horizontal accelerometer bias: the variance set aside, or None.
+        self._bias_var_held: float | None = None
         self._t_h_s: float | None = None
         self._last_pos_pass_t_s: float | None = None
         self._last_vel_fuse_t_s: float | None = None
         # Output predictor (current time) and its PI integrators.
-        self._out = [0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, yaw
-        self._corr = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._out = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, yaw, lean_n, lean_e
+        self._corr = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         self._integral = [0.0, 0.0, 0.0, 0.0]
         # Heading filter (delayed): yaw, gyro z bias, covariance.
         self._yaw_started = False
@@ -519,13 +619,15 @@ class FakeEkf:
         gyro_yaw_rate_rad_s: float = 0.0,
         true_yaw_rad: float = 0.0,
         compass_yaw_rad: float | None = None,
+        on_ground: bool = False,
     ) -> None:
         """One IMU sample over the ``dt_s`` ending at ``t_s``: output predictor, delayed filter, heading, height.
 
         ``accel_ned_m_s2`` and ``true_yaw_rad`` are the truth the accelerometer model reads (true
         acceleration in the body frame, plus bias and noise); ``gyro_yaw_rate_rad_s`` is the gyro's yaw rate
-        (with its noise); ``compass_yaw_rad`` the AHRS/compass heading (EK3_SRC1_YAW=1). The true velocity
-        only drives the vertical channel and :meth:`velocity_error`; the horizontal state never sees it.
+        (with its noise); ``compass_yaw_rad`` the AHRS/compass heading (EK3_SRC1_YAW=1); ``on_ground`` the
+        vehicle's land detector (on the ground EKF3 does not learn the horizontal accelerometer bias). The true
+        velocity only drives the vertical channel and :meth:`velocity_error`; the horizontal state never sees it.
         """
         cfg = self.config
         self._t_s = t_s
@@ -543,9 +645,11 @@ class FakeEkf:
             self._next_compass_s = t_s + cfg.compass_interval_s
             self._queue(_Measurement(t_s, "compass", (float(compass_yaw_rad),), cfg.compass_yaw_noise_rad))
         fx, fy = self._accelerometer(accel_ned_m_s2, true_yaw_rad, dt_s, noise)
-        self._predict_output(dt_s, fx, fy, gyro_yaw_rate_rad_s)
-        self._imu.append(_ImuSample(t_s, dt_s, fx, fy, float(gyro_yaw_rate_rad_s), tuple(self._out),
-                                    tuple(self._corr)))
+        lift = GRAVITY_M_S2 - float(accel_ned_m_s2[2])
+        dln, dle = self._gyro_lean_increment(true_yaw_rad, dt_s)
+        self._predict_output(dt_s, fx, fy, lift, gyro_yaw_rate_rad_s, dln, dle)
+        self._imu.append(_ImuSample(t_s, dt_s, fx, fy, lift, float(gyro_yaw_rate_rad_s), dln, dle, on_ground,
+                                    tuple(self._out), tuple(self._corr)))
         horizon_t = t_s - self.horizon_s
         while self._imu and self._imu[0].t_s <= horizon_t + 1e-9:
             self._advance_delayed(self._imu.popleft())
@@ -564,15 +668,34 @@ class FakeEkf:
             fy += noise[1] * scale
         return fx, fy
 
-    def _predict_output(self, dt_s: float, fx: float, fy: float, gyro_z: float) -> None:
-        """EKF3's output predictor: integrate the IMU at current time with the filter's bias estimates."""
+    def _gyro_lean_increment(self, true_yaw_rad: float, dt_s: float) -> tuple[float, float]:
+        """What the x/y gyro errors (bias + white noise, body axes) turn the attitude by over ``dt_s``, as
+        lean: the NED rotation error grows as R * gyro error (level body assumed for this small term)."""
+        bx, by = self.gyro_bias_body_rad_s
+        ex, ey = bx * dt_s, by * dt_s
+        if self._gyro_normals is not None:
+            n = self._gyro_normals.next()
+            walk = self.config.gyro_noise_rad_s_per_sqrt_hz * math.sqrt(dt_s)
+            ex += n[0] * walk
+            ey += n[1] * walk
+        if ex == 0.0 and ey == 0.0:
+            return 0.0, 0.0
+        phi_n, phi_e = body_to_ned_2d(ex, ey, true_yaw_rad)
+        return -phi_e, phi_n
+
+    def _predict_output(self, dt_s: float, fx: float, fy: float, lift: float, gyro_z: float, dln: float,
+                        dle: float) -> None:
+        """EKF3's output predictor: integrate the IMU at current time with the filter's bias estimates and
+        the output attitude (heading and lean)."""
         o = self._out
         o[4] = wrap_angle_rad(o[4] + (gyro_z - self._gyro_bias) * dt_s)
         if not self._have_position:
             return
-        an, ae = body_to_ned_2d(fx, fy, o[4])
-        an -= self._x[4]
-        ae -= self._x[5]
+        o[5] += dln
+        o[6] += dle
+        an, ae = body_to_ned_2d(fx - self._x[6], fy - self._x[7], o[4])
+        an += lift * o[5]
+        ae += lift * o[6]
         vn0, ve0 = o[2], o[3]
         o[2] = vn0 + an * dt_s
         o[3] = ve0 + ae * dt_s
@@ -591,35 +714,58 @@ class FakeEkf:
         qy = cfg.gyro_p_nse_rad_s**2 * cfg.ekf_dt_s * dt
         qb = cfg.gbias_p_nse_rad_s2**2 * cfg.ekf_dt_s * dt
         self._q = (q00 - 2.0 * dt * q01 + dt * dt * q11 + qy, q01 - dt * q11, q11 + qb)
-        # Horizontal.
+        # Horizontal: the specific force rotated with the filter's attitude (its yaw and its lean).
         if self._have_position:
             x = self._x
-            an, ae = body_to_ned_2d(imu.fx_m_s2, imu.fy_m_s2, self._yaw)
-            an -= x[4]
-            ae -= x[5]
+            lift = imu.lift_m_s2
+            an, ae = body_to_ned_2d(imu.fx_m_s2 - x[6], imu.fy_m_s2 - x[7], self._yaw)
+            an += lift * x[4]
+            ae += lift * x[5]
             x[0] += x[2] * dt + 0.5 * an * dt * dt
             x[1] += x[3] * dt + 0.5 * ae * dt * dt
             x[2] += an * dt
             x[3] += ae * dt
+            x[4] += imu.d_lean_n_rad
+            x[5] += imu.d_lean_e_rad
             q_vel = (cfg.acc_p_nse_m_s2**2 + cfg.unmodelled_accel_noise_m_s2**2) * cfg.ekf_dt_s * dt
+            q_lean = cfg.gyro_p_nse_rad_s**2 * cfg.ekf_dt_s * dt
             q_bias = cfg.abias_p_nse_m_s3**2 * cfg.ekf_dt_s * dt
-            self._p = predict_pvb_covariance(self._p, dt, q_vel, q_bias)
+            self._p = predict_pvlb_covariance(self._p, dt, lift, complex(math.cos(self._yaw), math.sin(self._yaw)),
+                                              q_vel, q_lean, q_bias)
+            self._inhibit_bias_on_ground(imu.on_ground)
         while self._pending and self._pending[0].t_s <= imu.t_s + 1e-9:
             self._fuse(self._pending.pop(0), imu.t_s)
         self._correct_output(imu)
+
+    def _inhibit_bias_on_ground(self, on_ground: bool) -> None:
+        """EKF3 CovariancePrediction: on the ground the horizontal accelerometer bias is not observable, so it
+        is not learnt: its variance is set aside and its correlations zeroed (no gain), and the variance is
+        put back once airborne (dvelBiasAxisInhibit / dvelBiasAxisVarPrev)."""
+        p = self._p
+        if on_ground:
+            if self._bias_var_held is None:
+                self._bias_var_held = p[9].real
+            self._p = (*p[:3], 0.0, *p[4:6], 0.0, p[7], 0.0, complex(self._bias_var_held, 0.0))
+        elif self._bias_var_held is not None:
+            self._p = (*p[:9], complex(self._bias_var_held, 0.0))
+            self._bias_var_held = None
 
     def _correct_output(self, imu: _ImuSample) -> None:
         """EKF3 calcOutputStates: PI feedback of (filter - output at the same time) into the output history."""
         cfg = self.config
         dt = imu.dt_s
         corr = self._corr
-        past = [imu.output[i] + (corr[i] - imu.corrections[i]) for i in range(5)]
-        yaw_gain = 0.5 / max(self.horizon_s, dt)
-        dyaw = wrap_angle_rad(self._yaw - past[4]) * yaw_gain * dt
+        past = [imu.output[i] + (corr[i] - imu.corrections[i]) for i in range(7)]
+        att_gain = 0.5 / max(self.horizon_s, dt) * dt
+        dyaw = wrap_angle_rad(self._yaw - past[4]) * att_gain
         self._out[4] = wrap_angle_rad(self._out[4] + dyaw)
         corr[4] += dyaw
         if not self._have_position:
             return
+        for i in (5, 6):
+            c = (self._x[i - 1] - past[i]) * att_gain
+            self._out[i] += c
+            corr[i] += c
         tau = min(max(cfg.tau_output_s, 0.1), 0.5)
         gain = dt / tau
         for i in range(4):
@@ -641,7 +787,7 @@ class FakeEkf:
             self._fuse_velocity(m.values, m.noise, t_h_s)
             return
         if m.reset:
-            self._reset_position(m.values[0], m.values[1], self._p[0])
+            self._reset_position(m.values[0], m.values[1], self._p[0].real)
             self._last_pos_pass_t_s = t_h_s
             return
         self._fuse_position(m.values, m.noise, t_h_s)
@@ -652,7 +798,7 @@ class FakeEkf:
         x = self._x
         r = noise_m * noise_m
         inn_n, inn_e = values[0] - x[0], values[1] - x[1]
-        var = self._p[0] + r
+        var = self._p[0].real + r
         ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.pos_i_gate) ** 2 * 2.0 * var)
         passed = ratio < 1.0
         if passed:
@@ -669,7 +815,7 @@ class FakeEkf:
         if not passed:
             self.pos_rejected += 1
             return
-        k, _, self._p = fuse_pvb_covariance(self._p, 0, r)
+        k, _, self._p = fuse_pvlb_covariance(self._p, 0, r)
         self._apply_gain(k, inn_n, inn_e)
         self.pos_fused += 1
 
@@ -678,31 +824,35 @@ class FakeEkf:
         x = self._x
         r = noise_m_s * noise_m_s
         inn_n, inn_e = values[0] - x[2], values[1] - x[3]
-        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.vel_i_gate) ** 2 * 2.0 * (self._p[3] + r))
+        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.vel_i_gate) ** 2 * 2.0 * (self._p[4].real + r))
         if ratio >= 1.0:
             self.vel_rejected += 1
             return
-        k, _, self._p = fuse_pvb_covariance(self._p, 1, r)
+        k, _, self._p = fuse_pvlb_covariance(self._p, 1, r)
         self._apply_gain(k, inn_n, inn_e)
         self._last_vel_fuse_t_s = t_h_s
         self.vel_fused += 1
 
-    def _apply_gain(self, k: tuple[float, float, float], inn_n: float, inn_e: float) -> None:
+    def _apply_gain(self, k: tuple[complex, ...], inn_n: float, inn_e: float) -> None:
+        """The correction, both axes as one complex number (:func:`fuse_pvlb_covariance`). The lean's share
+        is the tilt the innovation is explained by: the filter's attitude error changes by what the
+        correction does to its attitude. The bias correction is in body axes."""
         x = self._x
         lim = self.config.acc_bias_lim_m_s2
-        x[0] += k[0] * inn_n
-        x[1] += k[0] * inn_e
-        x[2] += k[1] * inn_n
-        x[3] += k[1] * inn_e
-        x[4] = min(max(x[4] + k[2] * inn_n, -lim), lim)
-        x[5] = min(max(x[5] + k[2] * inn_e, -lim), lim)
+        inn = complex(inn_n, inn_e)
+        for i in range(3):
+            c = k[i] * inn
+            x[2 * i] += c.real
+            x[2 * i + 1] += c.imag
+        c = k[3] * inn
+        x[6] = min(max(x[6] + c.real, -lim), lim)
+        x[7] = min(max(x[7] + c.imag, -lim), lim)
 
     def _reset_position(self, north_m: float, east_m: float, variance_m2: float) -> None:
         """ResetPositionNE: the filter jumps to the measurement and the output history moves with it."""
         dn, de = north_m - self._x[0], east_m - self._x[1]
         self._x[0], self._x[1] = north_m, east_m
-        p11, p12, p22 = self._p[3:]
-        self._p = (variance_m2, 0.0, 0.0, p11, p12, p22)
+        self._p = (variance_m2, 0.0, 0.0, 0.0, *self._p[4:])
         for i, delta in ((0, dn), (1, de)):
             self._out[i] += delta
             self._corr[i] += delta
@@ -729,18 +879,30 @@ class FakeEkf:
         """The first position: filter and output start there at rest (EKF3 ResetPosition/ResetVelocity)."""
         cfg = self.config
         self._have_position = True
-        self._x = [meas[0], meas[1], 0.0, 0.0, 0.0, 0.0]
+        lean_n, lean_e = self._levelled_lean()
+        self._x = [meas[0], meas[1], 0.0, 0.0, lean_n, lean_e, 0.0, 0.0]
         bias0 = 0.2 * cfg.acc_bias_lim_m_s2
-        self._p = (noise_m * noise_m, 0.0, 0.0, cfg.velne_m_nse_m_s**2, 0.0, bias0 * bias0)
+        self._p = (noise_m * noise_m, 0.0, 0.0, 0.0, cfg.velne_m_nse_m_s**2, 0.0, 0.0,
+                   cfg.tilt_init_std_rad**2, 0.0, bias0 * bias0)
+        self._bias_var_held = None
         self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
+        self._out[5:7] = [lean_n, lean_e]
         self._corr[0:4] = [0.0, 0.0, 0.0, 0.0]
+        self._corr[5:7] = [0.0, 0.0]
         self._integral = [0.0, 0.0, 0.0, 0.0]
         self._last_pos_pass_t_s = t_s
         # IMU samples older than the start carry no output state worth comparing against.
         for imu in self._imu:
-            imu.output = (meas[0], meas[1], 0.0, 0.0, imu.output[4])
-            imu.corrections = (0.0, 0.0, 0.0, 0.0, imu.corrections[4])
+            imu.output = (meas[0], meas[1], 0.0, 0.0, imu.output[4], lean_n, lean_e)
+            imu.corrections = (0.0, 0.0, 0.0, 0.0, imu.corrections[4], 0.0, 0.0)
         self._pending = [m for m in self._pending if m.kind in ("yaw", "compass")]
+
+    def _levelled_lean(self) -> tuple[float, float]:
+        """The tilt error of an attitude levelled on the accelerometer at rest (EKF3's alignment, and what its
+        constant-position mode holds before the first position): the tilt that cancels the accelerometer
+        bias, ``-bias_ned / g``."""
+        bn, be = body_to_ned_2d(*self.accel_bias_body_m_s2, self._yaw)
+        return -bn / GRAVITY_M_S2, -be / GRAVITY_M_S2
 
     def _start_yaw(self, yaw_rad: float) -> None:
         """Boot heading: the compass's. Aligned at once unless the yaw source is external navigation."""
@@ -829,7 +991,23 @@ class FakeEkf:
 
     @property
     def accel_bias_estimate_ned_m_s2(self) -> tuple[float, float]:
-        return self._x[4], self._x[5]
+        return body_to_ned_2d(self._x[6], self._x[7], self._yaw)
+
+    @property
+    def accel_bias_estimate_body_m_s2(self) -> tuple[float, float]:
+        return self._x[6], self._x[7]
+
+    def lean_rad(self) -> tuple[float, float]:
+        """The reported attitude's tilt error (output predictor): how far its up axis leans towards north /
+        east of the true one. Before the first position: the levelled attitude's."""
+        if not self._have_position:
+            return self._levelled_lean()
+        return self._out[5], self._out[6]
+
+    def attitude_error_rad(self, true_pitch_rad: float, true_yaw_rad: float) -> tuple[float, float]:
+        """(roll, pitch) error of the reported attitude (ATTITUDE) at the true pitch and yaw: the lean as ZYX
+        Euler errors (:func:`euler_error_from_lean`)."""
+        return euler_error_from_lean(*self.lean_rad(), true_pitch_rad, true_yaw_rad)
 
     def ext_nav_healthy(self, t_s: float) -> bool:
         return self._last_ext_t_s is not None and (t_s - self._last_ext_t_s) <= self.config.ext_nav_timeout_s
@@ -894,6 +1072,7 @@ class FakeEkf:
         else:
             variance = 0.1 if h_valid else 1.0
         north, east = self.position_ned_m()
+        lean_n, lean_e = self.lean_rad()
         return EkfSnapshot(
             horizontal_valid=h_valid,
             vertical_valid=v_valid,
@@ -907,4 +1086,6 @@ class FakeEkf:
             yaw_rad=float(yaw),
             flags=int(flags),
             pos_horiz_variance=variance,
+            lean_n_rad=float(lean_n),
+            lean_e_rad=float(lean_e),
         )

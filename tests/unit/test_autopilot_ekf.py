@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from streetnavd.core.geometry import wrap_angle_rad
+from streetnavd.core.geometry import rotation_ned_from_body, wrap_angle_rad
 from streetnavd.mavlink.constants import EkfFlags
 from streetnavd.sim.autopilot_ekf import (
     EkfConfig,
@@ -21,8 +21,11 @@ from streetnavd.sim.autopilot_ekf import (
     FakeEkf,
     GeoOrigin,
     ardupilot_pose_errors,
-    fuse_pvb_covariance,
-    predict_pvb_covariance,
+    euler_error_from_lean,
+    fuse_pvlb_covariance,
+    lean_accel_error_ned,
+    lean_from_euler_error,
+    predict_pvlb_covariance,
 )
 from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_SRC_EXTNAV
 
@@ -32,7 +35,8 @@ VELOCITY = np.array([4.0, -3.0])
 RAMP_S = 2.0
 TRUE_DELAY_S = 0.100
 NOISE_M = 0.3
-IMU_PERFECT = EkfConfig(dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0, velocity_error_std_m_s=0.0)
+IMU_PERFECT = EkfConfig(dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0, velocity_error_std_m_s=0.0,
+                        gyro_noise_rad_s_per_sqrt_hz=0.0, gyro_bias_std_rad_s=0.0)
 
 
 def truth_at(t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -174,12 +178,15 @@ def test_dead_reckoning_drifts_with_the_accelerometer_errors():
     ekf = FakeEkf(noisy, np.random.default_rng(3))
     ekf.set_origin(ORIGIN)
     t = 0.0
+    aided_errors = []
     for k in range(4000):  # 20 s aided at rest
         t += DT
         ekf.predict(DT, (0.0, 0.0, 0.0), t, 0.0)
         if k % 10 == 0:
             ekf.fuse_external(t, (0.0, 0.0, 0.0), 0, 3)
-    aided = math.hypot(*ekf.position_ned_m())
+        if k >= 2000:
+            aided_errors.append(math.hypot(*ekf.position_ned_m()))
+    aided = float(np.sqrt(np.mean(np.square(aided_errors))))  # rms of the last 10 s: one sample is noise
     for _ in range(2000):  # 10 s without: the IMU's bias and noise integrate
         t += DT
         ekf.predict(DT, (0.0, 0.0, 0.0), t, 0.0)
@@ -215,25 +222,53 @@ def test_pose_errors_as_gcs_mavlink_derives_them():
     assert ang == pytest.approx(math.cbrt(3.0 * 0.05**4))
 
 
-def test_covariance_helpers_match_matrix_algebra():
+_PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
+
+
+def _upper(m: np.ndarray) -> tuple[complex, ...]:
+    return tuple(complex(m[i, j]) for i, j in _PAIRS)
+
+
+def _full(upper: tuple[complex, ...]) -> np.ndarray:
+    m = np.zeros((4, 4), dtype=complex)
+    for (i, j), v in zip(_PAIRS, upper, strict=True):
+        m[i, j], m[j, i] = v, np.conj(v)
+    return m
+
+
+def _real_form(m: np.ndarray) -> np.ndarray:
+    """A circular complex covariance / map (north + i east) as the 8x8 real one (re parts, then im parts)."""
+    return np.block([[m.real, -m.imag], [m.imag, m.real]])
+
+
+def test_covariance_helpers_match_the_8x8_real_matrix_algebra():
+    """Both horizontal axes as complex numbers: the same as the full 8x8 covariance of (north, east) states
+    with the body-frame bias turned into NED by the yaw."""
     rng = np.random.default_rng(5)
-    a = rng.normal(size=(3, 3))
-    p = a @ a.T + np.eye(3)
-    dt, qv, qb = 0.01, 0.003, 0.0001
-    f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
-    expect = f @ p @ f.T + np.diag([0.0, qv, qb])
-    got = predict_pvb_covariance((p[0, 0], p[0, 1], p[0, 2], p[1, 1], p[1, 2], p[2, 2]), dt, qv, qb)
-    assert got == pytest.approx((expect[0, 0], expect[0, 1], expect[0, 2], expect[1, 1], expect[1, 2], expect[2, 2]))
+    a = rng.normal(size=(4, 4)) + 1j * rng.normal(size=(4, 4))
+    p = a @ a.conj().T + np.eye(4)
+    dt, lift, qv, ql, qb, yaw = 0.01, 9.3, 0.003, 2e-6, 0.0001, 0.7
+    w = complex(math.cos(yaw), math.sin(yaw))
+    h = 0.5 * dt * dt
+    f = np.array([[1.0, dt, lift * h, -h * w], [0.0, 1.0, lift * dt, -dt * w], [0.0, 0.0, 1.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0]])
+    q = np.diag([0.0, qv, ql, qb])
+    expect = _real_form(f) @ _real_form(p) @ _real_form(f).T + np.kron(np.eye(2), q)
+    got = _full(predict_pvlb_covariance(_upper(p), dt, lift, w, qv, ql, qb))
+    assert _real_form(got) == pytest.approx(expect)
     for index in (0, 1):
-        h = np.zeros((1, 3))
-        h[0, index] = 1.0
-        s = (h @ p @ h.T).item() + 0.04
-        k = (p @ h.T / s).ravel()
-        post = p - np.outer(k, k) * s
-        gain, s_got, p_got = fuse_pvb_covariance((p[0, 0], p[0, 1], p[0, 2], p[1, 1], p[1, 2], p[2, 2]), index, 0.04)
-        assert s_got == pytest.approx(s)
-        assert gain == pytest.approx(tuple(k))
-        assert p_got == pytest.approx((post[0, 0], post[0, 1], post[0, 2], post[1, 1], post[1, 2], post[2, 2]))
+        hm = np.zeros((2, 8))
+        hm[0, index], hm[1, 4 + index] = 1.0, 1.0
+        sigma = _real_form(p)
+        s = hm @ sigma @ hm.T + 0.04 * np.eye(2)
+        k_real = sigma @ hm.T @ np.linalg.inv(s)
+        post = sigma - k_real @ s @ k_real.T
+        gain, s_got, p_got = fuse_pvlb_covariance(_upper(p), index, 0.04)
+        assert s_got == pytest.approx(s[0, 0])
+        k = np.array(gain)
+        assert k_real[:, 0] == pytest.approx(np.concatenate([k.real, k.imag]))
+        assert k_real[:, 1] == pytest.approx(np.concatenate([-k.imag, k.real]))
+        assert _real_form(_full(p_got)) == pytest.approx(post)
 
 
 # ============================================================== heading
@@ -339,3 +374,104 @@ def test_sim_state_carries_the_truth_of_sim_state_delay_s_ago_truth_stays_curren
     assert ap.truth_origin.to_ned(msg["lat"], msg["lon"], msg["alt"])[0] == pytest.approx(then[1], abs=1e-3)
     simstate = BUILDERS["SIMSTATE"](ap._view()).fields
     assert simstate["lat"] == msg["lat_int"]
+
+
+# ============================================================== tilt (the attitude error the EKF makes)
+
+
+def test_a_lean_makes_the_acceleration_error_the_rotation_says():
+    """The sign, pinned against the project's rotation: an attitude rolled d too far right believes the
+    specific force leans right, an acceleration to the right of about g * d; pitched too far up, one
+    backwards. Hover specific force at several true attitudes."""
+    f_ned = np.array([0.0, 0.0, -9.80665])
+    d = math.radians(1.0)
+    for roll, pitch, yaw in ((0.0, 0.0, 0.0), (0.2, -0.3, 1.1), (-0.4, 0.25, -2.5), (0.0, 0.0, math.pi / 2)):
+        f_body = rotation_ned_from_body(roll, pitch, yaw).T @ f_ned
+        for d_roll, d_pitch in ((d, 0.0), (0.0, d), (-0.5 * d, 0.7 * d)):
+            believed = rotation_ned_from_body(roll + d_roll, pitch + d_pitch, yaw) @ f_body
+            lean = lean_from_euler_error(d_roll, d_pitch, pitch, yaw)
+            assert lean_accel_error_ned(*lean, 9.80665) == pytest.approx(tuple(believed[:2] - f_ned[:2]), abs=2e-3)
+            assert euler_error_from_lean(*lean, pitch, yaw) == pytest.approx((d_roll, d_pitch), abs=1e-12)
+    # Level, facing north: a roll error to the right is an acceleration to the east (right), a pitch error
+    # up one to the south (backwards).
+    right = lean_accel_error_ned(*lean_from_euler_error(d, 0.0, 0.0, 0.0), 9.80665)
+    up = lean_accel_error_ned(*lean_from_euler_error(0.0, d, 0.0, 0.0), 9.80665)
+    assert right[1] == pytest.approx(9.80665 * d, rel=1e-9) and right[0] == 0.0
+    assert up[0] == pytest.approx(-9.80665 * d, rel=1e-9) and up[1] == 0.0
+
+
+PERFECT = EkfConfig.perfect()
+
+
+def manoeuvre_at(t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position, velocity, acceleration): sinusoids of 3 m/s^2 on both axes (periods 10 s and 14 s)."""
+    w = np.array([2.0 * math.pi / 10.0, 2.0 * math.pi / 14.0])
+    amp = 3.0 / w**2
+    return amp * np.sin(w * t_s), amp * w * np.cos(w * t_s), -3.0 * np.sin(w * t_s)
+
+
+def fly_tilt(viso_pos_m_nse: float, wander_m: float, duration_s: float = 200.0, seed: int = 1,
+             manoeuvre: bool = True, config: EkfConfig = PERFECT) -> np.ndarray:
+    """The reported attitude's roll/pitch error (rad, (n, 2), after 20 s) with a 20 Hz position = truth +
+    a Gauss-Markov wander (``wander_m`` per axis, tau 6 s, no feedback into the motion)."""
+    ekf = FakeEkf(config, np.random.default_rng(seed), EkfTuning(viso_pos_noise_m=viso_pos_m_nse))
+    ekf.set_origin(ORIGIN)
+    rng = np.random.default_rng(seed + 100)
+    a = math.exp(-0.05 / 6.0)
+    wander = rng.normal(0.0, wander_m, 2)
+    yaw = 0.4
+    errs = []
+    for k in range(1, round(duration_s / DT) + 1):
+        t = k * DT
+        pos, vel, acc = manoeuvre_at(t) if manoeuvre else (np.zeros(2), np.zeros(2), np.zeros(2))
+        ekf.predict(DT, (vel[0], vel[1], 0.0), t, 0.0, accel_ned_m_s2=(acc[0], acc[1], 0.0), true_yaw_rad=yaw,
+                    compass_yaw_rad=yaw)
+        if k % 10 == 0:
+            wander = a * wander + wander_m * math.sqrt(1.0 - a * a) * rng.normal(size=2)
+            z = pos + wander
+            ekf.fuse_external(t, (float(z[0]), float(z[1]), -10.0), 0, 3)
+        if t > 20.0:
+            # True pitch 10 deg: the manoeuvre's order of tilt (only the roll conversion depends on it).
+            errs.append(ekf.attitude_error_rad(math.radians(10.0), yaw))
+    return np.array(errs)
+
+
+def rms_deg(x: np.ndarray) -> float:
+    return float(np.degrees(np.sqrt(np.mean(np.sum(x * x, axis=1) / 2.0))))
+
+
+def test_a_perfect_position_keeps_the_tilt_through_3_m_s2_manoeuvres():
+    err = fly_tilt(0.2, 0.0, duration_s=60.0)
+    assert np.degrees(np.max(np.abs(err))) < 0.1
+
+
+def test_a_wandering_position_is_partly_explained_as_tilt_less_so_with_more_measurement_noise():
+    """EKF3's loop: the filter explains a 1 m wander (tau 6 s) of the external position partly as tilt,
+    the more the more it trusts the position (VISO_POS_M_NSE). The scalar [p, v, tilt] experiment with
+    EKF3's per-step process noise ((dt * EK3_GYRO_P_NSE)^2 per 12 ms step) gives 0.6 deg at 0.2 m and
+    0.3 deg at 1 m; this filter, with the accelerometer bias it also carries, 0.58-0.62 and 0.28-0.32 deg
+    (seeds 1-3, with or without the manoeuvres). (The 1.36 / 0.8 deg of a continuous-time Q, i.e.
+    EK3_GYRO_P_NSE^2 per second, are not what EKF3 does.)"""
+    tight = rms_deg(fly_tilt(0.2, 1.0))
+    loose = rms_deg(fly_tilt(1.0, 1.0))
+    assert 0.45 < tight < 0.8
+    assert 0.2 < loose < 0.45
+    assert loose < 0.6 * tight
+
+
+def test_on_the_ground_the_tilt_takes_the_corrections_the_bias_is_not_learnt():
+    """EKF3 dvelBiasAxisInhibit: at rest on the ground the accelerometer bias is not learnt; the attitude
+    starts levelled on the accelerometer, i.e. off by -bias / g, and stays there."""
+    cfg = replace(EkfConfig.perfect(), accel_bias_std_m_s2=0.05)
+    ekf = FakeEkf(cfg, np.random.default_rng(4))
+    ekf.set_origin(ORIGIN)
+    bias = ekf.accel_bias_body_m_s2
+    t = 0.0
+    for k in range(4000):
+        t += DT
+        ekf.predict(DT, (0.0, 0.0, 0.0), t, 0.0, true_yaw_rad=0.0, compass_yaw_rad=0.0, on_ground=True)
+        if k % 10 == 0:
+            ekf.fuse_external(t, (0.0, 0.0, 0.0), 0, 3)
+    assert ekf.accel_bias_estimate_body_m_s2 == (0.0, 0.0)
+    assert ekf.lean_rad() == pytest.approx((-bias[0] / 9.80665, -bias[1] / 9.80665), abs=1e-4)
+    assert math.hypot(*ekf.position_ned_m()) < 0.01

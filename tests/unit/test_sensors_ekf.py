@@ -13,7 +13,8 @@ from streetnavd.sim.autopilot_ekf import EkfConfig, FakeEkf, GeoOrigin
 from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_SRC_EXTNAV, EK3_SRC_GPS
 
 ORIGIN = GeoOrigin(56.469, 84.948, 120.0)
-EXACT = EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0)
+EXACT = EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0,
+                  gyro_noise_rad_s_per_sqrt_hz=0.0, gyro_bias_std_rad_s=0.0)
 DT = 0.005
 
 
