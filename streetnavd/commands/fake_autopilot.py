@@ -49,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vibration-deg", type=float, default=7.0,
                         help="peak roll/pitch wobble in flight (deg, default 7 as in the paper)")
     parser.add_argument("--perfect-sensors", action="store_true",
-                        help="no AHRS, baro or EKF errors (for debugging; the default is honest)")
+                        help="no compass, baro or IMU errors and an EKF that knows each estimate's age "
+                             "(for debugging; the default is honest)")
     parser.add_argument("--rate", action="append", default=[], metavar="MSG=HZ",
                         help="telemetry rate, e.g. ATTITUDE=50 (0 turns it off); repeatable")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -120,7 +121,7 @@ def build_config(args: argparse.Namespace):
 
         extra = {"ahrs": AhrsErrorConfig.perfect(), "baro": BaroErrorConfig.perfect(),
                  "gps_errors": GpsErrorConfig(0.0, 0.0, 30.0, 0.0),
-                 "ekf": EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0)}
+                 "ekf": EkfConfig.perfect()}
     try:
         return FakeAutopilotConfig(
             seed=args.seed,

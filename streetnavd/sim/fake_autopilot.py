@@ -11,8 +11,9 @@ process (``streetnavd fake-autopilot``). Physics and I/O are separate:
 - :meth:`FakeAutopilot.run_realtime` loops both against a :class:`~streetnavd.sim.fake_clock.Clock`
   (the wall clock by default) for the CLI process.
 
-What the vehicle *knows* (AHRS, barometer, EKF) is what it reports in its ordinary telemetry; the
-truth is :meth:`FakeAutopilot.truth` in-process and SIM_STATE / SIMSTATE on the links, and nothing
+What the vehicle *knows* (EKF, compass, barometer) is what it reports in its ordinary telemetry: ATTITUDE's
+roll and pitch are the EKF's attitude (truth + the filter's tilt error, ``autopilot_ekf``), its yaw the
+EKF's heading; the truth is :meth:`FakeAutopilot.truth` in-process and SIM_STATE / SIMSTATE on the links, and nothing
 of the daemon-facing behaviour reads the truth except through the sensor models.
 
 Behaviour follows ArduPilot Copter where streetnavd depends on it (MAVLINK.md): HEARTBEAT as
@@ -69,7 +70,7 @@ from streetnavd.sim.autopilot_control import (
 )
 from streetnavd.sim.autopilot_ekf import EkfConfig, EkfSnapshot, EkfTuning, FakeEkf, GeoOrigin
 from streetnavd.sim.autopilot_mission import MissionServer, Reply
-from streetnavd.sim.autopilot_params import EK3_SRC_EXTNAV, ParamTable
+from streetnavd.sim.autopilot_params import EK3_SRC_EXTNAV, PARAM_SPECS, ParamTable
 from streetnavd.sim.fake_clock import Clock, MonotonicClock
 from streetnavd.sim.fake_faults import Fault
 from streetnavd.sim.fake_handlers import AutopilotMessageHandlers, SetpointRecord
@@ -115,6 +116,7 @@ _EKF_CONFIG_PARAMS = {
     "EK3_TAU_OUTPUT": ("tau_output_s", 0.01),
     "EK3_HGT_DELAY": ("hgt_delay_s", 0.001),
 }
+_PARAM_NAMES = frozenset(spec.name for spec in PARAM_SPECS)
 _GPS_ON_PARAMS = {"GPS1_TYPE": 1.0, "EK3_SRC1_POSXY": 3.0, "EK3_SRC1_VELXY": 3.0, "EK3_SRC1_POSZ": 1.0,
                   "EK3_SRC1_VELZ": 3.0}
 
@@ -390,7 +392,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
 
     def knowledge(self) -> VehicleKnowledge:
         e = self._snapshot()
-        roll, pitch, _ = self._ahrs_rpy()
+        roll, pitch, _ = self._ekf_attitude_rpy()
         return VehicleKnowledge(
             t_s=self._t_s,
             roll_rad=roll,
@@ -440,10 +442,11 @@ class FakeAutopilot(AutopilotMessageHandlers):
             self._gps.step(h)
         truth_v = self.vehicle.velocity_ned_m_s()
         s = self.vehicle.state
-        compass = self._ahrs_rpy()[2] if self._ekf.wants_compass(self._t_s) else None
+        compass = self._compass_yaw_rad() if self._ekf.wants_compass(self._t_s) else None
         # The IMU the EKF integrates: the last step's acceleration and gyro (with their error models there).
         self._ekf.predict(h, truth_v, self._t_s, self._baro_alt_m(), accel_ned_m_s2=self.vehicle.accel_ned_m_s2(),
-                          gyro_yaw_rate_rad_s=self._gyro[2], true_yaw_rad=s.yaw_rad, compass_yaw_rad=compass)
+                          gyro_yaw_rate_rad_s=self._gyro[2], true_yaw_rad=s.yaw_rad, compass_yaw_rad=compass,
+                          on_ground=s.on_ground)
         if self.config.sim_state_delay_s > 0.0:
             self._record_truth()
         if self.gps_enabled and not self.rebooting and self._t_s >= self._next_gps_s:
@@ -515,8 +518,8 @@ class FakeAutopilot(AutopilotMessageHandlers):
         gps_down = None
         if self.gps_enabled:
             gps_down = s.down_m + self._gps.error_ned_m()[2]
-        # The AHRS heading only matters before the EKF's first prediction (its boot heading).
-        ahrs_yaw = self._ahrs_rpy()[2] if self._ekf.yaw_rad is None else 0.0
+        # The compass heading only matters before the EKF's first prediction (its boot heading).
+        ahrs_yaw = self._compass_yaw_rad() if self._ekf.yaw_rad is None else 0.0
         self._ekf_snapshot = self._ekf.snapshot(
             self._t_s,
             self.vehicle.velocity_ned_m_s(),
@@ -573,9 +576,22 @@ class FakeAutopilot(AutopilotMessageHandlers):
             landed=self.vehicle.state.on_ground,
         )
 
-    def _ahrs_rpy(self) -> tuple[float, float, float]:
+    def _compass_yaw_rad(self) -> float:
+        """The heading EK3_SRC1_YAW=1 fuses: the AHRS model's compass heading (offset, magnetic field,
+        wander, noise; :class:`~streetnavd.sim.sensors.AhrsModel`)."""
         p = self.vehicle.pose()
-        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m)
+        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m)[2]
+
+    def _ekf_attitude_rpy(self) -> tuple[float, float, float]:
+        """What ATTITUDE reports (and what a companion levels its camera with): the EKF's attitude. Roll and
+        pitch are the true ones (the gyros follow every motion, vibration included) plus the filter's tilt
+        error (:meth:`FakeEkf.attitude_error_rad`, the output predictor's lean); yaw is the EKF's heading.
+        The AHRS model's wandering roll/pitch bias is not added: it stood for this error before the EKF had a
+        tilt (adding it would count it twice), and the accelerometer errors it also stood for (bias,
+        vibration) are in the EKF's IMU model, where they make tilt error through the filter."""
+        p = self.vehicle.pose()
+        d_roll, d_pitch = self._ekf.attitude_error_rad(p.pitch_rad, p.yaw_rad)
+        return p.roll_rad + d_roll, p.pitch_rad + d_pitch, self._snapshot().yaw_rad
 
     def _baro_alt_m(self) -> float:
         return self._baro.measure(-self.vehicle.state.down_m)
@@ -721,6 +737,11 @@ class FakeAutopilot(AutopilotMessageHandlers):
         v = self.config.vehicle
         p["ANGLE_MAX"] = round(math.degrees(v.tilt_max_rad) * 100)
         p["ATC_SLEW_YAW"] = math.degrees(v.yaw_rate_max_rad_s) * 100
+        # The EKF3 tuning in the table mirrors the configured filter (ArduPilot's defaults unless the config
+        # says otherwise); PARAM_SET changes it live (_configure_ekf).
+        for name, (fld, scale) in _EKF_CONFIG_PARAMS.items():
+            if name in _PARAM_NAMES:
+                p[name] = round(float(getattr(self.config.ekf, fld)) / scale, 6)
         w = self.config.wind
         p["SIM_WIND_SPD"] = w.speed_m_s
         p["SIM_WIND_DIR"] = math.degrees(w.from_direction_rad) % 360.0
@@ -860,7 +881,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
 
         sim_truth = self._sim_state_truth if self.config.sim_state_delay_s > 0.0 else self._current_truth_view
 
-        roll, pitch, _ = self._ahrs_rpy()
+        roll, pitch, _ = self._ekf_attitude_rpy()
         mode = self.control.mode
         base_mode = BaseMode.CUSTOM_MODE_ENABLED | BaseMode.STABILIZE_ENABLED | BaseMode.MANUAL_INPUT_ENABLED
         if mode in POSITION_MODES:
@@ -882,7 +903,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
             custom_mode=int(mode),
             base_mode=int(base_mode),
             system_status=status,
-            ahrs_rpy_rad=(roll, pitch, e.yaw_rad),
+            attitude_rpy_rad=(roll, pitch, e.yaw_rad),
             gyro_rad_s=self._gyro,
             ekf=e,
             baro_alt_m=self._baro_alt_m(),

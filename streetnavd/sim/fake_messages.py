@@ -5,10 +5,11 @@
 LOCAL_POSITION_NED without a position, no HOME_POSITION before home is set). Builders are pure so
 that field mapping and units can be read and tested in one place.
 
-What the vehicle *knows* (AHRS, barometer, EKF) goes into ATTITUDE, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE; simulator *truth* goes only into SIM_STATE and SIMSTATE, and
-there as the truth of ``FakeAutopilotConfig.sim_state_delay_s`` ago (``sim_truth``: SITL sends the truth
-of the ATTITUDE's instant, so 0 by default; a delay makes it older than the ATTITUDE sent with it).
+What the vehicle *knows* (EKF, barometer) goes into ATTITUDE (the EKF's attitude: truth + its tilt error,
+its heading), LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE; simulator *truth* goes only into
+SIM_STATE and SIMSTATE, and there as the truth of ``FakeAutopilotConfig.sim_state_delay_s`` ago
+(``sim_truth``: SITL sends the truth of the ATTITUDE's instant, so 0 by default; a delay makes it older than
+the ATTITUDE sent with it).
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ class AutopilotView:
     custom_mode: int
     base_mode: int
     system_status: int
-    ahrs_rpy_rad: tuple[float, float, float]
+    #: The EKF's attitude (roll, pitch, yaw): ATTITUDE, and the heading of GLOBAL_POSITION_INT / VFR_HUD.
+    attitude_rpy_rad: tuple[float, float, float]
     gyro_rad_s: tuple[float, float, float]
     ekf: EkfSnapshot
     baro_alt_m: float
@@ -138,7 +140,7 @@ def system_time(v: AutopilotView) -> Reply:
 
 
 def attitude(v: AutopilotView) -> Reply:
-    r, p, y = v.ahrs_rpy_rad
+    r, p, y = v.attitude_rpy_rad
     gx, gy, gz = v.gyro_rad_s
     return Reply("attitude", {"time_boot_ms": v.time_boot_ms, "roll": r, "pitch": p, "yaw": y,
                               "rollspeed": gx, "pitchspeed": gy, "yawspeed": gz})
@@ -169,7 +171,7 @@ def global_position_int(v: AutopilotView) -> Reply:
         "time_boot_ms": v.time_boot_ms, "lat": lat_e7, "lon": lon_e7,
         "alt": round((base_alt_m - e.down_m) * 1000), "relative_alt": round(_relative_alt_m(v) * 1000),
         "vx": round(e.vn_m_s * 100), "vy": round(e.ve_m_s * 100), "vz": round(e.vd_m_s * 100),
-        "hdg": _cdeg_heading(v.ahrs_rpy_rad[2]),
+        "hdg": _cdeg_heading(v.attitude_rpy_rad[2]),
     })
 
 
@@ -178,7 +180,7 @@ def vfr_hud(v: AutopilotView) -> Reply:
     speed = math.hypot(e.vn_m_s, e.ve_m_s)
     base_alt_m = v.origin.alt_m if v.origin else 0.0
     return Reply("vfr_hud", {"airspeed": speed, "groundspeed": speed,
-                             "heading": round(math.degrees(v.ahrs_rpy_rad[2]) % 360.0) % 360,
+                             "heading": round(math.degrees(v.attitude_rpy_rad[2]) % 360.0) % 360,
                              "throttle": v.throttle_pct, "alt": base_alt_m - e.down_m, "climb": -e.vd_m_s})
 
 

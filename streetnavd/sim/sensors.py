@@ -5,7 +5,11 @@ its own ``numpy.random.Generator``), :meth:`measure` applies the current error t
 Errors are mostly slow, because that is what real ones are (DESIGN.md):
 
 - AHRS roll/pitch: a bias wandering by a few tenths of a degree over tens of seconds (accelerometer
-  misalignment, vibration rectification) plus a little white noise;
+  misalignment, vibration rectification) plus a little white noise. A stand-in for an estimator's tilt
+  error where there is no estimator (the scripted fly-over). The fake autopilot does **not** add it: its
+  ATTITUDE is its EKF's attitude, whose tilt error the filter makes itself from its IMU errors and the
+  position it fuses (``autopilot_ekf``); adding this bias would count that error twice. There only the
+  heading of this model is used (the compass, EK3_SRC1_YAW=1);
 - AHRS heading: a fixed offset of several degrees (magnetic disturbance in a city, drawn once per
   seed), a **field that depends on where the vehicle is** (steel, cables and cars bend the
   magnetic field street by street: a smooth random field of a few degrees, tens of metres in
@@ -122,7 +126,8 @@ class MagneticHeadingField:
 
 
 class AhrsModel:
-    """Attitude as the autopilot's AHRS reports it (ATTITUDE)."""
+    """Attitude as an AHRS reports it: the fly-over's ATTITUDE; for the fake autopilot, the compass heading
+    only (its roll/pitch are the EKF's, see the module docstring)."""
 
     def __init__(self, config: AhrsErrorConfig, rng: np.random.Generator):
         self.config = config

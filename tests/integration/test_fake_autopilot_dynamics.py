@@ -290,9 +290,11 @@ def test_a_small_jump_without_reset_is_fused_gradually(lockstep):
     offset[0] = 0.5
     lockstep.run(0.1, each)
     mid = lockstep.ap.knowledge().position_ned_m[0] - before[0]
-    lockstep.run(5.0, each)
+    lockstep.run(10.0, each)
     late = lockstep.ap.knowledge().position_ned_m[0] - before[0]
-    # The EKF weighs it against its IMU (which says nothing moved): part of the way at first, all of it later.
+    # The EKF weighs it against its IMU (which says nothing moved): part of the way at first, all of it later
+    # (after an overshoot and a swing back through the tilt it takes part of the step as, EKF3's attitude
+    # coupling: 0.44 m still at 5 s, 0.5 by 10 s).
     assert 0.0 < mid < 0.35
     assert late == pytest.approx(0.5, abs=0.05)
     assert lockstep.ap.counters()["ext_nav_rejected"] == 0

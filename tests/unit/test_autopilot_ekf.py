@@ -475,3 +475,25 @@ def test_on_the_ground_the_tilt_takes_the_corrections_the_bias_is_not_learnt():
     assert ekf.accel_bias_estimate_body_m_s2 == (0.0, 0.0)
     assert ekf.lean_rad() == pytest.approx((-bias[0] / 9.80665, -bias[1] / 9.80665), abs=1e-4)
     assert math.hypot(*ekf.position_ned_m()) < 0.01
+
+
+def test_attitude_reports_the_ekfs_tilt_error_not_the_ahrs_bias():
+    """ATTITUDE roll/pitch (and knowledge(), what the daemon levels with) = truth + the EKF's tilt error."""
+    from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
+    from streetnavd.sim.fake_messages import BUILDERS
+
+    ap = FakeAutopilot(FakeAutopilotConfig.ideal(seed=3, ahrs=FakeAutopilotConfig().ahrs))
+    assert ap._ekf.set_origin(ORIGIN)
+    for k in range(200):  # 10 s on the ground, the estimate swinging 1 m north and back
+        p = ap.truth().pose
+        ap._fuse_ext_nav((p.north_m + math.sin(0.6 * k * 0.05), p.east_m, p.down_m), p.yaw_rad, 0)
+        ap.advance(0.05)
+    pose = ap.truth().pose
+    d_roll, d_pitch = ap._ekf.attitude_error_rad(pose.pitch_rad, pose.yaw_rad)
+    assert math.hypot(d_roll, d_pitch) > math.radians(0.1)  # the wander made a tilt error
+    msg = BUILDERS["ATTITUDE"](ap._view()).fields
+    assert msg["roll"] - pose.roll_rad == pytest.approx(d_roll, abs=1e-9)
+    assert msg["pitch"] - pose.pitch_rad == pytest.approx(d_pitch, abs=1e-9)
+    k = ap.knowledge()
+    assert (k.roll_rad, k.pitch_rad) == (pytest.approx(msg["roll"]), pytest.approx(msg["pitch"]))
+    assert msg["yaw"] == pytest.approx(ap._snapshot().yaw_rad)
