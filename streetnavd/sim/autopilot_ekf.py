@@ -60,6 +60,11 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
 - External navigation is *healthy* while a message arrived within ``ext_nav_timeout_s`` (300 ms);
   without it the position dead-reckons on the IMU and is declared lost after ``dead_reckoning_limit_s``.
 
+Checked against ArduCopter SITL (tools/fit_ekf.py): position rms, velocity lag and gate on the sysid flights
+as before; the tilt error with a perfect external position (sysid F2 / F4, 30 deg manoeuvres) 0.03 / 0.04
+and 0.03 / 0.05 deg rms roll / pitch (SITL 0.06 / 0.05, 0.07 / 0.08); and with the daemon's own estimates of
+flight f1 replayed open loop 0.98 / 0.90 deg against SITL's 1.22 / 1.07, correlated with SITL's at 0.9.
+
 Pure: the truth the IMU model needs (acceleration, yaw, gyro, true vertical velocity), the barometer and
 the AHRS heading are passed in (the true pitch and yaw also to express the lean as roll/pitch errors);
 randomness comes from the generator given at construction. Cheap: one prediction per physics step is about
