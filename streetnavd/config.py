@@ -9,6 +9,7 @@ mavlink:
   setpoint_rate_hz: 15
   heartbeat_timeout_s: 3.0
   yaw_source: auto                 # auto (read EK3_SRC1_YAW / EKF2_EV_CTRL) | compass | external
+  estimate_error_floor_m: 4.0      # the least position error the EKF is told (see docs/arducopter.md)
   signing: {key_file: /etc/streetnavd/mavlink.key, require: false}
 camera:
   source: opencv                   # opencv | folder | sim
@@ -75,6 +76,8 @@ class MavlinkConfig:
     heartbeat_timeout_s: float = 3.0
     #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto | compass | external.
     yaw_source: str = "auto"
+    #: The least position error (m) the autopilot's EKF is told (vehicle_link.pose_covariance).
+    estimate_error_floor_m: float = 4.0
     signing: SigningConfig = field(default_factory=SigningConfig)
 
 
@@ -165,7 +168,7 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     if "mavlink" in top:
         m = chk.mapping(top["mavlink"], "mavlink", set(), {"url", "system_id", "component_id", "estimate",
                                                             "setpoint_rate_hz", "heartbeat_timeout_s", "signing",
-                                                            "yaw_source"})
+                                                            "yaw_source", "estimate_error_floor_m"})
         if m is not None:
             vals: dict[str, Any] = {}
             if "url" in m and (u := chk.string(m["url"], "mavlink.url")) is not None:
@@ -184,6 +187,10 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
             if "heartbeat_timeout_s" in m and (v := chk.number(m["heartbeat_timeout_s"], "mavlink.heartbeat_timeout_s",
                                                                minimum=0.5, maximum=30.0)) is not None:
                 vals["heartbeat_timeout_s"] = v
+            if "estimate_error_floor_m" in m and (v := chk.number(m["estimate_error_floor_m"],
+                                                                  "mavlink.estimate_error_floor_m",
+                                                                  minimum=0.0, maximum=100.0)) is not None:
+                vals["estimate_error_floor_m"] = v
             if "yaw_source" in m and (y := chk.string(m["yaw_source"], "mavlink.yaw_source",
                                                       choices=YAW_SOURCE_CHOICES)):
                 vals["yaw_source"] = y

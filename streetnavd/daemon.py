@@ -112,6 +112,10 @@ class CoreSettings:
     stream_retry_s: float = 3.0
     #: Armed and this high when the daemon first hears the autopilot: a start in flight.
     airborne_alt_m: float = 2.0
+    #: Off the ground above this height (m): the static estimate's covariance then grows by
+    #: ``climb_drift_m_s`` per second (the drift nothing measures before VO starts).
+    liftoff_alt_m: float = 0.5
+    climb_drift_m_s: float = 0.5
     #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto (read EK3_SRC1_YAW /
     #: EKF2_EV_CTRL), compass, or external (it is ours: our heading never reads its yaw).
     yaw_source: str = "auto"
@@ -182,6 +186,7 @@ class DaemonCore:
         self._complete_action_done = False
         self._nav_started = False
         self._last_static_s: float | None = None
+        self._liftoff_s: float | None = None  # when the climb left liftoff_alt_m (static estimates)
         #: (t, roll, pitch, yaw, alt) AHRS/baro samples while sitting at the start (heading calibration).
         self.ground_samples: list[tuple[float, float, float, float, float]] = []
         cam = getattr(navigator, "camera", None)
@@ -688,9 +693,26 @@ class DaemonCore:
             return
         m = self.mission
         self.link.send_estimate(int(now_s * 1e6), m.start_north_m, m.start_east_m, -alt, att.roll_rad,
-                                att.pitch_rad, self._ground_heading_rad(att.yaw_rad), np.eye(2) * 0.25)
+                                att.pitch_rad, self._ground_heading_rad(att.yaw_rad),
+                                np.eye(2) * self._static_variance_m2(now_s, alt))
         self.counters.estimates_sent += 1
         self._last_static_s = now_s
+
+    def _static_variance_m2(self, now_s: float, alt_m: float) -> float:
+        """How well the start point still says where the vehicle is (m^2, per axis).
+
+        On the ground: 0.25 (0.5 m). Climbing, before VO starts, nothing measures the drift: a
+        start point sent as confidently would pin the autopilot's EKF to it while the wind carries
+        the vehicle away (the EKF then cancels a velocity it does not see: 3.7 m off by 25 m on the
+        fake autopilot's EKF3 stand-in). Growing with the time off the ground, the EKF leans on its
+        accelerometers instead, which do see the drift start.
+        """
+        if alt_m < self.s.liftoff_alt_m:
+            self._liftoff_s = None
+            return 0.25
+        if self._liftoff_s is None:
+            self._liftoff_s = now_s
+        return 0.25 + (self.s.climb_drift_m_s * (now_s - self._liftoff_s)) ** 2
 
     def _ground_heading_rad(self, att_yaw_rad: float) -> float:
         """The heading sent while the vehicle sits at the start (streetnavd.yaw_source).

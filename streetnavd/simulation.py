@@ -96,6 +96,8 @@ class SimOptions:
     #: What carries the estimate (the config's mavlink.estimate): vision_position_estimate or
     #: odometry (with VO's velocity; fused as velocity with EK3_SRC1_VELXY=6).
     estimate_message: str = "vision_position_estimate"
+    #: The least position error the fake autopilot's EKF is told (m; None: the daemon's default).
+    estimate_error_floor_m: float | None = None
     #: GuidanceParams fields to override (LEGACY_GUIDANCE: the guidance flown on real SITL).
     guidance_overrides: Mapping[str, float] = field(default_factory=dict)
 
@@ -140,6 +142,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     port = ap.link_ports()[0]
     link = VehicleLink(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191, estimate=opts.estimate_message,
                        signing_key=opts.signing_key,
+                       **({} if opts.estimate_error_floor_m is None else
+                          {"estimate_error_floor_m": opts.estimate_error_floor_m}),
                        require_signing=opts.signing_key is not None)
     nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks))
     if opts.guidance_overrides:
@@ -292,6 +296,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "max_distance_m": round(float(np.max(hover_d)), 3)},
         dynamics=opts.dynamics,
         estimate_message=opts.estimate_message,
+        estimate_error_floor_m=link.estimate_error_floor_m,
         # The camera's true tilt over the mission's frames: what the navigator was right at.
         tilt_deg=None if not tilt_deg else {"p50": round(float(np.percentile(tilt_deg, 50)), 2),
                                             "p95": round(float(np.percentile(tilt_deg, 95)), 2),

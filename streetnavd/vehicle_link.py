@@ -43,6 +43,11 @@ from streetnavd.mavlink.constants import (
 from streetnavd.mavlink.signing import TIMESTAMP_BUMP_PERIOD_S, keep_timestamp_current
 
 _log = get_logger("streetnavd.vehicle_link")
+
+#: The least position error the autopilot is told (m, as ArduPilot's posErr; see pose_covariance):
+#: on the fake autopilot's EKF3 stand-in, seed 0, 0.2 m (VISO_POS_M_NSE) gave 3.0 m rms and orbits
+#: (the EKF's tilt explaining our estimate's wander), 2 m 1.2 m rms, 4 m 1.04 m, 8 m 1.01 m.
+DEFAULT_ESTIMATE_ERROR_FLOOR_M = 4.0
 MAV_FRAME_LOCAL_NED = 1
 #: Float fields that must be finite for a message to be used.
 _FLOAT_FIELDS = {"ATTITUDE": ("roll", "pitch", "yaw"), "ALTITUDE": ("altitude_relative",),
@@ -115,8 +120,10 @@ class VehicleLink:
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
                  estimate: str = "vision_position_estimate", signing_key: bytes | None = None,
-                 require_signing: bool = False):
+                 require_signing: bool = False, estimate_error_floor_m: float = DEFAULT_ESTIMATE_ERROR_FLOOR_M):
         self.url = url
+        #: The least error (m) the autopilot's EKF is told our position has (see pose_covariance).
+        self.estimate_error_floor_m = estimate_error_floor_m
         self.system_id = system_id
         self.component_id = component_id
         self.estimate_kind = estimate
@@ -436,17 +443,15 @@ class VehicleLink:
             if velocity_ned_m_s is not None and all(math.isfinite(v) for v in velocity_ned_m_s):
                 vb = tuple(float(x) for x in rotation_ned_from_body(roll_rad, pitch_rad, yaw_rad).T
                            @ np.asarray(velocity_ned_m_s, dtype=float))
+            pose_cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, self.estimate_error_floor_m)
             self.mav.odometry_send(usec, 20, 12, north_m, east_m, down_m, q, *vb, nan, nan, nan,
-                                   [nan] * 21, [nan] * 21, self.reset_counter, 0, quality)
+                                   pose_cov if valid else [nan] * 21, [nan] * 21, self.reset_counter, 0, quality)
             self._count("ODOMETRY")
             return
-        cov = [0.0] * 21
         if valid:
-            # Row-major upper triangle of the 6x6 (x, y, z, roll, pitch, yaw): diagonal 0, 6, 11, 15, 18, 20.
-            cov[0], cov[1], cov[6] = float(cov_ne_m2[0, 0]), float(cov_ne_m2[0, 1]), float(cov_ne_m2[1, 1])
-            cov[11] = sigma_down_m**2
-            cov[15] = cov[18] = cov[20] = sigma_att_rad**2
+            cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, self.estimate_error_floor_m)
         else:
+            cov = [0.0] * 21
             cov[0] = float("nan")  # "unknown" per the MAVLink definition
         self.mav.vision_position_estimate_send(usec, north_m, east_m, down_m, roll_rad, pitch_rad, yaw_rad, cov,
                                                self.reset_counter)
@@ -460,6 +465,29 @@ class VehicleLink:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def pose_covariance(cov_ne_m2: np.ndarray, sigma_down_m: float, sigma_att_rad: float,
+                    error_floor_m: float = 0.0) -> list[float]:
+    """The 21-element pose covariance (row-major upper triangle of the 6x6: x, y, z, roll, pitch,
+    yaw; diagonal at 0, 6, 11, 15, 18, 20), its position part raised so that the error ArduPilot
+    derives from it, ``posErr = cbrt(c0^2 + c6^2 + c11^2)`` (GCS_MAVLINK::handle_vision_position_
+    estimate; the EKF fuses with max(posErr, VISO_POS_M_NSE)), is at least ``error_floor_m``.
+
+    Why a floor: the estimate's error is a few metres that change over seconds (the EKF's own tilt
+    error times the height, VO drift, the fixes' corrections). Fused at 20 Hz as independent
+    samples with a decimetre's noise, EKF3 explains the wander as a tilt of its attitude, which the
+    camera then carries back into the estimate (docs/arducopter.md)."""
+    cov = [0.0] * 21
+    cov[0], cov[1], cov[6] = float(cov_ne_m2[0, 0]), float(cov_ne_m2[0, 1]), float(cov_ne_m2[1, 1])
+    cov[11] = sigma_down_m**2
+    cov[15] = cov[18] = cov[20] = sigma_att_rad**2
+    if error_floor_m > 0.0:
+        # The horizontal variances carry the floor (PX4 reads them per axis): each at least v,
+        # with 2 v^2 + c11^2 = floor^3.
+        v = math.sqrt(max(0.0, error_floor_m**3 - cov[11] ** 2) / 2.0)
+        cov[0], cov[6] = max(cov[0], v), max(cov[6], v)
+    return cov
 
 
 def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:

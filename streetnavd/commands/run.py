@@ -183,7 +183,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     key = signing_key_of(cfg)
     wait_for_serial_device(cfg.mavlink.url, notifier, log)
     link = VehicleLink(cfg.mavlink.url, cfg.mavlink.system_id, cfg.mavlink.component_id, cfg.mavlink.estimate,
-                       signing_key=key, require_signing=cfg.mavlink.signing.require)
+                       signing_key=key, require_signing=cfg.mavlink.signing.require,
+                       estimate_error_floor_m=cfg.mavlink.estimate_error_floor_m)
     services = None
     source = None
     try:

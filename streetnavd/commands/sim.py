@@ -83,9 +83,12 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--estimate", choices=("vision_position_estimate", "odometry"), default="vision_position_estimate",
                    help="what carries the estimate (mavlink.estimate); odometry also carries VO's velocity, "
                         "fused with --autopilot-param EK3_SRC1_VELXY=6")
-    g.add_argument("--legacy-guidance", action="store_true",
-                   help="the guidance flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
-                        "braking without the vehicle's lag, hold gain 0.6): to see the loops it made")
+    g.add_argument("--estimate-error-floor-m", type=bounded_float(0.0, 100.0), default=None,
+                   help="the least position error the EKF is told (mavlink.estimate_error_floor_m; default 4)")
+    g.add_argument("--legacy", action="store_true",
+                   help="the daemon as flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
+                        "braking without the vehicle's lag, hold gain 0.6; the estimate's own covariance, no "
+                        "floor; the start point as sure in the climb as on the ground): to see the loops it made")
     g.add_argument("--sitl-like", action="store_true",
                    help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
@@ -101,13 +104,18 @@ def vehicle_options(args: argparse.Namespace) -> dict:
         core["camera_latency_s"] = args.assumed_latency_ms / 1000.0
     if args.no_latency_estimation:
         core["estimate_camera_latency"] = False
+    floor = args.estimate_error_floor_m
+    if args.legacy:
+        core["climb_drift_m_s"] = 0.0
+        floor = 0.0 if floor is None else floor
     from streetnavd.simulation import LEGACY_GUIDANCE
 
-    return {"dynamics": args.dynamics, "guidance_overrides": dict(LEGACY_GUIDANCE) if args.legacy_guidance else {},
+    return {"dynamics": args.dynamics, "guidance_overrides": dict(LEGACY_GUIDANCE) if args.legacy else {},
             "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
             "camera_latency_s": None if latency is None else latency / 1000.0,
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
-            "core_overrides": core, "estimate_message": args.estimate}
+            "core_overrides": core, "estimate_message": args.estimate,
+            "estimate_error_floor_m": floor}
 
 
 def run(args: argparse.Namespace) -> int:

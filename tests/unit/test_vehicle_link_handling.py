@@ -115,3 +115,23 @@ def test_odometry_carries_the_velocity_in_the_body_frame_of_its_attitude():
     finally:
         rx.conn.close()
         tx.close()
+
+
+def test_the_pose_covariance_tells_the_ekf_at_least_the_error_floor():
+    """ArduPilot fuses our position with posErr = cbrt(c0^2 + c6^2 + c11^2) (floored by
+    VISO_POS_M_NSE): the horizontal variances are raised until posErr reaches the floor, and left
+    alone above it."""
+    import numpy as np
+
+    from streetnavd.vehicle_link import pose_covariance
+
+    def pos_err(c):
+        return math.cbrt(c[0] ** 2 + c[6] ** 2 + c[11] ** 2)
+
+    low = pose_covariance(np.eye(2) * 0.25, 1.0, 0.05, error_floor_m=4.0)
+    assert pos_err(low) == pytest.approx(4.0) and low[0] == low[6] > 0.25 and low[11] == 1.0
+    high = pose_covariance(np.eye(2) * 40.0, 1.0, 0.05, error_floor_m=4.0)
+    assert high[0] == high[6] == 40.0  # already more uncertain than the floor
+    raw = pose_covariance(np.diag([0.2, 0.3]), 1.0, 0.05)
+    diagonal = (raw[0], raw[6], raw[11], raw[15], raw[18], raw[20])
+    assert diagonal == pytest.approx((0.2, 0.3, 1.0, 0.0025, 0.0025, 0.0025))
