@@ -12,6 +12,10 @@ mavlink:
   estimate: vision_position_estimate # or odometry (ArduPilot: frame 20 / child 12)
   setpoint_rate_hz: 15               # SET_POSITION_TARGET_LOCAL_NED resend rate (2..50)
   heartbeat_timeout_s: 3.0           # autopilot lost after this long without its HEARTBEAT
+  yaw_source: auto                   # auto (read EK3_SRC1_YAW / EKF2_EV_CTRL) | compass | external
+                                     # (external: the autopilot's heading is ours; needs start.yaw_deg)
+  estimate_error_floor_m: 4.0        # the least position error the autopilot's EKF is told (posErr, m):
+                                     # less lets EKF3 tilt its attitude to explain our estimate's wander
   signing:
     key_file: null                   # MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)
     require: false                   # reject unsigned messages (needs key_file)
