@@ -12,6 +12,8 @@ services:
     build:
       context: deploy/sitl
       args:
+        # The parameters (deploy/sitl/streetnavd-sitl.parm) were flown on V4.7.0-dev (master
+        # 90700977, 2025-07-21; ../shared/data/sitl); 4.6.2 has the same names.
         ARDUPILOT_TAG: Copter-4.6.2
     image: streetnavd-sitl:copter-4.6.2
     # Home = the mission origin, heading = the mission's start.yaw_deg (-176.71 = 183.29).
