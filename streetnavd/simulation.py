@@ -78,8 +78,10 @@ class SimOptions:
     camera_latency_s: float | None = None
     camera_latency_range_s: tuple[float, float] = (0.03, 0.12)
     camera_latency_jitter_s: float = 0.003  # plus up to this much (uniform) per frame
-    #: The AHRS's wandering roll/pitch bias (sim/sensors.py). False only to measure what it costs
-    #: (tools/evaluate.py --no-ahrs-tilt-bias): no camera measurement can remove it.
+    #: The AHRS model's wandering roll/pitch bias (sim/sensors.py). Since issue 16 the roll and
+    #: pitch the fake autopilot reports are its EKF's (truth + the filter's own tilt error, fitted
+    #: to ArduCopter SITL) and that bias no longer enters them: False changes nothing any more.
+    #: Kept so that old commands run; say so where it is used.
     ahrs_tilt_bias: bool = True
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
     camera_faults: tuple = ()

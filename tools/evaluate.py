@@ -62,8 +62,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("out/evaluation"))
     ap.add_argument("--resume", action="store_true", help="keep the reports of runs already in --out")
     ap.add_argument("--no-ahrs-tilt-bias", action="store_true",
-                    help="diagnostic: fly without the AHRS's roll/pitch bias (what the navigator does apart from "
-                         "the error no camera measurement removes); not the targets' scenario")
+                    help="no effect since issue 16: the roll/pitch error is now the fake EKF's own tilt error "
+                         "(docs/arducopter.md), not the AHRS model's bias this switched off")
     ap.add_argument("--no-vo-only", action="store_true", help="skip the VO-only baseline flights (half the time)")
     from streetnavd.commands.sim import add_vehicle_arguments, vehicle_options
 
