@@ -195,8 +195,8 @@ def _closed_loop(args: argparse.Namespace, scenario) -> int:
         print(f"fixes against truth: {fixes['count']} accepted, error p50 {fixes['p50']} m, p95 {fixes['p95']} m, "
               f"max {fixes['max']} m")
     if budget:
-        print(f"error budget: the AHRS tilt error alone {budget['tilt_rms_m']} m rms (every camera position carries "
-              f"it), the rest {budget['rest_rms_m']} m rms, {budget['rest_max_m']} m max")
+        print(f"error budget: the autopilot's attitude error alone {budget['tilt_rms_m']} m rms (every camera "
+              f"position carries it), the rest {budget['rest_rms_m']} m rms, {budget['rest_max_m']} m max")
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(rep, indent=2) + "\n")
