@@ -122,7 +122,7 @@ class PositionEstimator:
 
     def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0,
                                commanded_ne_m_s: tuple[float, float] | None = None,
-                               response_tau_s: float = 0.65) -> None:
+                               response_tau_s: float = 1.2) -> None:
         """No VO this frame: coast, and admit that we know less.
 
         Without ``commanded_ne_m_s``: on the recent velocity times ``velocity_scale`` (< 1 while

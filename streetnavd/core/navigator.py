@@ -78,10 +78,11 @@ class NavConfig:
     #: brakes on the hold command).
     vo_lost_stop_tau_s: float = 1.0
     #: Closed loop without VO, the vehicle flies the velocity we command: the dead-reckoned
-    #: velocity follows the last setpoint with this first-order lag (the autopilot's velocity
-    #: response: a 90 % rise time of 1.5 s is tau 0.65 s). Replays (``advance`` other than
-    #: "thr2") coast on the recent velocity instead, decaying by ``vo_lost_stop_tau_s``.
-    vehicle_velocity_tau_s: float = 0.65
+    #: velocity follows the last setpoint with this first-order lag (ArduCopter SITL's velocity
+    #: response: 90 % of a 5 m/s step after 2.3 s, of a stop from 10 m/s after 3.9 s; tau 1.2 s
+    #: between the two). Replays (``advance`` other than "thr2") coast on the recent velocity
+    #: instead, decaying by ``vo_lost_stop_tau_s``.
+    vehicle_velocity_tau_s: float = 1.2
 
 
 @dataclass(frozen=True)

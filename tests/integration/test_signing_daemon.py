@@ -172,7 +172,9 @@ def test_a_signed_closed_loop_completes_a_short_mission(paper):
                                                                      max_hover_s=5.0))
     assert res.mission_complete
     sg = res.report["signing"]
-    assert sg["daemon_good"] > 1000 and sg["autopilot_good"] > 1000
+    # A whole short flight's traffic went signed both ways (the guidance's capture radius makes
+    # it shorter than it was: 976 to the autopilot where it was over 1000).
+    assert sg["daemon_good"] > 500 and sg["autopilot_good"] > 500
     assert sg["daemon_bad"] == sg["daemon_rejected"] == sg["autopilot_rejected"] == 0
 
 

@@ -18,13 +18,13 @@ import pytest
 from streetnavd.camera.faulty import CameraFault
 from streetnavd.simulation import SimOptions, run_simulation
 
-FOG_S = (55.0, 59.0)
+FOG_S = (62.0, 66.0)  # mid-leg wp1 -> wp2 on the fitted ArduCopter dynamics (seed 0): 4.7 m/s before
 
 
 @pytest.fixture(scope="module")
 def foggy(paper, tmp_path_factory):
     out = tmp_path_factory.mktemp("fog")
-    res = run_simulation(paper, SimOptions(seed=0, max_time_s=75.0, log_dir=out,
+    res = run_simulation(paper, SimOptions(seed=0, max_time_s=85.0, log_dir=out,
                                            camera_faults=(CameraFault("fog", *FOG_S),)))
     with open(out / "track.diagnostics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -62,7 +62,8 @@ def test_the_vehicle_holds_during_the_outage_and_flies_on_after(foggy):
     before = (t > FOG_S[0] - 2.0) & (t < FOG_S[0])
     assert np.median(speed[before]) > 3.0, "the fog must come while cruising"
     # VO lost after 1 s, then a stop ramp: zero commanded within 1 s + speed / 3 m/s^2 + margin.
-    held = (t > FOG_S[0] + 3.0) & (t < FOG_S[1])
+    zero_by = FOG_S[0] + 1.0 + float(np.median(speed[before])) / 3.0 + 0.5
+    held = (t > zero_by) & (t < FOG_S[1])
     assert held.any() and cmd[held].max() < 0.05
     assert np.median(speed[held]) < 0.8
     after = t > FOG_S[1] + 2.0
