@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from streetnavd.sim.autopilot_params import PARAM_SPECS
+
 from .conftest import EstimateFeeder, fake_process, wait_until
 
 pytestmark = pytest.mark.slow
@@ -85,7 +87,7 @@ def test_mavproxy_guided_arm_takeoff_and_parameters(tmp_path):
         try:
             mp.expect("Detected vehicle 1:1", 20)
             n_params = int(mp.expect("Received", 20).split("Received")[1].split()[0])
-            assert n_params == 40
+            assert n_params == len(PARAM_SPECS)  # the whole table (63 since issue 16's PSC/ATC/EK3 tuning)
             mp.send("mode GUIDED")
             mp.expect("DO_SET_MODE: ACCEPTED", 5)
             mp.expect("Mode GUIDED", 5)
