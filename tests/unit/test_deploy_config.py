@@ -44,7 +44,7 @@ def test_documented_defaults_are_the_defaults():
     data = yaml.safe_load((ROOT / "config" / "streetnavd.yaml").read_text())
     assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
-                                    "heartbeat_timeout_s", "signing"}
+                                    "heartbeat_timeout_s", "yaw_source", "estimate_error_floor_m", "signing"}
     assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed", "latency_ms",
                                    "estimate_latency"}
     assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete"}
