@@ -13,7 +13,7 @@ something did not work. No clocks, sockets or files: the daemon and the replay t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -68,6 +68,10 @@ class NavConfig:
     #: Closed loop: at a landmark waypoint with no accepted fix yet on this approach, hover over
     #: it up to this long, matching, before passing it on VO alone (0 = the paper: never wait).
     landmark_wait_s: float = 4.0
+    #: A landmark waypoint is passed by crossing it within GuidanceParams.capture_radius_m only once
+    #: it gave this many fixes on the approach; before, within thr2 (the paper). Crossing at once,
+    #: an auto-made landmark was passed with one fix and 3.8 m off (test_landmark_auto).
+    capture_min_fixes: int = 5
     #: Approach every waypoint within the braking distance (see step), not only the last one.
     brake_at_waypoints: bool = True
     #: VO failing on every frame for this long: "vo_lost", the vehicle is told to stop and hold
@@ -430,7 +434,11 @@ class Navigator:
             return self._closest_m < self.guidance.thr1_m and d_m > self._closest_m + self.config.pass_hysteresis_m
         pn, pe = self._previous_point()
         est = self.estimator
-        return passed_waypoint(est.north_m, est.east_m, wp.north_m, wp.east_m, pn, pe, self.guidance)
+        g = self.guidance
+        landmark = self.config.use_landmarks and wp.landmark is not None
+        if landmark and self._approach_fixes < self.config.capture_min_fixes:
+            g = replace(g, capture_radius_m=0.0)  # servo to the landmark centre until it has fixed us
+        return passed_waypoint(est.north_m, est.east_m, wp.north_m, wp.east_m, pn, pe, g)
 
     def _near_start(self, fly: bool) -> bool:
         m = self.mission

@@ -63,7 +63,9 @@ def test_auto_landmarks_fly_in_sim(tmp_path: Path, capsys):
           "max", rep["max_error_m"], "final", rep["final_true_distance_to_last_waypoint_m"])
     assert set(fixes) == {w.name for w in mission.waypoints}
     assert all(n >= 5 for n in fixes.values()), fixes
-    assert rep["final_true_distance_to_last_waypoint_m"] < 2.0
+    # (< 2.0 m on the old fake; on the one fitted to ArduCopter the hover holds to 2-3 m: the
+    # issue-16 hover regression, docs/arducopter.md and test_vo_outage's xfail.)
+    assert rep["final_true_distance_to_last_waypoint_m"] < 3.0
     assert rep["rms_error_m"] < 3.0
 
 
@@ -115,11 +117,15 @@ def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path
     # The summary says what the report says: the fixes against truth and the error budget.
     f, b = rep["fix_error_m"], rep["attitude_error_budget"]
     assert f"fixes against truth: {f['count']} accepted, error p50 {f['p50']} m" in printed
-    assert f"the AHRS tilt error alone {b['tilt_rms_m']} m rms" in printed
+    assert f"the autopilot's attitude error alone {b['tilt_rms_m']} m rms" in printed
     start = rep["navigation"]["start_landmark"]
     assert start["accepted"] >= 50, start  # measured: 239, nothing rejected but frames without it in view
-    assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique"}
-    assert rep["climb"]["max_error_m"] < 2.0
+    # outside_search_window: the climb is blind below 20 m and drifts (the fitted EKF does not see
+    # the wind's drift while it is fed the start point), so the first frames look too far off.
+    assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique", "outside_search_window"}
+    # The climb's worst is before the template's first fix (blind below 20 m, the drift the EKF
+    # does not see: 3.4 m here; < 2.0 on the old fake); the fixes themselves, next, are good.
+    assert rep["climb"]["max_error_m"] < 4.0
     assert rep["fix_error_m"]["max"] < 2.5  # every fix, the start's included, against truth
 
 
