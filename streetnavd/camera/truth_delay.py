@@ -19,28 +19,21 @@ Pure: the caller passes receive times and message fields.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from streetnavd.attitude_history import BootClockMap
 
-
-@dataclass(frozen=True)
-class TruthClockConfig:
-    #: A truth message this long after the last ATTITUDE is of the same batch (s); later ones are
-    #: stamped with their arrival (a stream without ATTITUDE).
-    same_batch_s: float = 0.02
+#: A truth message this long after the last ATTITUDE is of the same batch (s); later ones are
+#: stamped with their arrival (a stream without ATTITUDE).
+SAME_BATCH_S = 0.02
 
 
 class TruthClock:
     """Feed every ATTITUDE (:meth:`observe_attitude`); :meth:`valid_time` stamps a truth message."""
 
-    def __init__(self, config: TruthClockConfig | None = None):
-        self.config = config or TruthClockConfig()
+    def __init__(self):
         self._clock = BootClockMap()
         self._last: tuple[float, float] | None = None  # (receive time, boot time mapped)
         self.stamped = 0
         self.unstamped = 0
-        self._delay_sum_s = 0.0
 
     def observe_attitude(self, recv_s: float, boot_s: float) -> None:
         self._clock.observe(recv_s, boot_s)
@@ -49,15 +42,8 @@ class TruthClock:
     def valid_time(self, recv_s: float) -> float:
         """The instant (our clock) the truth received at ``recv_s`` describes."""
         last = self._last
-        if last is None or not 0.0 <= recv_s - last[0] <= self.config.same_batch_s:
+        if last is None or not 0.0 <= recv_s - last[0] <= SAME_BATCH_S:
             self.unstamped += 1
             return recv_s
         self.stamped += 1
-        t = min(last[1], recv_s)
-        self._delay_sum_s += recv_s - t
-        return t
-
-    @property
-    def mean_delay_s(self) -> float | None:
-        """Mean age of the stamped truth messages on arrival, or None before the first."""
-        return self._delay_sum_s / self.stamped if self.stamped else None
+        return min(last[1], recv_s)

@@ -105,14 +105,14 @@ def braking_speed_m_s(d_m: float, p: GuidanceParams) -> float:
 
 
 def passed_waypoint(north_m: float, east_m: float, wp_north_m: float, wp_east_m: float, prev_north_m: float,
-                    prev_east_m: float, p: GuidanceParams) -> bool:
+                    prev_east_m: float, p: GuidanceParams, capture_radius_m: float | None = None) -> bool:
     """Within thr2 of the waypoint (the paper), or past the line through it square to the leg
-    within ``capture_radius_m`` (see GuidanceParams)."""
+    within ``capture_radius_m`` (default: GuidanceParams'; 0: thr2 only)."""
     dn, de = north_m - wp_north_m, east_m - wp_east_m
     d = math.hypot(dn, de)
     if d < p.thr2_m:
         return True
-    if d >= p.capture_radius_m:
+    if d >= (p.capture_radius_m if capture_radius_m is None else capture_radius_m):
         return False
     ln, le = wp_north_m - prev_north_m, wp_east_m - prev_east_m
     return ln * dn + le * de > 0.0  # beyond the waypoint along the leg

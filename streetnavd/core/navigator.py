@@ -13,7 +13,7 @@ something did not work. No clocks, sockets or files: the daemon and the replay t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -434,11 +434,10 @@ class Navigator:
             return self._closest_m < self.guidance.thr1_m and d_m > self._closest_m + self.config.pass_hysteresis_m
         pn, pe = self._previous_point()
         est = self.estimator
-        g = self.guidance
         landmark = self.config.use_landmarks and wp.landmark is not None
-        if landmark and self._approach_fixes < self.config.capture_min_fixes:
-            g = replace(g, capture_radius_m=0.0)  # servo to the landmark centre until it has fixed us
-        return passed_waypoint(est.north_m, est.east_m, wp.north_m, wp.east_m, pn, pe, g)
+        # A landmark waypoint: servo to its centre until it has fixed us (see capture_min_fixes).
+        radius = 0.0 if landmark and self._approach_fixes < self.config.capture_min_fixes else None
+        return passed_waypoint(est.north_m, est.east_m, wp.north_m, wp.east_m, pn, pe, self.guidance, radius)
 
     def _near_start(self, fly: bool) -> bool:
         m = self.mission
