@@ -22,6 +22,7 @@ import numpy as np
 from streetnavd.camera.sources import SimCameraSource
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import NavConfig, Navigator
+from streetnavd.core.tracking_trim import TrimParams
 from streetnavd.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
 from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
 from streetnavd.flightlog import FlightLog
@@ -102,6 +103,8 @@ class SimOptions:
     estimate_error_floor_m: float | None = None
     #: GuidanceParams fields to override (LEGACY_GUIDANCE: the guidance flown on real SITL).
     guidance_overrides: Mapping[str, float] = field(default_factory=dict)
+    #: Trim a hold's commands by the autopilot's learnt velocity bias (NavConfig.hold_trim).
+    hold_trim: bool = True
 
 
 @dataclass
@@ -147,7 +150,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                        **({} if opts.estimate_error_floor_m is None else
                           {"estimate_error_floor_m": opts.estimate_error_floor_m}),
                        require_signing=opts.signing_key is not None)
-    nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks))
+    nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks,
+                                               **({} if opts.hold_trim else {"hold_trim": TrimParams(tau_s=0.0)})))
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
     effects = SensorEffects(motion_blur=opts.motion_blur)
@@ -183,6 +187,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     settled_since: float | None = None
     mission_start_t: float | None = None
     hover_d: list[float] = []  # true distance from the last waypoint while hovering (hover_measure_s)
+    hover_est_d: list[float] = []  # ... the estimate's distance (what the hold steers)
     tilt_deg: list[float] = []  # the true tilt at each navigated mission frame's exposure
     n_ticks = round(opts.max_time_s / opts.tick_s)
     try:
@@ -237,6 +242,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 if opts.hover_measure_s > 0.0:
                     pose = ap.truth().pose
                     hover_d.append(math.hypot(pose.north_m - last_wp.north_m, pose.east_m - last_wp.east_m))
+                    if lr is not None:
+                        hover_est_d.append(math.hypot(lr.north_m - last_wp.north_m, lr.east_m - last_wp.east_m))
                     if t - complete_at >= opts.hover_measure_s:
                         break
                 else:
@@ -295,7 +302,10 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
         hover=None if not hover_d else {"duration_s": opts.hover_measure_s,
                                         "mean_distance_m": round(float(np.mean(hover_d)), 3),
-                                        "max_distance_m": round(float(np.max(hover_d)), 3)},
+                                        "max_distance_m": round(float(np.max(hover_d)), 3),
+                                        # The hold's own share: how far the estimate strayed.
+                                        "estimate_max_distance_m": round(float(np.max(hover_est_d)), 3)
+                                        if hover_est_d else None},
         dynamics=opts.dynamics,
         estimate_message=opts.estimate_message,
         estimate_error_floor_m=link.estimate_error_floor_m,
@@ -304,6 +314,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                             "p95": round(float(np.percentile(tilt_deg, 95)), 2),
                                             "max": round(float(np.max(tilt_deg)), 2)},
         guidance_overrides=dict(opts.guidance_overrides),
+        hold_trim=opts.hold_trim,
         vibration_deg=(round(math.degrees(ap_cfg.vehicle.vibration_peak_rad), 3)),
         wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
         camera_latency_source="measured" if core.latency_from_images else "configured",

@@ -89,6 +89,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the daemon as flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
                         "braking without the vehicle's lag, hold gain 0.6; the estimate's own covariance, no "
                         "floor; the start point as sure in the climb as on the ground): to see the loops it made")
+    g.add_argument("--no-hold-trim", action="store_true",
+                   help="hold over a point without trimming the commands by the autopilot's velocity bias "
+                        "learnt from VO (streetnavd.core.tracking_trim)")
     g.add_argument("--sitl-like", action="store_true",
                    help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
@@ -115,7 +118,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "camera_latency_s": None if latency is None else latency / 1000.0,
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core, "estimate_message": args.estimate,
-            "estimate_error_floor_m": floor}
+            "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy)}
 
 
 def run(args: argparse.Namespace) -> int:

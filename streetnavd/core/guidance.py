@@ -22,8 +22,10 @@ class GuidanceParams:
     #: waypoint, 1 253 m flown for 425 m).
     capture_radius_m: float = 4.0
     #: The vehicle's response lag to a velocity command (s): braking starts this much earlier
-    #: (ArduCopter SITL: 10 % of a step after 0.55-0.9 s).
-    response_lag_s: float = 0.7
+    #: (ArduCopter SITL: 10 % of a step after 0.55-0.9 s; a falling ramp it follows about 1 s
+    #: behind, so at 0.7 s the fitted fake still did 2.1 m/s when the command was 0.85 over the
+    #: last waypoint, and ran 1.5 m past it).
+    response_lag_s: float = 1.0
     #: Within this distance of the waypoint the yaw is held at the leg heading: the bearing to a
     #: point a metre away swings wildly with every centimetre of estimate, and so would the camera.
     yaw_hold_radius_m: float = 8.0  # and a fix that moves the estimate past it must not spin the vehicle

@@ -29,6 +29,7 @@ from streetnavd.core.guidance import (
     slew_limited,
     velocity_to_waypoint,
 )
+from streetnavd.core.tracking_trim import TrackingTrim, TrimParams
 
 if TYPE_CHECKING:  # the mission types only; core never reads files
     from streetnavd.mission import Mission
@@ -87,6 +88,10 @@ class NavConfig:
     #: between the two). Replays (``advance`` other than "thr2") coast on the recent velocity
     #: instead, decaying by ``vo_lost_stop_tau_s``.
     vehicle_velocity_tau_s: float = 1.2
+    #: Holding over a point (mission complete, waiting for a fix), the commands are trimmed by the
+    #: autopilot's velocity-tracking bias learnt from VO (streetnavd.core.tracking_trim; tau_s 0:
+    #: off). Without it the fitted fake drifted up to 5.9 m off the last waypoint in a hover.
+    hold_trim: TrimParams = field(default_factory=TrimParams)
 
 
 @dataclass(frozen=True)
@@ -201,6 +206,7 @@ class Navigator:
         self._vo_fail_since_s: float | None = None
         self._holding = False  # VO lost: the vehicle was told to stop
         self._last_fix_t_s: float | None = None
+        self.trim = TrackingTrim(self.config.hold_trim)
         #: The autopilot takes its heading from our estimates (streetnavd.yaw_source external): the
         #: yaw given to :meth:`step` is then the gyro heading, and setpoint yaws are in our frame.
         self.autopilot_heading_is_ours = False
@@ -265,6 +271,10 @@ class Navigator:
             if vo.reason != "first_frame":
                 self.vo_failures[vo.reason] = self.vo_failures.get(vo.reason, 0) + 1
         diag["vo_inliers"] = getattr(vo, "inliers", 0)
+        sent = self._last_setpoint if fly and self.config.advance == "thr2" else None
+        self.trim.observe(t_s, (float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
+                          None if sent is None else (sent.vn_m_s, sent.ve_m_s))
+        diag["trim_ne_m_s"] = tuple(round(b, 3) for b in self.trim.bias_ne_m_s)
 
         mode = MODE_VO
         fix_applied = False
@@ -339,8 +349,10 @@ class Navigator:
             setpoint = Setpoint(0.0, 0.0, sp.vd_m_s, sp.yaw_rad)
         elif self.complete or waiting:
             wp = self.mission.waypoints[target]
-            setpoint = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, wp.north_m, wp.east_m,
-                                 self._last_yaw, self.guidance)
+            sp = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, wp.north_m, wp.east_m,
+                           self._last_yaw, self.guidance)
+            vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
+            setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad)
         else:
             wp = self.mission.waypoints[self.waypoint_index]
             pn, pe = self._previous_point()
