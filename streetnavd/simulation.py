@@ -307,6 +307,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "estimate_max_distance_m": round(float(np.max(hover_est_d)), 3)
                                         if hover_est_d else None},
         dynamics=opts.dynamics,
+        map_gap=scenario.map_gap,
         estimate_message=opts.estimate_message,
         estimate_error_floor_m=link.estimate_error_floor_m,
         # The camera's true tilt over the mission's frames: what the navigator was right at.

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from streetnavd.core.raster import GeoRaster
+from streetnavd.sim.map_gap import GAPS, MapCapture, finish_map, sun_of_map
 from streetnavd.sim.streets import Intersection, Street, StreetIndex, find_intersections, plan_streets
 
 WORLD_FORMAT_VERSION = 8
@@ -120,6 +121,20 @@ class World:
         }
 
 
+class _NullPainter:
+    """Paints nothing: what the flight day had and the map's capture does not (the random draws
+    that made it are still taken, so everything after stays the same city)."""
+
+    def poly(self, *args, **kwargs) -> None:
+        pass
+
+    def circle(self, *args, **kwargs) -> None:
+        pass
+
+
+_NULL = _NullPainter()
+
+
 class _Painter:
     """Draws NED polygons into the rasters with sub-pixel precision."""
 
@@ -173,10 +188,20 @@ def _vary(rng: np.random.Generator, color, spread: float) -> tuple[int, int, int
     return tuple(int(v) for v in np.clip(c, 0, 255))
 
 
-def generate_world(config: WorldConfig = WorldConfig()) -> World:
-    """Build the city for ``config`` (deterministic: same config, same arrays)."""
+def generate_world(config: WorldConfig = WorldConfig(), capture: MapCapture | None = None) -> World:
+    """Build the city for ``config`` (deterministic: same config, same arrays).
+
+    With ``capture``: the same city as a map survey saw it (streetnavd.sim.map_gap). The permanent
+    city is drawn from the same random stream as the flight day's; what the capture changes is drawn
+    from its own (``crng``), so the flight-day world is unchanged by the existence of maps.
+    """
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
+    cap = capture
+    crng = np.random.default_rng([config.seed, 7718, GAPS.index(cap.gap)]) if cap is not None else None
+
+    def changed(share: float) -> bool:
+        return crng is not None and share > 0.0 and bool(crng.random() < share)
     gsd = config.gsd_m_px
     size_px = round(2 * config.half_extent_m / gsd)
     raster = GeoRaster(
@@ -211,9 +236,15 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
     for s in streets:
         paint.poly(s.corners(s.width_m / 2 + 0.3), _vary(rng, (190, 192, 195), 0.04), CURB)
     asphalt_tone = {}
+    resurfaced: dict[str, float] = {}  # street -> how far its markings moved (m)
+    if cap is not None and cap.resurfaced_streets:
+        for k in crng.choice(len(streets), size=min(cap.resurfaced_streets, len(streets)), replace=False):
+            resurfaced[streets[int(k)].name] = float(crng.uniform(1.5, 4.0))
     for s in streets:
         grey = rng.uniform(66.0, 96.0)  # asphalt is grey: vary brightness, barely the hue
         tone = tuple(int(np.clip(grey + d, 0, 255)) for d in rng.normal(0.0, 2.0, size=3))
+        if s.name in resurfaced:  # fresh asphalt is darker and even
+            tone = tuple(int(v) for v in np.full(3, crng.uniform(42.0, 58.0)))
         asphalt_tone[s.name] = tone
         paint.poly(s.corners(s.width_m / 2), tone, ASPHALT)
 
@@ -227,7 +258,7 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
             c = c + rng.uniform(-0.4, 0.4) * s.width_m * s.normal
             tone = tuple(int(v) for v in np.clip(np.array(asphalt_tone[s.name]) + rng.normal(-12, 8), 0, 255))
             ax = s.direction if rng.random() < 0.5 else s.normal
-            paint.poly(_rect(c, ax, rng.uniform(1, 6), rng.uniform(0.8, 3)), tone)
+            (_NULL if s.name in resurfaced else paint).poly(_rect(c, ax, rng.uniform(1, 6), rng.uniform(0.8, 3)), tone)
 
     # Lane markings (dashed centre lines, lane lines on avenues), never inside a junction.
     for s in streets:
@@ -246,8 +277,9 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
                 keep = ~on_other_carriageway(p0 + (pos[:, None] + dash / 2) * s.direction + off * s.normal, s, 1.5)
                 runs = [(a, a + dash) for a in pos[keep]]
             for a0, a1 in runs:
-                c = p0 + 0.5 * (a0 + a1) * s.direction + off * s.normal
-                paint.poly(_rect(c, s.direction, a1 - a0, 0.15), (225, 228, 230), MARKING)
+                c = p0 + (0.5 * (a0 + a1) + resurfaced.get(s.name, 0.0)) * s.direction + off * s.normal
+                paint.poly(_rect(c, s.direction, a1 - a0, 0.15), _marking_tone(cap, crng, asphalt_tone[s.name]),
+                           MARKING)
 
     # Zebra crossings at some junctions.
     for inter in intersections:
@@ -263,7 +295,8 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
                     continue
                 c0 = np.array([s.north0_m, s.east0_m]) + a * s.direction
                 for k in np.arange(-s.width_m / 2 + 0.5, s.width_m / 2 - 0.3, 1.0):
-                    paint.poly(_rect(c0 + k * s.normal, s.direction, 3.0, 0.5), (215, 218, 220), MARKING)
+                    paint.poly(_rect(c0 + k * s.normal, s.direction, 3.0, 0.5),
+                               _marking_tone(cap, crng, asphalt_tone[s.name], (215, 218, 220)), MARKING)
 
     # --- parks and buildings on a coarse occupancy grid ---
     occ_gsd = 1.0
@@ -355,29 +388,28 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
         height_m = float(rng.uniform(3, 15))
         buildings.append(Building(corners, height_m))
 
-    roof_palette = [(120, 120, 125), (70, 80, 150), (95, 105, 120), (160, 160, 160), (60, 60, 70), (110, 130, 160)]
+    painted: list[Building] = []
     for b in buildings:
-        tone = _vary(rng, roof_palette[rng.integers(len(roof_palette))], 0.1)
-        h_dm = min(255, round(b.height_m * 10))
-        paint.poly(b.corners_ne, tone, ROOF, h_dm)
-        c = b.corners_ne.mean(axis=0)
-        e1 = b.corners_ne[1] - b.corners_ne[0]
-        e2 = b.corners_ne[3] - b.corners_ne[0]
-        l1, l2 = np.linalg.norm(e1), np.linalg.norm(e2)
-        if rng.random() < 0.5:  # gable roof: two halves shaded differently, a ridge line
-            long_ax, short_ax = (e1 / l1, e2 / l2) if l1 >= l2 else (e2 / l2, e1 / l1)
-            L, W = max(l1, l2), min(l1, l2)
-            half = _rect(c + short_ax * W / 4, long_ax, L - 0.2, W / 2 - 0.1)
-            shade = tuple(int(v * 0.82) for v in tone)
-            paint.poly(half, shade)
-            paint.poly(_rect(c, long_ax, L - 0.2, 0.3), tuple(min(255, int(v * 1.2)) for v in tone))
-        else:  # flat roof: parapet, rooftop units
-            inner = c + (b.corners_ne - c) * (1 - 0.6 / max(1.0, min(l1, l2) / 2))
-            paint.poly(inner, tuple(int(v * 0.93) for v in tone))
-            for _ in range(int(rng.integers(0, 4))):
-                u = c + rng.uniform(-0.3, 0.3) * e1 + rng.uniform(-0.3, 0.3) * e2
-                paint.poly(_rect(u, e1 / l1, rng.uniform(1, 3), rng.uniform(1, 2.5)),
-                           _vary(rng, (170, 170, 175), 0.1), ROOF, min(255, h_dm + 12))
+        gone = changed(cap.buildings_removed if cap is not None else 0.0)  # demolished since the survey
+        _paint_roof(_NULL if gone else paint, rng, b)
+        if not gone:
+            painted.append(b)
+    if cap is not None and cap.buildings_added_per_km2 > 0:
+        # Built since (or, seen from the flight day, demolished since): new buildings on free land.
+        n_new = round(cap.buildings_added_per_km2 * (2 * config.half_extent_m / 1000.0) ** 2)
+        dist = cv2.distanceTransform((occ == 0).astype(np.uint8), cv2.DIST_L2, 3)
+        edge = round(10.0 / occ_gsd)  # not on the raster's rim
+        dist[:edge], dist[-edge:], dist[:, :edge], dist[:, -edge:] = 0, 0, 0, 0
+        free_r, free_c = np.nonzero(dist >= 3.5)  # the city is dense: infill, garages, extensions
+        for idx in crng.permutation(len(free_r))[:n_new]:
+            cn, ce = occ_raster.to_ned(free_c[idx], free_r[idx])
+            p = np.array([float(cn), float(ce)])
+            axis = index.dirs[index.nearest(p)]
+            b = Building(_rect(p, axis, crng.uniform(5, 8), crng.uniform(4, 6)), float(crng.uniform(3, 9)))
+            _paint_roof(paint, crng, b)
+            painted.append(b)
+    if cap is not None:
+        buildings = painted
 
     # --- parked cars along kerbs (occlude the borders), some moving ones in lanes ---
     car_palette = [(40, 40, 40), (200, 200, 205), (30, 30, 160), (150, 60, 20), (120, 120, 120), (230, 230, 230),
@@ -394,9 +426,14 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
                          + side * (s.width_m / 2 - 1.15) * s.normal)
                     if not on_other_carriageway(c[None, :], s, 3.0)[0]:
                         col = car_palette[rng.integers(len(car_palette))]
-                        paint.poly(_rect(c, s.direction, length, 1.8), _vary(rng, col, 0.05), CAR, 15)
-                        paint.poly(_rect(c + 0.1 * length * s.direction, s.direction, length * 0.35, 1.5),
-                                   (45, 45, 50))  # windscreen/roof band
+                        moved = changed(cap.cars_changed if cap is not None else 0.0)
+                        _paint_car(_NULL if moved else paint, c, s.direction, length, _vary(rng, col, 0.05))
+                        if moved and crng.random() < cap.car_replace:  # another car, elsewhere on the kerb
+                            c2 = c + crng.uniform(-15.0, 15.0) * s.direction
+                            if (0 < (c2 - [s.north0_m, s.east0_m]) @ s.direction < s.length_m
+                                    and not on_other_carriageway(c2[None, :], s, 3.0)[0]):
+                                col2 = car_palette[crng.integers(len(car_palette))]
+                                _paint_car(paint, c2, s.direction, crng.uniform(4.0, 4.9), _vary(crng, col2, 0.05))
                 a += length + rng.uniform(0.5, 12.0)
         for _ in range(int(s.length_m / 60)):
             a = rng.uniform(0, s.length_m)
@@ -404,7 +441,15 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
             c = np.array([s.north0_m, s.east0_m]) + a * s.direction + off * s.normal
             if not on_other_carriageway(c[None, :], s, 1.0)[0]:
                 col = car_palette[rng.integers(len(car_palette))]
-                paint.poly(_rect(c, s.direction, rng.uniform(4.0, 4.9), 1.8), _vary(rng, col, 0.05), CAR, 15)
+                # Moving cars: never where they were on the other day.
+                (_NULL if cap is not None else paint).poly(_rect(c, s.direction, rng.uniform(4.0, 4.9), 1.8),
+                                                           _vary(rng, col, 0.05), CAR, 15)
+            if cap is not None:
+                c2 = (np.array([s.north0_m, s.east0_m]) + crng.uniform(0, s.length_m) * s.direction
+                      + crng.choice([-1, 1]) * s.width_m / 4 * crng.uniform(0.6, 1.0) * s.normal)
+                if not on_other_carriageway(c2[None, :], s, 1.0)[0]:
+                    col2 = car_palette[crng.integers(len(car_palette))]
+                    paint.poly(_rect(c2, s.direction, crng.uniform(4.0, 4.9), 1.8), _vary(crng, col2, 0.05), CAR, 15)
 
     # --- trees: along sidewalks (canopies overhang the kerbs) and in parks ---
     trees: list[tuple[np.ndarray, float, float]] = []
@@ -427,13 +472,18 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
             n_, e_ = occ_raster.to_ned(cols[i] + rng.uniform(-0.5, 0.5), rows[i] + rng.uniform(-0.5, 0.5))
             trees.append((np.array([float(n_), float(e_)]), rng.uniform(2.5, 5.5), rng.uniform(6, 14)))
     for center, radius, top_m in trees:
-        _paint_tree(paint, rng, center, radius, top_m)
+        _paint_tree(paint, rng, center, radius, top_m, cap, crng)
 
     # --- texture, shadows ---
     _add_texture(rng, bgr, material)
     sun_el = config.sun_elevation_deg if config.sun_elevation_deg is not None else float(rng.uniform(35, 60))
     sun_az = config.sun_azimuth_deg if config.sun_azimuth_deg is not None else float(rng.uniform(0, 360))
+    if cap is not None:
+        sun_az, sun_el = sun_of_map(cap, sun_az, sun_el)
+        _season_grass(bgr, material, cap)
     _apply_shadows(bgr, height_dm, gsd, sun_az, sun_el)
+    if cap is not None:
+        finish_map(bgr, height_dm, material, gsd, cap, crng, ROOF)
 
     world = World(
         config=config,
@@ -451,30 +501,101 @@ def generate_world(config: WorldConfig = WorldConfig()) -> World:
     return world
 
 
-def _paint_tree(paint: _Painter, rng: np.random.Generator, center: np.ndarray, radius_m: float, top_m: float) -> None:
-    """A canopy of a few overlapping lobes, dome-shaped in the height map."""
+def _paint_tree(paint: _Painter, rng: np.random.Generator, center: np.ndarray, radius_m: float, top_m: float,
+                cap: MapCapture | None = None, crng: np.random.Generator | None = None) -> None:
+    """A canopy of a few overlapping lobes, dome-shaped in the height map.
+
+    With a map capture the canopy is ``canopy_scale`` times the size, in the season's tone, and
+    leaf-off lets the ground show through; the flight day's random draws are taken all the same."""
     gsd = paint.raster.gsd_m_px
     r_px = math.ceil((radius_m * 1.35) / gsd) + 2
     col, row = paint.raster.to_pixel(center[0], center[1])
     c0, r0 = round(float(col)), round(float(row))
     if not (r_px <= c0 < paint.raster.width_px - r_px and r_px <= r0 < paint.raster.height_px - r_px):
         return
+    lobes = [(radius_m * rng.uniform(0.55, 0.85), rng.uniform(-0.45, 0.45, size=2) * radius_m)
+             for _ in range(int(rng.integers(2, 5)))]
+    tone = np.array(_vary(rng, (50, 95, 55), 0.15), dtype=np.float32)
+    see_through = 0.0
+    if cap is not None and crng is not None:
+        scale = cap.canopy_scale * float(crng.uniform(0.92, 1.08)) if cap.canopy_scale != 1.0 else 1.0
+        lobes = [(lr * scale, off * scale) for lr, off in lobes]
+        r_px = math.ceil((radius_m * scale * 1.35) / gsd) + 2
+        if not (r_px <= c0 < paint.raster.width_px - r_px and r_px <= r0 < paint.raster.height_px - r_px):
+            return
+        if cap.canopy_tone_bgr is not None:
+            tone = np.array(_vary(crng, cap.canopy_tone_bgr, 0.15), dtype=np.float32)
+        see_through = cap.canopy_see_through
     yy, xx = np.mgrid[-r_px : r_px + 1, -r_px : r_px + 1].astype(np.float32) * gsd
     dome = np.zeros_like(xx)
-    for _ in range(int(rng.integers(2, 5))):
-        lr = radius_m * rng.uniform(0.55, 0.85)
-        off = rng.uniform(-0.45, 0.45, size=2) * radius_m
+    for lr, off in lobes:
         d2 = ((xx - off[0]) ** 2 + (yy - off[1]) ** 2) / (lr * lr)
         dome = np.maximum(dome, np.sqrt(np.clip(1 - d2, 0, 1)))
     canopy = dome > 0
     h_dm = np.where(canopy, (top_m * (0.55 + 0.45 * dome)) * 10, 0).clip(0, 255).astype(np.uint8)
     sl = np.s_[r0 - r_px : r0 + r_px + 1, c0 - r_px : c0 + r_px + 1]
     np.maximum(paint.height[sl], h_dm, out=paint.height[sl])
-    tone = np.array(_vary(rng, (50, 95, 55), 0.15), dtype=np.float32)
     shade = (0.65 + 0.45 * dome)[..., None] * tone
     patch = paint.bgr[sl]
+    if see_through > 0:  # bare branches: the ground below shows through, most at the crown's rim
+        a = (see_through * (1.0 - 0.5 * dome))[..., None]
+        shade = (1.0 - a) * shade + a * patch.astype(np.float32)
     patch[canopy] = np.clip(shade[canopy], 0, 255).astype(np.uint8)
     paint.material[sl][canopy] = TREE
+
+
+def _paint_car(paint, c: np.ndarray, axis: np.ndarray, length_m: float, tone) -> None:
+    paint.poly(_rect(c, axis, length_m, 1.8), tone, CAR, 15)
+    paint.poly(_rect(c + 0.1 * length_m * axis, axis, length_m * 0.35, 1.5), (45, 45, 50))  # windscreen/roof band
+
+
+_ROOF_PALETTE = [(120, 120, 125), (70, 80, 150), (95, 105, 120), (160, 160, 160), (60, 60, 70), (110, 130, 160)]
+
+
+def _paint_roof(paint, rng: np.random.Generator, b: Building) -> None:
+    """A gable or flat roof (with rooftop units) over the building's footprint."""
+    tone = _vary(rng, _ROOF_PALETTE[rng.integers(len(_ROOF_PALETTE))], 0.1)
+    h_dm = min(255, round(b.height_m * 10))
+    paint.poly(b.corners_ne, tone, ROOF, h_dm)
+    c = b.corners_ne.mean(axis=0)
+    e1 = b.corners_ne[1] - b.corners_ne[0]
+    e2 = b.corners_ne[3] - b.corners_ne[0]
+    l1, l2 = np.linalg.norm(e1), np.linalg.norm(e2)
+    if rng.random() < 0.5:  # gable roof: two halves shaded differently, a ridge line
+        long_ax, short_ax = (e1 / l1, e2 / l2) if l1 >= l2 else (e2 / l2, e1 / l1)
+        L, W = max(l1, l2), min(l1, l2)
+        half = _rect(c + short_ax * W / 4, long_ax, L - 0.2, W / 2 - 0.1)
+        shade = tuple(int(v * 0.82) for v in tone)
+        paint.poly(half, shade)
+        paint.poly(_rect(c, long_ax, L - 0.2, 0.3), tuple(min(255, int(v * 1.2)) for v in tone))
+    else:  # flat roof: parapet, rooftop units
+        inner = c + (b.corners_ne - c) * (1 - 0.6 / max(1.0, min(l1, l2) / 2))
+        paint.poly(inner, tuple(int(v * 0.93) for v in tone))
+        for _ in range(int(rng.integers(0, 4))):
+            u = c + rng.uniform(-0.3, 0.3) * e1 + rng.uniform(-0.3, 0.3) * e2
+            paint.poly(_rect(u, e1 / l1, rng.uniform(1, 3), rng.uniform(1, 2.5)),
+                       _vary(rng, (170, 170, 175), 0.1), ROOF, min(255, h_dm + 12))
+
+
+def _marking_tone(cap: MapCapture | None, crng: np.random.Generator | None, asphalt, base=(225, 228, 230)):
+    """A road marking's paint: as new, or (a map capture's season) worn towards the asphalt."""
+    if cap is None or crng is None or not cap.marking_worn_share or crng.random() >= cap.marking_worn_share:
+        return base
+    f = cap.marking_fade * float(crng.uniform(0.7, 1.0))
+    return tuple(int((1 - f) * b + f * a) for b, a in zip(base, asphalt, strict=True))
+
+
+def _season_grass(bgr: np.ndarray, material: np.ndarray, cap: MapCapture) -> None:
+    """Grass and the greener ground in the season's tone (leaf-off: browner)."""
+    if cap.grass_gain_bgr == (1.0, 1.0, 1.0):
+        return
+    g = bgr[..., 1].astype(np.float32)
+    greenness = np.clip((g - 0.5 * (bgr[..., 0].astype(np.float32) + bgr[..., 2])) / 25.0, 0.0, 1.0)
+    greenness[material == GRASS] = 1.0
+    greenness[(material != GRASS) & (material != GROUND)] = 0.0
+    for ch in range(3):
+        gain = 1.0 + (cap.grass_gain_bgr[ch] - 1.0) * greenness
+        bgr[..., ch] = np.clip(bgr[..., ch].astype(np.float32) * gain, 0, 255).astype(np.uint8)
 
 
 def _add_texture(rng: np.random.Generator, bgr: np.ndarray, material: np.ndarray) -> None:
@@ -532,12 +653,18 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "streetnavd"
 
 
-def load_or_generate(config: WorldConfig = WorldConfig(), cache_dir: Path | None = None) -> World:
-    """Generate the world, or load it from the cache (keyed by every config field and the format)."""
+def load_or_generate(config: WorldConfig = WorldConfig(), cache_dir: Path | None = None,
+                     capture: MapCapture | None = None) -> World:
+    """Generate the world (or, with ``capture``, a map survey of it), or load it from the cache
+    (keyed by every config and capture field and the format)."""
     import pickle
 
     cache_dir = default_cache_dir() if cache_dir is None else cache_dir
-    path = cache_dir / f"world-{config.cache_key()}.npz"
+    key = config.cache_key()
+    if capture is not None:
+        blob = json.dumps(capture.tag(), sort_keys=True).encode()
+        key += "-map-" + hashlib.sha256(blob).hexdigest()[:12]
+    path = cache_dir / f"world-{key}.npz"
     meta_path = path.with_suffix(".pkl")
     if path.exists() and meta_path.exists():
         try:
@@ -556,7 +683,7 @@ def load_or_generate(config: WorldConfig = WorldConfig(), cache_dir: Path | None
             return world
         except (OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError, TypeError):
             pass  # a damaged cache entry is regenerated
-    world = generate_world(config)
+    world = generate_world(config, capture)
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")

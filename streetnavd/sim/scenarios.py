@@ -19,6 +19,7 @@ from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import InputError
 from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission, write_street_map
 from streetnavd.sim.city import World, WorldConfig, load_or_generate
+from streetnavd.sim.map_gap import MapCapture
 from streetnavd.sim.streets import Intersection, border_visibility_m
 
 SCENARIOS = ("paper",)
@@ -44,9 +45,17 @@ class LandmarkSite:
 @dataclass
 class Scenario:
     name: str
-    world: World
+    world: World  # the flight day's city: what the camera sees
     mission: Mission
     sites: list[LandmarkSite]
+    #: The map survey the templates were cut from (streetnavd.sim.map_gap); ``world`` itself when
+    #: ``map_gap`` is "none".
+    map_world: World | None = None
+    map_gap: str = "none"
+
+    @property
+    def map(self) -> World:
+        return self.world if self.map_world is None else self.map_world
 
 
 def rate_sites(world: World, template_m: float = 20.0, margin_m: float = 70.0,
@@ -141,11 +150,20 @@ def build_scenario(
     template_px: int = 100,
     template_gsd_m_px: float = 0.2,
     world: World | None = None,
+    map_gap: str = "none",
 ) -> Scenario:
-    """Generate (or load) the world and the scenario's mission; with ``out_dir`` also write them."""
+    """Generate (or load) the world and the scenario's mission; with ``out_dir`` also write them.
+
+    ``map_gap`` (streetnavd.sim.map_gap): the templates are cut from another capture of the world
+    than the one the camera renders; "none" cuts them from the very same image."""
     if name not in SCENARIOS:
         raise InputError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})")
+    try:
+        capture = MapCapture.for_gap(map_gap, seed)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     world = load_or_generate(WorldConfig(seed=seed)) if world is None else world
+    map_world = world if capture is None else load_or_generate(world.config, capture=capture)
     rng = np.random.default_rng(seed + 7919)
     rated = rate_sites(world, template_m=template_px * template_gsd_m_px)
     # Some street plans have no 425 m chain of good junctions under the strict constraints: relax
@@ -164,7 +182,7 @@ def build_scenario(
         lm_dir.mkdir(parents=True, exist_ok=True)
     for i, site in enumerate(sites, start=1):
         n, e = site.intersection.north_m, site.intersection.east_m
-        tpl = make_template(world, n, e, template_px, template_gsd_m_px)
+        tpl = make_template(map_world, n, e, template_px, template_gsd_m_px)
         tpath = (lm_dir / f"wp{i}.png") if lm_dir is not None else Path(f"landmarks/wp{i}.png")
         if lm_dir is not None and not cv2.imwrite(str(tpath), tpl):
             raise OSError(f"cannot write {tpath}")
@@ -172,7 +190,7 @@ def build_scenario(
                             gsd_m_px=template_gsd_m_px, street_width_m=site.street_width_m, template=tpl)
         waypoints.append(Waypoint(name=f"wp{i}", north_m=n, east_m=e, landmark=landmark))
     first = waypoints[0]
-    start_landmark = _start_landmark(world, lm_dir, template_gsd_m_px)
+    start_landmark = _start_landmark(world, map_world, lm_dir, template_gsd_m_px)
     # The street map a user would take from OpenStreetMap: centre lines, and widths measured on
     # the orthophoto (MAP_WIDTH_ERROR: a map is not the world, see docs/reference.md).
     data = world.metadata()
@@ -201,7 +219,8 @@ def build_scenario(
     )
     if out_dir is not None:
         write_mission(out_dir / "mission.yaml", mission)
-    return Scenario(name=name, world=world, mission=mission, sites=sites)
+    return Scenario(name=name, world=world, mission=mission, sites=sites,
+                    map_world=None if capture is None else map_world, map_gap=map_gap)
 
 
 #: The take-off template is larger than the waypoints' (the start is the main avenue crossing,
@@ -209,14 +228,15 @@ def build_scenario(
 START_TEMPLATE_PX = 140
 
 
-def _start_landmark(world: World, lm_dir: Path | None, gsd_m_px: float) -> Landmark | None:
-    """A template of the take-off point (0, 0) when it is an intersection, rated like the waypoints."""
+def _start_landmark(world: World, map_world: World, lm_dir: Path | None, gsd_m_px: float) -> Landmark | None:
+    """A template of the take-off point (0, 0) when it is an intersection, rated like the waypoints
+    (cut from the map survey ``map_world``)."""
     at_start = [x for x in world.intersections if math.hypot(x.north_m, x.east_m) < 1.0]
     if not at_start:
         return None
     sites = rate_sites(world, template_m=START_TEMPLATE_PX * gsd_m_px, margin_m=0.0, intersections=at_start)
     width = sites[0].street_width_m if sites else max(world.street(n).width_m for n in at_start[0].streets)
-    tpl = make_template(world, 0.0, 0.0, START_TEMPLATE_PX, gsd_m_px)
+    tpl = make_template(map_world, 0.0, 0.0, START_TEMPLATE_PX, gsd_m_px)
     tpath = (lm_dir / "start.png") if lm_dir is not None else Path("landmarks/start.png")
     if lm_dir is not None and not cv2.imwrite(str(tpath), tpl):
         raise OSError(f"cannot write {tpath}")
