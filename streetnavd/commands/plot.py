@@ -8,6 +8,7 @@ The figures compare the estimate with truth. Truth comes from the diagnostics' `
 columns (the built-in simulation writes them) or else from the run's ``.tlog``: SIM_STATE (the
 fake autopilot) or SIMSTATE (ArduPilot SITL, with GLOBAL_POSITION_INT height), placed with the
 origin in ``flight.json``. A real flight has no truth: the command says so and exits 2.
+The accepted landmark fixes (the diagnostics' ``fix_north_m``/``fix_east_m``) are marked.
 Needs matplotlib (``pip install 'streetnavd[plots]'``).
 """
 
@@ -114,7 +115,11 @@ def run(args: argparse.Namespace) -> int:
         wps = [(w["north_m"], w["east_m"]) for w in info.get("waypoints", [])]
     out = args.out or flight_dir / "plots"
     title = args.title or info.get("mission") or flight_dir.name
-    paths = figures(out, truth, est, None, wps or None, title=title)
+    fn = np.array([r.get("fix_north_m", math.nan) for r in rows])
+    fe = np.array([r.get("fix_east_m", math.nan) for r in rows])
+    fixed = np.isfinite(fn) & np.isfinite(fe)  # the accepted fixes (diagnostics), marked on the figures
+    fixes = Series("accepted fixes", est.t_s[fixed], fn[fixed], fe[fixed])
+    paths = figures(out, truth, est, None, wps or None, title=title, fixes=fixes)
     err = np.hypot(est.north_m - np.interp(est.t_s, truth.t_s, truth.north_m),
                    est.east_m - np.interp(est.t_s, truth.t_s, truth.east_m))
     print(f"plot: {flight_dir}: {len(rows)} frames over {est.t_s[-1] - est.t_s[0]:.1f} s, truth from {source}; "

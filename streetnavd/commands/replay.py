@@ -3,6 +3,17 @@
 The recorded aircraft flew its own path, so no guidance goes anywhere and a waypoint counts as
 passed at its closest approach. Writes track.csv (section 4) and, with ``--report``, the report
 (section 6; errors only when the recording has truth.csv).
+
+Exit status (FORMATS.md section 5): 0 once the whole recording is processed, whether or not every
+waypoint was passed (the report says: ``mission_complete``, ``waypoints_passed``,
+``waypoint_at_end``); 2 for bad usage or input (an unreadable recording, a frame that cannot be
+read: the message names it and the frame); 1 only when it could not finish.
+
+The closest approach is known only once the distance grows again, so a recording that ends at a
+waypoint (a flight that stops over its last one) never confirms it frame by frame. At the end of
+the recording the closest approach *is* known: the waypoint being flown to then counts as passed
+when the estimate came within thr1 of it, as a flown-by waypoint does (``waypoint_at_end`` in the
+report says so, with the distances).
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
 
     from streetnavd.core.navigator import NavConfig, Navigator
     from streetnavd.daemon import CoreSettings
+    from streetnavd.errors import InputError
     from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
     from streetnavd.flightlog import FlightLog
     from streetnavd.progress import Progress
@@ -76,13 +88,19 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress("replay")
     t_wall = time.perf_counter()
     passed = []
+    n_frames = len(rec)
+    approach = _Approach(mission.waypoints)
     # The climb is reported apart, as sim does: frames before the height first reaches the
     # daemon's mission start (CoreSettings.nav_start_alt_fraction of the mission height).
     start_alt_m = CoreSettings().nav_start_alt_fraction * mission.altitude_m
     climbing = True
     with FlightLog(args.out) as log:
         for frame in rec.frames(latency_s):
-            img = frame.image()
+            try:
+                img = frame.image()
+            except InputError as exc:
+                raise InputError(f"stopped at frame {frame.index + 1} of {n_frames} ({args.out} holds the "
+                                 f"{frame.index} before it): {exc}") from None
             tel = frame.telemetry
             t0 = time.perf_counter()
             r = nav.step(img, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, tel.alt_m, frame.t_s)
@@ -94,15 +112,25 @@ def run(args: argparse.Namespace) -> int:
                                r.fix_applied, ms, climb=climbing, fix_ne=fix_ne_of(r)))
             if r.passed_waypoint:
                 passed.append(r.passed_waypoint)
-            progress(frame.index + 1, len(rec))
+            approach.update(r)
+            progress(frame.index + 1, n_frames)
+    at_end = None
+    complete = nav.complete
+    if not complete:
+        at_end = approach.at_end(mission.guidance.thr1_m if args.advance == "closest_approach" else None)
+        if at_end["passed"]:
+            passed.append(at_end["name"])
+            complete = nav.waypoint_index + 1 >= len(mission.waypoints)
     accepted = sum(s.accepted for s in nav.landmark_stats)
     rejected = sum(sum(s.rejected.values()) for s in nav.landmark_stats)
     report = ev.report(
-        mission_complete=nav.complete,
+        mission_complete=complete,
         mission_path_length_m=round(mission.path_length_m, 3),
         landmark_fixes_accepted=accepted,
         landmark_fixes_rejected=rejected,
         waypoints_passed=passed,
+        waypoints_total=len(mission.waypoints),
+        waypoint_at_end=at_end,
         fixes_per_landmark={w.name: s.accepted for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         rejections={w.name: dict(s.rejected) for w, s in zip(mission.waypoints, nav.landmark_stats, strict=True)},
         vo_failures=dict(nav.vo_failures),
@@ -117,8 +145,47 @@ def run(args: argparse.Namespace) -> int:
                                           "final_error_m", "landmark_fixes_accepted", "landmark_fixes_rejected",
                                           "frame_ms_p50", "frame_ms_p99")}
     print("replay:", ", ".join(f"{k}={v}" for k, v in summary.items()))
+    print(_passed_line(passed, len(mission.waypoints), complete, at_end))
     print(f"track: {args.out}")
-    return 0 if nav.complete else 1
+    return 0  # the whole recording was processed; whether the mission was flown is in the report
+
+
+class _Approach:
+    """The estimate's closest approach to the waypoint being flown to, over the frames so far."""
+
+    def __init__(self, waypoints):
+        self.waypoints = list(waypoints)
+        self.index = 0
+        self.closest_m = math.inf
+        self.last_m = math.inf
+
+    def update(self, r) -> None:
+        if r.waypoint_index != self.index:
+            self.index, self.closest_m = r.waypoint_index, math.inf
+        if self.index < len(self.waypoints):
+            wp = self.waypoints[self.index]
+            self.last_m = math.hypot(wp.north_m - r.north_m, wp.east_m - r.east_m)
+            self.closest_m = min(self.closest_m, self.last_m)
+
+    def at_end(self, radius_m: float | None) -> dict:
+        """The waypoint the recording ended on the way to; passed there when its closest approach
+        over the recording lies within ``radius_m`` (None: never, as under ``--advance thr2``)."""
+        wp = self.waypoints[self.index]
+        closest = None if not math.isfinite(self.closest_m) else round(self.closest_m, 3)
+        return {"name": wp.name, "closest_approach_m": closest,
+                "final_distance_m": None if not math.isfinite(self.last_m) else round(self.last_m, 3),
+                "passed": bool(radius_m is not None and closest is not None and closest < radius_m)}
+
+
+def _passed_line(passed: list[str], total: int, complete: bool, at_end: dict | None) -> str:
+    line = f"waypoints passed: {len(passed)} of {total}" + (" (mission complete)" if complete else "")
+    if at_end is not None:
+        where = f"closest approach {at_end['closest_approach_m']} m, {at_end['final_distance_m']} m at the end"
+        if at_end["passed"]:
+            line += f"; {at_end['name']} passed at the end of the recording ({where})"
+        else:
+            line += f"; the recording ended on the way to {at_end['name']} ({where}): not passed"
+    return line
 
 
 def measure_latency(rec):

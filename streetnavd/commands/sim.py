@@ -214,26 +214,39 @@ def _plots(args, scenario, res, opts) -> None:
 
     import numpy as np
 
-    from streetnavd.plots import Series, figures
+    from streetnavd.plots import Series, figures, run_errors, waypoints_without_fix
     from streetnavd.simulation import run_simulation
 
-    def series(result, label):
-        recs = result.evaluator.records
+    def believed(result, label):
+        recs = [r for r in result.evaluator.records if r.truth_ne is not None]
         return Series(label, np.array([r.t_s for r in recs]), np.array([r.est_ne[0] for r in recs]),
                       np.array([r.est_ne[1] for r in recs]))
 
-    recs = res.evaluator.records
-    truth = Series("truth", np.array([r.t_s for r in recs]), np.array([r.truth_ne[0] for r in recs]),
-                   np.array([r.truth_ne[1] for r in recs]))
-    est = series(res, "streetnavd" if opts.use_landmarks else "VO only")
-    vo = None
+    def flown(result, label):  # each run's own truth: the VO-only run flies another path
+        recs = [r for r in result.evaluator.records if r.truth_ne is not None]
+        return Series(label, np.array([r.t_s for r in recs]), np.array([r.truth_ne[0] for r in recs]),
+                      np.array([r.truth_ne[1] for r in recs]))
+
+    name = "streetnavd" if opts.use_landmarks else "VO only"
+    truth, est = flown(res, f"truth ({name})"), believed(res, name)
+    fix_recs = [r for r in res.evaluator.records if r.fix_ne is not None]
+    fixes = Series("accepted fixes", np.array([r.t_s for r in fix_recs]), np.array([r.fix_ne[0] for r in fix_recs]),
+                   np.array([r.fix_ne[1] for r in fix_recs]))
+    missed = (waypoints_without_fix(scenario.mission.waypoints, res.report.get("fixes_per_landmark") or {})
+              if opts.use_landmarks else [])
+    vo = vo_truth = None
     if opts.use_landmarks:
         base = run_simulation(scenario, replace(opts, use_landmarks=False, record_dir=None, log_dir=None))
-        vo = series(base, "VO only")
+        vo, vo_truth = believed(base, "VO only"), flown(base, "truth (VO only)")
+        drawn = run_errors(truth, est, vo, vo_truth)[1].horizontal_m
         print(f"VO-only baseline: max_error_m={base.report.get('max_error_m')}, "
-              f"rms_error_m={base.report.get('rms_error_m')}")
+              f"rms_error_m={base.report.get('rms_error_m')} (drawn against its own truth: max "
+              f"{float(drawn.max()):.2f} m, climb included)")
+    if missed:
+        print("no fix at: " + ", ".join(m[0] for m in missed))
     paths = figures(args.plots, truth, est, vo, [(w.north_m, w.east_m) for w in scenario.mission.waypoints],
-                    title=f"{args.scenario} seed {args.seed}")
+                    title=f"{args.scenario} seed {args.seed}", vo_truth=vo_truth, fixes=fixes,
+                    no_fix_waypoints=missed)
     print("plots: " + ", ".join(str(p) for p in paths))
 
 
