@@ -37,7 +37,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True,
-        vehicle: dict | None = None) -> dict:
+        vehicle: dict | None = None, world: dict | None = None) -> dict:
     tag = "landmarks" if use_landmarks else "vo_only"
     path = Path(out_dir) / f"seed{seed:02d}-{tag}.json"
     if resume and path.is_file():  # a finished run of an interrupted evaluation is kept
@@ -48,7 +48,7 @@ def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs
     from streetnavd.sim.scenarios import build_scenario
     from streetnavd.simulation import SimOptions, run_simulation
 
-    scenario = build_scenario("paper", seed)
+    scenario = build_scenario("paper", seed, **(world or {}))
     res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias,
                                               **(vehicle or {})))
     path.write_text(json.dumps(res.report, indent=2) + "\n")
@@ -65,18 +65,20 @@ def main() -> int:
                     help="no effect since issue 16: the roll/pitch error is now the fake EKF's own tilt error "
                          "(docs/arducopter.md), not the AHRS model's bias this switched off")
     ap.add_argument("--no-vo-only", action="store_true", help="skip the VO-only baseline flights (half the time)")
-    from streetnavd.commands.sim import add_vehicle_arguments, vehicle_options
+    from streetnavd.commands.sim import add_vehicle_arguments, add_world_arguments, vehicle_options, world_options
 
+    add_world_arguments(ap)
     add_vehicle_arguments(ap)
     args = ap.parse_args()
     vehicle = vehicle_options(args)
+    world = world_options(args)
     seeds = parse_seeds(args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     jobs = [(s, lm) for s in seeds for lm in ((True,) if args.no_vo_only else (True, False))]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume, not args.no_ahrs_tilt_bias,
-                                    vehicle) for job in jobs}
+                                    vehicle, world) for job in jobs}
         results = {}
         for job, fut in futures.items():
             results[job] = fut.result()
@@ -133,7 +135,8 @@ def main() -> int:
           and (args.no_vo_only or worst["vo_only_max_error_m_min"] >= TARGETS["vo_only_max_error_m_min"]))
     summary["targets_met"] = ok
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    lines = [f"Simulated vehicle: {json.dumps(vehicle)}; AHRS tilt bias {not args.no_ahrs_tilt_bias}.\n",
+    lines = [f"Simulated world: {json.dumps(world)}; vehicle: {json.dumps(vehicle)}; "
+             f"AHRS tilt bias {not args.no_ahrs_tilt_bias}.\n",
              "| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
              "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms "
              "| path / route | hover max m |",

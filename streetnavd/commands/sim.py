@@ -58,7 +58,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "out/flyover-SCENARIO-seedN), no navigator")
     parser.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                         help="MAVLink 2 signing key file (mode 600): both ends sign and require signatures")
+    add_world_arguments(parser)
     add_vehicle_arguments(parser)
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """The simulated world's options (also tools/evaluate.py's)."""
+    from streetnavd.sim.map_gap import DEFAULT_MAP_GAP, GAPS
+
+    g = parser.add_argument_group("simulated world")
+    g.add_argument("--map-gap", choices=GAPS, default=DEFAULT_MAP_GAP,
+                   help="how the map the templates are cut from differs from the flight day the camera sees: "
+                        "weeks (cars moved, another sun and tone, a 0.25-0.3 m/px JPEG map), season (also "
+                        "canopies, grass, worn markings), years (also buildings, resurfaced streets, a "
+                        "non-true orthophoto), none (the very same image: flattering, for comparison). "
+                        f"Default: {DEFAULT_MAP_GAP}")
+
+
+def world_options(args: argparse.Namespace) -> dict:
+    """build_scenario keywords from :func:`add_world_arguments`' options."""
+    return {"map_gap": args.map_gap}
 
 
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
@@ -137,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
     if args.mission is not None:
         scenario = _mission_scenario(args)
     else:
-        scenario = build_scenario(args.scenario, args.seed, altitude_m=args.altitude_m or 100.0)
+        scenario = build_scenario(args.scenario, args.seed, altitude_m=args.altitude_m or 100.0,
+                                  **world_options(args))
     w = scenario.world
     print(f"world seed {args.seed}: {len(w.streets)} streets, {len(w.intersections)} intersections, "
           f"{len(w.buildings)} buildings ({w.generation_s:.1f} s)")

@@ -29,18 +29,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ortho", action="store_true", help="do not write orthophoto.png/.json/.tif")
     parser.add_argument("--no-scenario", action="store_true",
                         help="skip the scenario's mission and templates (choosing its path takes ~10 s)")
+    from streetnavd.sim.map_gap import DEFAULT_MAP_GAP, GAPS
+
+    parser.add_argument("--map-gap", choices=GAPS, default=DEFAULT_MAP_GAP,
+                        help="the orthophoto for landmark make and the scenario's templates are another capture "
+                             f"of the city than the flight day's (sim --map-gap; default {DEFAULT_MAP_GAP}); "
+                             "none: the flight day's own image")
 
 
 def run(args: argparse.Namespace) -> int:
     import cv2
 
     from streetnavd.sim.city import WorldConfig, load_or_generate
+    from streetnavd.sim.map_gap import MapCapture
     from streetnavd.sim.preview import world_preview
     from streetnavd.sim.scenarios import PAPER_ORIGIN, build_scenario
 
     args.out.mkdir(parents=True, exist_ok=True)
-    scenario = None if args.no_scenario else build_scenario(args.scenario, args.seed, out_dir=args.out / "scenario")
+    scenario = None if args.no_scenario else build_scenario(args.scenario, args.seed, out_dir=args.out / "scenario",
+                                                            map_gap=args.map_gap)
     world = load_or_generate(WorldConfig(seed=args.seed)) if scenario is None else scenario.world
+    if scenario is not None:
+        map_world = scenario.map
+    else:
+        capture = MapCapture.for_gap(args.map_gap, args.seed)
+        map_world = world if capture is None else load_or_generate(world.config, capture=capture)
     origin = PAPER_ORIGIN if scenario is None else scenario.mission.origin
     cv2.imwrite(str(args.out / "preview.png"), world_preview(world, None if scenario is None else scenario.mission))
     (args.out / "streets.json").write_text(json.dumps(world.metadata(), indent=1) + "\n")
@@ -56,10 +69,11 @@ def run(args: argparse.Namespace) -> int:
         from streetnavd.planning.ortho_export import write_world_orthophoto
 
         try:
-            written = write_world_orthophoto(world, origin, args.out, args.ortho_gsd_m_px)
+            # The map survey (--map-gap), not the flight day the simulated camera sees.
+            written = write_world_orthophoto(map_world, origin, args.out, args.ortho_gsd_m_px)
         except ValueError as exc:
             raise InputError(f"--ortho-gsd-m-px: {exc}") from None
-        print("wrote " + ", ".join(str(p) for p in written.files))
+        print("wrote " + ", ".join(str(p) for p in written.files) + f" (the map survey, map gap {args.map_gap})")
         if not any(p.suffix == ".tif" for p in written.files):
             print("no orthophoto.tif: writing GeoTIFFs needs rasterio (pip install 'streetnavd[geo]'); "
                   "landmark make reads the PNG with its .json sidecar instead")

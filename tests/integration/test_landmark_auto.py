@@ -24,7 +24,9 @@ PATH = "0,0:-45,-2:-60,57:-62,96:-64,132"
 @pytest.mark.slow
 def test_auto_landmarks_fly_in_sim(tmp_path: Path, capsys):
     world_dir, out = tmp_path / "world", tmp_path / "mission"
-    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario"]) == 0
+    # The flight day's own image as the map: this test is of the pipeline (world -> landmark make
+    # -> sim --mission); matching across a map gap is issue 17's (tests/unit/test_map_gap.py).
+    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario", "--map-gap", "none"]) == 0
     meta = json.loads((world_dir / "orthophoto.json").read_text())
     origin = "{lat_deg!r},{lon_deg!r},{alt_m!r}".format(**meta["origin"])
     tif = world_dir / "orthophoto.tif"
@@ -89,7 +91,9 @@ waypoints:
 @pytest.mark.slow
 def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path, capsys):
     world_dir, out = tmp_path / "world", tmp_path / "mission"
-    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario"]) == 0
+    # The flight day's own image as the map: this test is of the pipeline (world -> landmark make
+    # -> sim --mission); matching across a map gap is issue 17's (tests/unit/test_map_gap.py).
+    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario", "--map-gap", "none"]) == 0
     meta = json.loads((world_dir / "orthophoto.json").read_text())
     ortho_args = [str(world_dir / "orthophoto.png"), "--gsd-m-px", str(meta["gsd_m_px"]), "--origin-px",
                   ",".join(str(v) for v in meta["origin_px"])]
