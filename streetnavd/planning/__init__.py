@@ -7,6 +7,8 @@ file I/O (orthophoto readers, CSV, QGroundControl files, writers):
 - :mod:`.orthophoto` reads GeoTIFFs (rasterio, the ``geo`` extra) and PNG/JPEG with a known GSD;
 - :mod:`.waypoints_csv` reads and writes ``WPS.csv`` (FORMATS.md section 5);
 - :mod:`.street_width` measures a street's carriageway width from its cross profile;
+- :mod:`.prep` is what the ratings look at on a real orthophoto: local contrast normalisation,
+  kerb-like straight edges, the kerb pair of a street of known width;
 - :mod:`.scoring` rates a point as a landmark (borders, NCC uniqueness, localisation, texture);
 - :mod:`.search` proposes better points nearby (``--suggest``) and picks landmarks along a path (``--auto``);
 - :mod:`.qgc` parses QGroundControl ``.plan`` and WPL 110 ``.waypoints`` files;

@@ -154,6 +154,16 @@ def _load_geotiff(path: Path, origin: Origin | None) -> Orthophoto:
     # Pixel centres on a 9x9 lattice -> CRS -> WGS84.
     cs, rs = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 9))
     xs, ys = _apply(transform, cs.ravel() + 0.5, rs.ravel() + 0.5)
+    if crs.is_geographic and not _plausible_degrees(transform, w, h):
+        # The CRS tag says lat/lon but the grid cannot be degrees (OrthoLoC's tiles: a local metric
+        # frame, x east, y north, tagged EPSG:4326): read the transform as metres, its (0, 0) = NED (0, 0).
+        notes.append(f"the CRS says {crs.to_string()} but the geotransform ({abs(transform.a):g} per pixel, "
+                     f"x {float(np.min(xs)):.1f}..{float(np.max(xs)):.1f}) cannot be degrees: read as a local "
+                     "metric frame (x east, y north, its 0,0 = NED 0,0)")
+        affine = fit_ned_affine(cs.ravel(), rs.ravel(), np.asarray(ys), np.asarray(xs))
+        if origin is None:
+            notes.append("origin not given: the mission has no WGS84 origin (give --origin LAT,LON)")
+        return _north_up(path, gray, (mask > 0).astype(np.uint8), affine, origin, notes)
     lons, lats = crs_transform(crs, "EPSG:4326", list(np.ravel(xs)), list(np.ravel(ys)))
     lats, lons = np.asarray(lats), np.asarray(lons)
     if origin is None:
@@ -163,6 +173,20 @@ def _load_geotiff(path: Path, origin: Origin | None) -> Orthophoto:
     ne = np.array([geodetic_to_ned(float(la), float(lo), origin) for la, lo in zip(lats, lons, strict=True)])
     affine = fit_ned_affine(cs.ravel(), rs.ravel(), ne[:, 0], ne[:, 1])
     return _north_up(path, gray, (mask > 0).astype(np.uint8), affine, origin, notes)
+
+
+#: A geographic raster with pixels larger than this (degrees, about 100 m) is not an orthophoto in degrees.
+MAX_PLAUSIBLE_DEG_PX = 1e-3
+
+
+def _plausible_degrees(t, w: int, h: int) -> bool:
+    """Whether geotransform ``t`` of a ``w`` x ``h`` raster can be in degrees of lat/lon: its corners
+    within +-90 / +-180 and its pixels small enough to be an orthophoto's."""
+    cols = np.array([0.0, w, 0.0, w])
+    rows = np.array([0.0, 0.0, h, h])
+    lon, lat = _apply(t, cols, rows)
+    pixel = max(math.hypot(t.a, t.d), math.hypot(t.b, t.e))
+    return bool(np.all(np.abs(lat) <= 90.0) and np.all(np.abs(lon) <= 180.0) and pixel <= MAX_PLAUSIBLE_DEG_PX)
 
 
 def _apply(t, col, row) -> tuple[np.ndarray, np.ndarray]:

@@ -143,3 +143,34 @@ def test_a_png_with_the_world_sidecar_needs_no_georeference_options(tmp_path):
     assert o.raster.gsd_m_px == 0.2 and o.origin.lat_deg == 56.469
     assert o.raster.to_pixel(0.0, 0.0) == pytest.approx((10.0, 30.0))
     assert load_orthophoto(png, gsd_m_px=0.5).raster.gsd_m_px == 0.5  # the command line wins
+
+
+def test_a_metric_local_frame_tagged_as_lat_lon_is_read_as_metres(tmp_path: Path):
+    # OrthoLoC's tiles: transform in metres of a local frame (x east, y north, 0,0 at the centre), CRS
+    # tag EPSG:4326. Read as degrees the tile spans 180 "deg": the frame is taken as NED instead.
+    gsd, size = 0.2, 500  # 100 m
+    transform = Affine(gsd, 0, -size * gsd / 2, 0, -gsd, size * gsd / 2)
+    img = np.full((size, size), 100, np.uint8)
+    marks = [(29.9, -19.9), (-34.9, 40.1)]  # (north, east) = (y, x) of the frame: pixel centres
+    for n, e in marks:
+        cv2.circle(img, (round(e / gsd + size / 2 - 0.5), round(-n / gsd + size / 2 - 0.5)), 3, 255, -1)
+    path = tmp_path / "local.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=size, height=size, count=1, dtype="uint8",
+                       crs="EPSG:4326", transform=transform) as ds:
+        ds.write(img[None])
+    ortho = load_orthophoto(path)
+    assert any("local metric frame" in n for n in ortho.notes)
+    assert ortho.origin is None and ortho.raster.gsd_m_px == pytest.approx(gsd)
+    assert ortho.raster.north_extent_m == pytest.approx((-50.0, 50.0))
+    found = _markers_ned(ortho)
+    for n, e in marks:
+        assert min(math.hypot(fn - n, fe - e) for fn, fe in found) < 0.6 * gsd, (n, e, found)
+    # A real lat/lon raster (small pixels, inside +-90/180) is still read as degrees.
+    geo = tmp_path / "geo.tif"
+    t = Affine(2e-6, 0, ORIGIN.lon_deg - 0.0005, 0, -2e-6, ORIGIN.lat_deg + 0.0005)
+    with rasterio.open(geo, "w", driver="GTiff", width=500, height=500, count=1, dtype="uint8",
+                       crs="EPSG:4326", transform=t) as ds:
+        ds.write(np.full((1, 500, 500), 90, np.uint8))
+    ortho = load_orthophoto(geo, origin=ORIGIN)
+    assert not any("local metric frame" in n for n in ortho.notes)
+    assert ortho.raster.gsd_m_px < 0.25

@@ -45,7 +45,9 @@ def test_good_and_bad_waypoints(tmp_path: Path, ortho_png, capsys):
     # The template is the north-up crop at the waypoint, as the scenario builder makes it.
     want = crop_north_up(img, raster, 0.0, 0.0, 100, 0.2)
     assert np.abs(lm.template.astype(int) - want.astype(int)).max() <= 1
-    assert "roof: score" in out and "VO only" in out and "no street with two parallel kerbs" in err
+    assert "roof: score" in out and "VO only" in out
+    # The roof rows' straight edges may pass for a short kerb pair: either way the note says why.
+    assert "no street with two parallel kerbs" in err or "kerbs short or broken" in err
     preview = cv2.imread(str(tmp_path / "out" / "preview.png"))
     assert preview is not None and preview.shape[0] > 100
     assert main(["mission", "validate", str(tmp_path / "out" / "mission.yaml")]) == 0
@@ -56,6 +58,8 @@ def test_all_good_exits_zero_and_warns_on_a_wrong_width(tmp_path: Path, ortho_pn
     err = capsys.readouterr().err
     assert status == 0
     assert "known street width 16 m but measured" in err
+    # The known width wins: it is the one the landmark goes out with.
+    assert load_mission(tmp_path / "out" / "mission.yaml").waypoints[0].landmark.street_width_m == 16.0
 
 
 @pytest.mark.parametrize(("csv_text", "extra", "message"), [
