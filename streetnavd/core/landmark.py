@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from streetnavd.core.appearance import method as appearance_method
+from streetnavd.core.appearance import represent
 from streetnavd.core.borders import (
     Alignment,
     BorderConfig,
@@ -73,6 +75,11 @@ class LandmarkConfig:
     """Landmark matcher parameters (distances in metres on the ground unless named ``_px``)."""
 
     borders: BorderConfig = field(default_factory=BorderConfig)
+    #: What template and frame are compared by (streetnavd.core.appearance): "orientation" (of the
+    #: gradient: survives a map capture's other tone curve, sun and sensor) or "intensity" (the
+    #: paper's NCC of grey levels; its gates were min_score 0.88, heading_only_min_score 0.93,
+    #: calibrated on same-image matches). The score gates below are for "orientation".
+    appearance: str = "orientation"
     # Search window: k sigma of the predicted position, within [min, max].
     search_sigma: float = 3.0
     search_min_radius_m: float = 2.0
@@ -84,10 +91,12 @@ class LandmarkConfig:
     scale_tol: float = 0.08  # |s_est / s_baro - 1|
     # Also correlate at the baro scale when Eq. 3 is this far from it and its own peak is weak.
     second_scale_above: float = 0.02
-    # Calibrated on the simulator (tests/unit/test_landmark*.py): true matches score 0.96 median,
-    # 0.76 at worst under strong lighting changes; look-alike intersections up to 0.86 but with a
-    # second peak at 0.97 of it. Real orthophotos against real frames score lower: recalibrate.
-    min_score: float = 0.88  # TM_CCOEFF_NORMED peak (after refinement)
+    #: Calibrated across the map gap (tools/calibrate_gates.py --seeds 0 --trials 30 --map-gap
+    #: season: the stress campaign's frames against map-capture templates, every gate open): true
+    #: matches (within 1.5 m) score p5 0.66, p50 0.80; wrong ones (beyond 3 m: look-alike places,
+    #: far from any landmark) at most 0.41. With intensity the two overlapped (true p5 0.57, wrong
+    #: max 0.74). The bar sits between, 0.14 above the worst wrong match.
+    min_score: float = 0.55  # the appearance's peak (after refinement)
     max_second_ratio: float = 0.9  # separate second peak / main peak
     #: ... unless, both refined, the main peak fits far better: 1 - NCC is the share of the
     #: template's energy a match leaves unexplained, so a second peak leaving this many times
@@ -114,7 +123,7 @@ class LandmarkConfig:
     #: it, a look-alike place matched 2.4 deg off at 0.88-0.89 (seed 10's take-off crossing),
     #: the true heading at 0.97-0.98.
     heading_from_ambiguous_peak: bool = True
-    heading_only_min_score: float = 0.93
+    heading_only_min_score: float = 0.70
     refine_fine_scale: bool = False  # a third, finer scale step (measured: no gain in fix error)
     refine_max_gain: float = 0.25  # below min_score by more than this before refining: weak at once
     # After an accepted fix, align the next frames with the AHRS yaw and baro scale corrected by it
@@ -264,6 +273,9 @@ class LandmarkMatcher:
         self.model = TemplateModel.build(template, template_gsd_m_px, street_width_m, config.borders)
         self.template = self.model.template
         self._template_half = cv2.pyrDown(self.template)
+        self._method = appearance_method(config.appearance)
+        self._tpl_repr = represent(self.template, config.appearance)
+        self._tpl_half_repr = represent(self._template_half, config.appearance)
         g = np.linspace(-0.5, 0.5, 5)
         gx, gy = np.meshgrid(g * self.template.shape[1], g * self.template.shape[0])
         self._footprint_grid = np.stack([gx.ravel(), gy.ravel()], axis=1)  # template px about its centre
@@ -611,7 +623,7 @@ class LandmarkMatcher:
         origin = nu_wp - (np.array(size, dtype=np.float64) - 1) / 2.0
         patch = cv2.warpPerspective(image, self._warp(psi, s_est, origin, h_lvl), size, flags=cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-        res = cv2.matchTemplate(patch, self.template, cv2.TM_CCOEFF_NORMED)
+        res = cv2.matchTemplate(represent(patch, self.config.appearance), self._tpl_repr, self._method)
         if res.size == 0:
             return -1.0, (0, 0), None, origin
         _, score, _, loc = cv2.minMaxLoc(res)
@@ -626,6 +638,7 @@ class LandmarkMatcher:
         th, tw = self.template.shape
         step = 2.0 if half else 1.0
         tpl = self._template_half if half else self.template
+        tpl_repr = self._tpl_half_repr if half else self._tpl_repr
         origin = np.round(centre_nu - (np.array([tw, th]) - 1) / 2.0) - margin * step
         size = (tpl.shape[1] + 2 * margin, tpl.shape[0] + 2 * margin)
         h = self._warp(psi, s, origin, h_lvl)
@@ -633,7 +646,7 @@ class LandmarkMatcher:
             h = np.diag([0.5, 0.5, 1.0]) @ h
         patch = cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=fill)
-        res = cv2.matchTemplate(patch, tpl, cv2.TM_CCOEFF_NORMED)
+        res = cv2.matchTemplate(represent(patch, self.config.appearance), tpl_repr, self._method)
         _, score, _, loc = cv2.minMaxLoc(res)
         ix, iy = loc
         dx = dy = 0.0

@@ -39,7 +39,11 @@ def test_a_stripe_shifted_second_peak_does_not_block_the_fix():
     wp = scenario.mission.waypoints[4]  # wp5
     assert wp.name == "wp5" and wp.landmark is not None
     outcome = {}
-    for name, cfg in (("ratio only", LandmarkConfig(min_residual_ratio=0.0)), ("default", LandmarkConfig())):
+    # The residual rule is a property of grey-level NCC's peaks (its gates then: 0.88 / 0.93);
+    # compared by gradient orientation (the default since issue 17) the stripes are no rival at all.
+    grey = {"appearance": "intensity", "min_score": 0.88, "heading_only_min_score": 0.93}
+    for name, cfg in (("ratio only", LandmarkConfig(min_residual_ratio=0.0, **grey)),
+                      ("residual rule", LandmarkConfig(**grey)), ("default", LandmarkConfig())):
         reasons, errors = Counter(), []
         for cam, pose, img, pred in _frames_over(scenario, wp, 30, seed=3):
             m = LandmarkMatcher(cam, wp.landmark.template, wp.landmark.gsd_m_px, wp.landmark.street_width_m,
@@ -53,8 +57,10 @@ def test_a_stripe_shifted_second_peak_does_not_block_the_fix():
         print(f"\nseed 7 wp5, 30 frames, {name}: {dict(reasons)}; accepted error max "
               f"{max(errors) if errors else float('nan'):.2f} m")
     ratio_reasons, _ = outcome["ratio only"]
-    reasons, errors = outcome["default"]
+    reasons, errors = outcome["residual rule"]
     assert ratio_reasons[PEAK_NOT_UNIQUE] >= 10  # the ambiguity is real under the ratio test
     assert reasons["accepted"] >= ratio_reasons["accepted"] + 8
     # Exact attitude: what is left is the match itself. No accepted fix sits on the shifted peak.
     assert max(errors) < 0.5
+    default, d_errors = outcome["default"]
+    assert default["accepted"] >= reasons["accepted"] - 3 and max(d_errors) < 0.5

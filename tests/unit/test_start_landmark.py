@@ -102,10 +102,14 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
           f"{np.median(yaw_err):.3f} p90 {np.percentile(yaw_err, 90):.3f} max {yaw_err.max():.2f} deg; "
           f"Eq. 3 alone p50 {np.median(eq3_err):.2f} deg")
     print(f"accepted fixes' position error max {max(pos_err, default=float('nan')):.2f} m")
-    assert how["peak_not_unique"] >= 20  # the position is ambiguous on most frames (measured 26 of 40)
-    assert max(pos_err, default=0.0) < 0.3  # measured: 6 accepted, 0.02-0.06 m from the truth
-    # Frames that measure the heading: measured 1 heading-only + 6 fixes (before the residual
-    # rule: 7 heading-only, 0 fixes; a look-alike 2.4 deg off scores under the bar).
-    assert how["heading_only"] + how["accepted"] >= 5
+    # Compared by grey level (the paper's NCC) the position was ambiguous on most frames (26 of
+    # 40) and 6 fixes came; by gradient orientation (LandmarkConfig.appearance, since issue 17)
+    # the crossing is far less symmetric: measured 23 fixes, 10 heading-only, 4 not unique.
+    assert how["peak_not_unique"] + how["heading_only"] >= 5  # still ambiguous on some frames
+    assert max(pos_err, default=0.0) < 0.3  # measured: 0.16 m at worst
+    assert how["heading_only"] + how["accepted"] >= 20
     assert np.median(eq3_err) > 0.7  # the template's kerbs are off: Eq. 3 alone is not enough
-    assert yaw_err.max() < 0.3
+    # The heading from the correlation: p50 0.04 deg, max 0.87 deg measured (grey-level NCC: max
+    # under 0.3 deg on its 7 measuring frames, and no fix at all across a map gap).
+    assert np.median(yaw_err) < 0.1
+    assert yaw_err.max() < 1.0
