@@ -177,20 +177,36 @@ def pick_along_path(gray: np.ndarray, raster: GeoRaster, path_ne: Sequence[tuple
     found = junction_candidates(gray, raster, centre, float(max(hi - lo)), config, progress, keep=in_corridor)
     cands = [p for p in found if in_corridor(*p)][:full_limit]
     scores = [s for s in _full_scores(gray, raster, cands, config, None, progress) if s.good]
-    chosen = _choose_spaced(scores, pts[0], spacing_m, count)
+    chosen = _choose_spaced(scores, pts[0], spacing_m, count, path_ne)
     chosen.sort(key=lambda s: locate_on_path(path_ne, s.north_m, s.east_m).along_m)
     return chosen, len(cands)
 
 
 def _choose_spaced(scores: list[LandmarkScore], start_ne: np.ndarray, spacing_m: float,
-                   count: int | None) -> list[LandmarkScore]:
+                   count: int | None, path_ne: Sequence[tuple[float, float]] | None = None) -> list[LandmarkScore]:
+    """The best-rated points ``spacing_m`` apart; with ``count`` and ``path_ne``, spread along the
+    path first: the path is cut into ``count`` equal stretches and each gets its best point (VO
+    drifts with the distance flown since the last fix, so the longest stretch without a landmark
+    matters more than a slightly better rating), the slots left go to the best of the rest."""
+    def apart(s: LandmarkScore, chosen: list[LandmarkScore]) -> bool:
+        return (math.hypot(s.north_m - start_ne[0], s.east_m - start_ne[1]) >= spacing_m
+                and all(math.hypot(s.north_m - c.north_m, s.east_m - c.east_m) >= spacing_m for c in chosen))
+
+    ranked = sorted(scores, key=lambda s: -s.total)
     chosen: list[LandmarkScore] = []
-    for s in sorted(scores, key=lambda s: -s.total):
+    if count and path_ne is not None and len(path_ne) >= 2:
+        length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(path_ne))
+        along = {id(s): locate_on_path(path_ne, s.north_m, s.east_m).along_m for s in ranked}
+        for k in range(count):
+            lo, hi = k * length / count, (k + 1) * length / count
+            for s in ranked:
+                if lo <= along[id(s)] <= hi and not any(s is c for c in chosen) and apart(s, chosen):
+                    chosen.append(s)
+                    break
+    for s in ranked:
         if count is not None and len(chosen) >= count:
             break
-        if math.hypot(s.north_m - start_ne[0], s.east_m - start_ne[1]) < spacing_m:
-            continue
-        if all(math.hypot(s.north_m - c.north_m, s.east_m - c.east_m) >= spacing_m for c in chosen):
+        if not any(s is c for c in chosen) and apart(s, chosen):
             chosen.append(s)
     return chosen
 
@@ -216,6 +232,6 @@ def pick_mapped_junctions(gray: np.ndarray, raster: GeoRaster, path_ne: Sequence
         if best is not None and best.good:
             scores.append(best)
         progress("junctions rated", k + 1, len(near))
-    chosen = _choose_spaced(scores, pts[0], spacing_m, count)
+    chosen = _choose_spaced(scores, pts[0], spacing_m, count, path_ne)
     chosen.sort(key=lambda s: locate_on_path(path_ne, s.north_m, s.east_m).along_m)
     return chosen, len(near)
