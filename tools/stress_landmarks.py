@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Wrong-match stress campaign of the landmark matcher (issue 8 item 5; see streetnavd/sim/stress.py).
 
-    .venv/bin/python tools/stress_landmarks.py --seeds 0-2 --trials 100 [--json FILE]
+    .venv/bin/python tools/stress_landmarks.py --seeds 0-2 --trials 100 [--map-gap season] [--json FILE]
 
 For each seed's paper scenario: ``--trials`` frames per category (true, look_alike,
 far_prediction, lighting, occlusion, away). Prints accepted / wrong (accepted with error > 3 m)
@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=100, help="frames per category and seed (default 100)")
     ap.add_argument("--categories", default=",".join(CATEGORIES))
     ap.add_argument("--json", type=Path, default=None, help="write the counts as JSON")
+    ap.add_argument("--map-gap", default="season", choices=("none", "weeks", "season", "years"),
+                    help="templates from another capture than the frames (default season; sim --map-gap)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     cats = [c for c in args.categories.split(",") if c]
@@ -44,7 +46,7 @@ def main() -> int:
         ap.error(f"unknown categories {sorted(unknown)}; choose from {', '.join(CATEGORIES)}")
     results, wrong, t0 = {}, 0, time.perf_counter()
     for seed in _seeds(args.seeds):
-        scenario = build_scenario("paper", seed)
+        scenario = build_scenario("paper", seed, map_gap=args.map_gap)
         camp = StressCampaign(scenario)
 
         def progress(done: int, total: int, seed: int = seed) -> None:
