@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-import cv2
 import numpy as np
 import pytest
 
@@ -20,15 +19,14 @@ from streetnavd.core.landmark import (
     INNOVATION_GATE,
     NO_BORDERS,
     NOT_IN_VIEW,
-    OUTSIDE_SEARCH_WINDOW,
     SCALE_IMPLAUSIBLE,
     LandmarkConfig,
     LandmarkMatcher,
     separate_peak,
 )
 from streetnavd.core.vision_geometry import level_from_cam
-from streetnavd.sim import city
 from streetnavd.sim.render import Renderer
+from streetnavd.sim.scenarios import build_scenario
 
 ALT_M = 100.0
 PRED_SIGMA_M = 2.0
@@ -202,41 +200,64 @@ def test_look_alike_intersections_are_rejected(paper, setup):
     assert accepted == 0
 
 
-def _retextured_template(world, wp, rng) -> np.ndarray:
-    """The template's ground plan (carriageway, kerbs, sidewalks, blocks) with new materials."""
-    n = wp.landmark.template.shape[0]
-    g = wp.landmark.gsd_m_px
-    off = (np.arange(n) - (n - 1) / 2.0) * g
-    east, north = np.meshgrid(wp.east_m + off, wp.north_m - off)
-    col, row = world.raster.to_pixel(north, east)
-    mat = world.material[np.rint(row).astype(int), np.rint(col).astype(int)]
-    tone = {city.ASPHALT: rng.uniform(60, 100), city.MARKING: None, city.CAR: None, city.CURB: rng.uniform(170, 210),
-            city.SIDEWALK: rng.uniform(130, 170), city.ROOF: rng.uniform(80, 170), city.TREE: rng.uniform(90, 130),
-            city.GRASS: rng.uniform(90, 130), city.GROUND: rng.uniform(90, 130), city.PATH: rng.uniform(130, 170)}
-    out = np.zeros((n, n), np.float32)
-    for label, t in tone.items():
-        out[mat == label] = tone[city.ASPHALT] if t is None else t  # markings and cars painted over
-    noise = cv2.GaussianBlur(rng.standard_normal((n, n)).astype(np.float32), (0, 0), 3.0) * 25.0
-    out = cv2.GaussianBlur(out, (0, 0), 0.7) + noise + rng.normal(0, 3, (n, n)).astype(np.float32)
-    return np.clip(out, 0, 255).astype(np.uint8)
+@pytest.fixture(scope="module", params=["season", "years"])
+def map_capture(request, paper):
+    """The paper scenario with its templates cut from another capture of the city (sim/map_gap.py):
+    the frames still show the flight day."""
+    return build_scenario("paper", 0, world=paper.world, map_gap=request.param)
 
 
-def test_template_region_retextured_is_rejected(paper, setup):
-    """Same geometry, other texture: the real frame against a template of the same streets repainted."""
+def test_the_same_place_in_another_capture_is_accepted(map_capture, setup):
+    """A real map is another capture: other sun and shadows, parked cars, season, tone, a 0.25-0.3
+    m/px JPEG (and for years, new and demolished buildings, a non-true ortho). The same place must
+    still give correct fixes (it replaces the test that a re-textured template of the same place
+    is refused: for a real map that was the wrong way round)."""
     cam, _matchers, rend = setup
     rng = np.random.default_rng(49)
-    reasons, accepted, with_borders = Counter(), 0, 0
-    for i, pose in _near_poses(paper, rng, 4):
-        wp = paper.mission.waypoints[i]
-        fake = _retextured_template(paper.world, wp, rng)
-        m = LandmarkMatcher(cam, fake, wp.landmark.gsd_m_px, wp.landmark.street_width_m, wp.north_m, wp.east_m)
+    reasons, errors = Counter(), []
+    for i, pose in _near_poses(map_capture, rng, 4):
+        wp = map_capture.mission.waypoints[i]
+        m = LandmarkMatcher(cam, wp.landmark.template, wp.landmark.gsd_m_px, wp.landmark.street_width_m,
+                            wp.north_m, wp.east_m)
         fix = _match(m, rend.render(pose, t_s=0.0), pose, rng)
-        reasons[fix.reason] += 1
-        accepted += fix.accepted
-        with_borders += fix.reason not in (NO_BORDERS, OUTSIDE_SEARCH_WINDOW, NOT_IN_VIEW, "template_has_no_borders")
-    print(f"\nre-textured templates: {accepted} accepted of {sum(reasons.values())} ({with_borders} got past the "
-          f"borders); {dict(reasons)}")
-    assert with_borders >= 8  # the geometry does look alike: the correlation has to tell them apart
+        reasons[fix.reason or "accepted"] += 1
+        if fix.accepted:
+            errors.append(_error_m(fix, pose))
+    n_view = sum(reasons.values()) - reasons[NOT_IN_VIEW]
+    print(f"\n{map_capture.map_gap}: {len(errors)} accepted of {n_view} in view, error max "
+          f"{max(errors, default=float('nan')):.2f} m; {dict(reasons)}")
+    assert len(errors) >= 0.7 * n_view  # measured: 21 of 21 in view at both (grey-level NCC at 0.88: next to none)
+    assert max(errors) < 0.5
+
+
+def test_a_look_alike_place_is_refused_across_the_gap(map_capture, setup):
+    """Map-capture templates against frames over other intersections with a street of the same
+    width, presented as the landmark (as test_look_alike_intersections_are_rejected)."""
+    _cam, _matchers, rend = setup
+    cam = setup[0]
+    rng = np.random.default_rng(53)
+    world = map_capture.world
+    others = _other_intersections(map_capture)
+    reasons, accepted = Counter(), 0
+    for i, wp in enumerate(map_capture.mission.waypoints):
+        m = LandmarkMatcher(cam, wp.landmark.template, wp.landmark.gsd_m_px, wp.landmark.street_width_m,
+                            wp.north_m, wp.east_m)
+        width = wp.landmark.street_width_m
+        az_l = world.street(map_capture.sites[i].street).azimuth_rad
+        same = [(x, s) for x in others for s in x.streets if abs(world.street(s).width_m / width - 1) < 0.1]
+        for k in range(6):
+            x, s = same[rng.integers(len(same))]
+            d_az = math.remainder(az_l - world.street(s).azimuth_rad, math.pi)
+            r, a = 8.0 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            off = np.array([r * math.cos(a), r * math.sin(a)])
+            roll, pitch = _tilt(rng)
+            pose = Pose(x.north_m + off[0], x.east_m + off[1], -ALT_M, roll, pitch, rng.uniform(-math.pi, math.pi))
+            c, sn = math.cos(d_az), math.sin(d_az)
+            pred = (wp.north_m + c * off[0] - sn * off[1], wp.east_m + sn * off[0] + c * off[1])
+            fix = _match(m, rend.render(pose, t_s=0.1 * k), pose, rng, pred_ne=pred, pred_yaw=pose.yaw_rad + d_az)
+            reasons[fix.reason] += 1
+            accepted += fix.accepted
+    print(f"\n{map_capture.map_gap} look-alikes: {accepted} accepted of {sum(reasons.values())}; {dict(reasons)}")
     assert accepted == 0
 
 
