@@ -226,7 +226,7 @@ def test_the_same_place_in_another_capture_is_accepted(map_capture, setup):
     n_view = sum(reasons.values()) - reasons[NOT_IN_VIEW]
     print(f"\n{map_capture.map_gap}: {len(errors)} accepted of {n_view} in view, error max "
           f"{max(errors, default=float('nan')):.2f} m; {dict(reasons)}")
-    assert len(errors) >= 0.7 * n_view  # measured: 21 of 21 in view at both (grey-level NCC at 0.88: next to none)
+    assert len(errors) >= 0.7 * n_view  # measured: 21 of 21 in view at both (season, grey-level NCC at 0.88: 7 of 21)
     assert max(errors) < 0.5
 
 
