@@ -84,6 +84,8 @@ class SimOptions:
     #: to ArduCopter SITL) and that bias no longer enters them: False changes nothing any more.
     #: Kept so that old commands run; say so where it is used.
     ahrs_tilt_bias: bool = True
+    #: A compass error (deg) that appears in flight, after the ground alignment (AhrsErrorConfig.flight_bias_rad).
+    compass_bias_deg: float = 0.0
     #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
@@ -140,6 +142,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     if opts.vibration_deg is not None:
         vehicle = dataclasses.replace(vehicle, vibration_peak_rad=math.radians(opts.vibration_deg))
     ap_cfg = dataclasses.replace(ap_cfg, vehicle=vehicle)
+    if opts.compass_bias_deg:
+        ap_cfg = dataclasses.replace(ap_cfg, ahrs=dataclasses.replace(
+            ap_cfg.ahrs, flight_bias_rad=math.radians(opts.compass_bias_deg)))
     if not opts.ahrs_tilt_bias:
         ap_cfg = dataclasses.replace(ap_cfg, ahrs=dataclasses.replace(ap_cfg.ahrs, roll_pitch_bias_std_rad=0.0))
     ap = FakeAutopilot(ap_cfg, links=["udpin:127.0.0.1:0"], clock=clock, signing_key=opts.signing_key,
@@ -308,6 +313,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         if hover_est_d else None},
         dynamics=opts.dynamics,
         map_gap=scenario.map_gap,
+        compass_bias_deg=opts.compass_bias_deg,
         estimate_message=opts.estimate_message,
         estimate_error_floor_m=link.estimate_error_floor_m,
         # The camera's true tilt over the mission's frames: what the navigator was right at.

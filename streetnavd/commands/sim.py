@@ -108,6 +108,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the daemon as flown on real SITL before issue 16 (a waypoint passed only inside thr2, "
                         "braking without the vehicle's lag, hold gain 0.6; the estimate's own covariance, no "
                         "floor; the start point as sure in the climb as on the ground): to see the loops it made")
+    g.add_argument("--compass-bias-deg", type=bounded_float(-45.0, 45.0), default=0.0,
+                   help="a compass error that appears in flight, after the heading is aligned on the ground "
+                        "(motor currents, a badly placed compass): added to the AHRS heading above 10 m")
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
@@ -137,7 +140,8 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "camera_latency_s": None if latency is None else latency / 1000.0,
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core, "estimate_message": args.estimate,
-            "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy)}
+            "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
+            "compass_bias_deg": args.compass_bias_deg}
 
 
 def run(args: argparse.Namespace) -> int:

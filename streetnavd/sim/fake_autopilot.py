@@ -580,7 +580,7 @@ class FakeAutopilot(AutopilotMessageHandlers):
         """The heading EK3_SRC1_YAW=1 fuses: the AHRS model's compass heading (offset, magnetic field,
         wander, noise; :class:`~streetnavd.sim.sensors.AhrsModel`)."""
         p = self.vehicle.pose()
-        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m)[2]
+        return self._ahrs.measure(p.roll_rad, p.pitch_rad, p.yaw_rad, p.north_m, p.east_m, -p.down_m)[2]
 
     def _ekf_attitude_rpy(self) -> tuple[float, float, float]:
         """What ATTITUDE reports (and what a companion levels its camera with): the EKF's attitude. Roll and

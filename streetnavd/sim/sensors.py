@@ -96,6 +96,11 @@ class AhrsErrorConfig:
     #: Position-dependent heading disturbance (magnetic anomalies along the streets).
     yaw_field_std_rad: float = math.radians(2.5)
     yaw_field_length_m: float = 60.0
+    #: A compass error that appears in flight and not on the ground, where the heading is
+    #: aligned: the motors' currents (what ArduPilot's compassmot measures) or a badly placed
+    #: compass. Ramped in over the first ``flight_bias_ramp_m`` of height (``sim --compass-bias-deg``).
+    flight_bias_rad: float = 0.0
+    flight_bias_ramp_m: float = 10.0
 
     @classmethod
     def perfect(cls) -> AhrsErrorConfig:
@@ -152,19 +157,25 @@ class AhrsModel:
         self._yaw_wander.step(dt_s)
         self._noise = self._normals.next() * self._noise_std
 
-    def error_rad(self, north_m: float = 0.0, east_m: float = 0.0) -> tuple[float, float, float]:
-        """Current (roll, pitch, yaw) error at that position: estimate minus truth."""
+    def error_rad(self, north_m: float = 0.0, east_m: float = 0.0,
+                  height_m: float = 0.0) -> tuple[float, float, float]:
+        """Current (roll, pitch, yaw) error at that position and height above the take-off
+        ground: estimate minus truth."""
         b = self._rp_bias.value
+        c = self.config
+        in_flight = 0.0
+        if c.flight_bias_rad:
+            in_flight = c.flight_bias_rad * min(1.0, max(0.0, height_m / c.flight_bias_ramp_m))
         return (
             float(b[0] + self._noise[0]),
             float(b[1] + self._noise[1]),
             float(self.yaw_offset_rad + self.field.at(north_m, east_m) + self._yaw_wander.value[0]
-                  + self._noise[2]),
+                  + self._noise[2] + in_flight),
         )
 
     def measure(self, roll_rad: float, pitch_rad: float, yaw_rad: float, north_m: float = 0.0,
-                east_m: float = 0.0) -> tuple[float, float, float]:
-        er, ep, ey = self.error_rad(north_m, east_m)
+                east_m: float = 0.0, height_m: float = 0.0) -> tuple[float, float, float]:
+        er, ep, ey = self.error_rad(north_m, east_m, height_m)
         return (roll_rad + er, pitch_rad + ep, wrap_angle_rad(yaw_rad + ey))
 
 

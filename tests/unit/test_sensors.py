@@ -125,3 +125,19 @@ def test_magnetic_heading_field_is_smooth_zero_mean_and_position_dependent():
     here, there = ahrs.measure(0.0, 0.0, 1.0, 0.0, 0.0)[2], ahrs.measure(0.0, 0.0, 1.0, 0.0, 150.0)[2]
     assert here != there
     assert AhrsModel(AhrsErrorConfig.perfect(), np.random.default_rng(1)).measure(0.0, 0.0, 1.0, 50.0, 50.0)[2] == 1.0
+
+
+def test_the_in_flight_compass_bias_appears_only_off_the_ground():
+    """sim --compass-bias-deg: aligned on the ground, off by the bias once airborne (ramped in)."""
+    import math
+
+    import numpy as np
+
+    from streetnavd.sim.sensors import AhrsErrorConfig, AhrsModel
+
+    cfg = AhrsErrorConfig(flight_bias_rad=math.radians(8.0))
+    plain = AhrsModel(AhrsErrorConfig(), np.random.default_rng(3))
+    biased = AhrsModel(cfg, np.random.default_rng(3))
+    for h, share in ((0.0, 0.0), (5.0, 0.5), (50.0, 1.0)):
+        d = biased.error_rad(10.0, 20.0, h)[2] - plain.error_rad(10.0, 20.0, h)[2]
+        assert math.degrees(d) == pytest.approx(8.0 * share, abs=1e-9)
