@@ -156,11 +156,21 @@ class LandmarkConfig:
         if self.search_min_radius_m > self.search_max_radius_m:
             raise ValueError("search_min_radius_m > search_max_radius_m")
 
+    #: The take-off template's heading search (see :meth:`take_off`).
+    TAKE_OFF_YAW_SEARCH_RAD = math.radians(20.0)
+
     @classmethod
     def take_off(cls, **overrides) -> LandmarkConfig:
         """For the take-off template: the heading the vehicle was set down with is known only to
-        a few degrees, so frames without kerbs search it (+-6 deg) and measure it."""
-        return cls(**{"prediction_yaw_search_rad": math.radians(6.0), **overrides})
+        a few degrees, and a compass is often off in flight by more than on the ground (motor
+        currents): frames without kerbs search the heading +-20 deg, and the kerbs are looked for
+        as far off the predicted direction. With +-6 deg, an 8 deg in-flight compass error
+        (``sim --compass-bias-deg 8``, seed 0) gave no fix at any waypoint and 23 m rms; with
+        +-20 deg the climb measures it (learnt offset -9.2 deg) and the flight ends at 1.76 m rms
+        (15 deg: 42.5 -> 3.37 m)."""
+        search = cls.TAKE_OFF_YAW_SEARCH_RAD
+        return cls(**{"prediction_yaw_search_rad": search,
+                      "borders": BorderConfig(direction_tol_rad=search + math.radians(2.0)), **overrides})
 
 
 @dataclass(frozen=True)
