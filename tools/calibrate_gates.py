@@ -30,15 +30,10 @@ from streetnavd.sim.map_gap import GAPS
 from streetnavd.sim.scenarios import build_scenario
 from streetnavd.sim.stress import CATEGORIES, StressCampaign
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from evaluate import parse_seeds  # tools/evaluate.py: the seed-range syntax, defined once
+
 TRUE_M, WRONG_M = 1.5, 3.0
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out.extend(range(int(a), int(b or a) + 1))
-    return out
 
 
 def open_config(appearance: str) -> LandmarkConfig:
@@ -97,7 +92,7 @@ def main() -> int:
     cv2.setNumThreads(1)
     cats = [c for c in args.categories.split(",") if c]
     rows: list[dict] = []
-    for seed in _seeds(args.seeds):
+    for seed in parse_seeds(args.seeds):
         rows += collect(seed, args.map_gap, args.appearance, args.trials, cats)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

@@ -171,29 +171,40 @@ def _other_intersections(paper, min_dist_m=40.0):
             and min(math.hypot(x.north_m - n, x.east_m - e) for n, e in wps) > min_dist_m]
 
 
+def _same_width_streets(scenario, wp, others):
+    """(intersection, street) pairs whose street is as wide as the landmark's (within 10 %)."""
+    world, width = scenario.world, wp.landmark.street_width_m
+    return [(x, s) for x in others for s in x.streets if abs(world.street(s).width_m / width - 1) < 0.1]
+
+
+def _look_alike_pose(scenario, i, same, rng):
+    """A pose over a look-alike intersection and the prediction that puts its street where waypoint
+    ``i``'s landmark street would be: (pose, predicted NE, predicted yaw)."""
+    world, wp = scenario.world, scenario.mission.waypoints[i]
+    az_l = world.street(scenario.sites[i].street).azimuth_rad
+    x, s = same[rng.integers(len(same))]
+    d_az = math.remainder(az_l - world.street(s).azimuth_rad, math.pi)
+    r, a = 8.0 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+    off = np.array([r * math.cos(a), r * math.sin(a)])
+    roll, pitch = _tilt(rng)
+    pose = Pose(x.north_m + off[0], x.east_m + off[1], -ALT_M, roll, pitch, rng.uniform(-math.pi, math.pi))
+    c, sn = math.cos(d_az), math.sin(d_az)
+    pred = (wp.north_m + c * off[0] - sn * off[1], wp.east_m + sn * off[0] + c * off[1])
+    return pose, pred, pose.yaw_rad + d_az
+
+
 def test_look_alike_intersections_are_rejected(paper, setup):
     """Frames over other intersections with a street of the same width (within 10 %), presented as
     the landmark: the prediction puts that street where the landmark's street would be."""
     _cam, matchers, rend = setup
     rng = np.random.default_rng(47)
-    world = paper.world
     others = _other_intersections(paper)
     reasons, accepted = Counter(), 0
     for i, wp in enumerate(paper.mission.waypoints):
-        width = wp.landmark.street_width_m
-        az_l = world.street(paper.sites[i].street).azimuth_rad
-        same = [(x, s) for x in others for s in x.streets if abs(world.street(s).width_m / width - 1) < 0.1]
+        same = _same_width_streets(paper, wp, others)
         for k in range(8):
-            x, s = same[rng.integers(len(same))]
-            d_az = math.remainder(az_l - world.street(s).azimuth_rad, math.pi)
-            r, a = 8.0 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
-            off = np.array([r * math.cos(a), r * math.sin(a)])
-            roll, pitch = _tilt(rng)
-            pose = Pose(x.north_m + off[0], x.east_m + off[1], -ALT_M, roll, pitch, rng.uniform(-math.pi, math.pi))
-            c, sn = math.cos(d_az), math.sin(d_az)
-            pred = (wp.north_m + c * off[0] - sn * off[1], wp.east_m + sn * off[0] + c * off[1])
-            fix = _match(matchers[i], rend.render(pose, t_s=0.1 * k), pose, rng, pred_ne=pred,
-                         pred_yaw=pose.yaw_rad + d_az)
+            pose, pred, pred_yaw = _look_alike_pose(paper, i, same, rng)
+            fix = _match(matchers[i], rend.render(pose, t_s=0.1 * k), pose, rng, pred_ne=pred, pred_yaw=pred_yaw)
             reasons[fix.reason] += 1
             accepted += fix.accepted
     print(f"\nlook-alike intersections: {accepted} accepted of {sum(reasons.values())}; {dict(reasons)}")
@@ -233,28 +244,17 @@ def test_the_same_place_in_another_capture_is_accepted(map_capture, setup):
 def test_a_look_alike_place_is_refused_across_the_gap(map_capture, setup):
     """Map-capture templates against frames over other intersections with a street of the same
     width, presented as the landmark (as test_look_alike_intersections_are_rejected)."""
-    _cam, _matchers, rend = setup
-    cam = setup[0]
+    cam, _matchers, rend = setup
     rng = np.random.default_rng(53)
-    world = map_capture.world
     others = _other_intersections(map_capture)
     reasons, accepted = Counter(), 0
     for i, wp in enumerate(map_capture.mission.waypoints):
         m = LandmarkMatcher(cam, wp.landmark.template, wp.landmark.gsd_m_px, wp.landmark.street_width_m,
                             wp.north_m, wp.east_m)
-        width = wp.landmark.street_width_m
-        az_l = world.street(map_capture.sites[i].street).azimuth_rad
-        same = [(x, s) for x in others for s in x.streets if abs(world.street(s).width_m / width - 1) < 0.1]
+        same = _same_width_streets(map_capture, wp, others)
         for k in range(6):
-            x, s = same[rng.integers(len(same))]
-            d_az = math.remainder(az_l - world.street(s).azimuth_rad, math.pi)
-            r, a = 8.0 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
-            off = np.array([r * math.cos(a), r * math.sin(a)])
-            roll, pitch = _tilt(rng)
-            pose = Pose(x.north_m + off[0], x.east_m + off[1], -ALT_M, roll, pitch, rng.uniform(-math.pi, math.pi))
-            c, sn = math.cos(d_az), math.sin(d_az)
-            pred = (wp.north_m + c * off[0] - sn * off[1], wp.east_m + sn * off[0] + c * off[1])
-            fix = _match(m, rend.render(pose, t_s=0.1 * k), pose, rng, pred_ne=pred, pred_yaw=pose.yaw_rad + d_az)
+            pose, pred, pred_yaw = _look_alike_pose(map_capture, i, same, rng)
+            fix = _match(m, rend.render(pose, t_s=0.1 * k), pose, rng, pred_ne=pred, pred_yaw=pred_yaw)
             reasons[fix.reason] += 1
             accepted += fix.accepted
     print(f"\n{map_capture.map_gap} look-alikes: {accepted} accepted of {sum(reasons.values())}; {dict(reasons)}")
