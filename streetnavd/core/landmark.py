@@ -10,9 +10,15 @@ Paper section 5.2. Near a waypoint the frame is
    prediction implies (:mod:`streetnavd.core.borders`); Eq. 3 gives psi (the yaw) and s_est;
 3. rotated by psi and scaled by s_est to the template's north-up grid over the search window
    that the predicted covariance implies (one ``warpPerspective``);
-4. correlated with the template (``cv2.matchTemplate``, TM_CCOEFF_NORMED), the peak refined to
+4. correlated with the template in the appearance both go through (:mod:`streetnavd.core.appearance`:
+   gradient orientation, TM_CCORR_NORMED; or grey levels, the paper's NCC), the peak refined to
    sub-pixel, the scale refined by the correlation itself (half resolution, 3-point parabolas);
 5. turned into the vehicle's NED position and vetted.
+
+:meth:`LandmarkMatcher._match` is that pipeline, one method per step: ``_prepare`` (predict, level),
+``_start_alignment`` (borders + Eq. 3, or the last fix's alignment), ``_ncc_search``,
+``_check_peak``, ``_refine_and_rank`` (refinement, uniqueness), ``_vetted_fix`` (integrity gates,
+position, innovation gate).
 
 After an accepted fix the next frames may be aligned with what that fix measured (heading offset
 of the AHRS, scale against the baro) instead of their own borders; Algorithm 1 runs again every
@@ -86,7 +92,21 @@ class LandmarkConfig:
     search_max_radius_m: float = 16.0
     border_margin_m: float = 6.0  # extra ground around the template + window for the border search
     border_offset_margin_m: float = 2.0  # kerbs may lie this much beyond the search radius from prediction
+    #: Widening (level-view px) of the band searched for kerbs, either side: the support of the
+    #: edge operators (Canny's Sobel and hysteresis) reaches this far past a kerb.
+    border_band_pad_px: float = 4.0
+    #: A border search window narrower than this (level-view px, either side) holds no kerb pair
+    #: long enough for the Hough transform: the landmark counts as not in view.
+    border_roi_min_px: int = 32
+    #: Width (level-view px) of the line masked along the levelled frame's outline: the warp's
+    #: border is itself an edge, and Canny/Hough would take it for a kerb.
+    frame_edge_mask_px: int = 7
     min_visible_fraction: float = 0.92  # of the template footprint inside the frame
+    #: Sample points per side of the grid over the template footprint that ``min_visible_fraction``
+    #: counts (5 x 5: a fraction in steps of 4 %).
+    visibility_grid: int = 5
+    frame_inset_px: float = 1.0  # the frame's outline is taken this far inside its edge pixels
+    min_alt_m: float = 1.0  # a baro height below this is no input (the ground scale is alt / f)
     # Integrity checks.
     scale_tol: float = 0.08  # |s_est / s_baro - 1|
     # Also correlate at the baro scale when Eq. 3 is this far from it and its own peak is weak.
@@ -112,6 +132,13 @@ class LandmarkConfig:
     refine_rotation_step_rad: float = math.radians(0.75)
     refine_scale_step: float = 0.015
     refine_margin_px: int = 3
+    #: Anti-aliasing before the half-resolution trials of the refinement: a Gaussian of this
+    #: kernel (px, odd) and sigma (frame px), about the half-band of a 2:1 decimation.
+    half_res_blur_px: int = 5
+    half_res_blur_sigma_px: float = 1.0
+    #: A parabola vertex outside its bracket (the score still climbing) moves the bracket one step
+    #: that way at most this many times per coordinate: the start is within a step or two.
+    refine_max_moves: int = 1
     #: A rotation step as well. Eq. 3's psi carries the template's own border direction error
     #: (measured on the 160 templates of the 20 paper seeds: median 0.1 deg, but 1.3 deg at p90),
     #: the correlation's rotation does not: seed 10's accepted fixes, heading error p90 0.65 ->
@@ -234,6 +261,11 @@ def separate_peak(res: np.ndarray, iy: int, ix: int, exclusion_px: int, valley: 
     return -1.0, -1, -1
 
 
+#: |vertex offset| (in steps) below which a parabola's vertex counts as inside its bracket
+#: (:func:`_parabola_peak` clamps it to +-1).
+_VERTEX_INSIDE = 0.999
+
+
 def _parabola_peak(ym: float, y0: float, yp: float) -> tuple[float, float]:
     """Vertex (offset in steps, value) of the parabola through (-1, ym), (0, y0), (1, yp)."""
     den = ym - 2.0 * y0 + yp
@@ -263,6 +295,63 @@ class FrameAlignment:
     valid_poly: np.ndarray | None = None  # the frame's outline in the level view
 
 
+@dataclass(frozen=True)
+class _KerbBand:
+    """Step 2's search area: where the prediction puts the template's kerbs in the level view."""
+
+    direction_rad: float  # expected kerb direction in the level view
+    normal: np.ndarray  # unit normal to it
+    offsets_px: tuple[float, float]  # expected kerb offsets along ``normal`` (level-view px), ascending
+    offset_tol_px: float  # how far each kerb may lie from its expected offset
+    corners: np.ndarray  # (4, 2) the band's corners in the level view
+    roi: tuple[int, int, int, int]  # x0, y0, x1, y1: the window searched, inside the frame
+
+
+@dataclass(frozen=True)
+class _Window:
+    """Where step 4 looks: the frame, its levelling, and the window about the predicted template centre."""
+
+    image: np.ndarray
+    h_lvl: np.ndarray
+    nu_wp: np.ndarray  # predicted template centre, north-up template px from the nadir
+    r_px: int  # search radius, template px
+    fill: float  # grey level given to what lies outside the frame
+    gsd_baro: float  # the baro's ground scale, m per level-view px
+
+
+@dataclass
+class _Start:
+    """Steps 2-3: the rotation and scale the window is warped at, and what every fix from it carries."""
+
+    psi: float
+    s_est: float
+    reuse: bool  # aligned with the last fix's calibration
+    info: dict  # LandmarkFix fields common to every outcome from here on
+
+
+@dataclass
+class _Peak:
+    """Step 4: the correlation surface over the window and its best peak."""
+
+    window: _Window
+    psi: float
+    s_warp: float  # the scale the surface was warped at
+    score: float
+    loc: tuple[int, int]  # (row, column) of the peak in ``res``
+    res: np.ndarray | None
+    origin: np.ndarray  # of the surface, north-up template px from the nadir
+
+
+@dataclass(frozen=True)
+class _Ranked:
+    """Step 5: the refined peak that stands alone."""
+
+    psi: float
+    s_est: float
+    centre_nu: np.ndarray
+    scores: dict
+
+
 class LandmarkMatcher:
     """Absolute fixes near one waypoint whose landmark is a north-up template (FORMATS.md section 1)."""
 
@@ -286,7 +375,7 @@ class LandmarkMatcher:
         self._method = appearance_method(config.appearance)
         self._tpl_repr = represent(self.template, config.appearance)
         self._tpl_half_repr = represent(self._template_half, config.appearance)
-        g = np.linspace(-0.5, 0.5, 5)
+        g = np.linspace(-0.5, 0.5, config.visibility_grid)
         gx, gy = np.meshgrid(g * self.template.shape[1], g * self.template.shape[0])
         self._footprint_grid = np.stack([gx.ravel(), gy.ravel()], axis=1)  # template px about its centre
         self.gsd_t = float(template_gsd_m_px)
@@ -329,7 +418,7 @@ class LandmarkMatcher:
                              f"{image.dtype}")
         cov = np.asarray(predicted_cov_ne_m2, dtype=np.float64).reshape(2, 2)
         fa = FrameAlignment(image=image, cov=cov)
-        if not (alt_m > 1.0 and np.all(np.isfinite(cov)) and math.isfinite(yaw_rad_predicted)
+        if not (alt_m > cfg.min_alt_m and np.all(np.isfinite(cov)) and math.isfinite(yaw_rad_predicted)
                 and math.isfinite(predicted_north_m) and math.isfinite(predicted_east_m)):
             fa.reason = BAD_INPUT
             return fa
@@ -342,7 +431,7 @@ class LandmarkMatcher:
         gsd_baro = alt_m / cam.fx_px
         fa.gsd_baro = gsd_baro
         fa.h_lvl = h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
-        valid_poly = frame_polygon(cam, h_lvl, inset_px=1.0)
+        valid_poly = frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px)
 
         # Where the prediction puts the waypoint in the level view, and how far it may be off.
         fa.d_n = self.waypoint_ne[0] - predicted_north_m
@@ -362,14 +451,42 @@ class LandmarkMatcher:
     def _find_borders(self, fa: FrameAlignment, yaw_rad_predicted: float) -> None:
         """Step 2: the landmark street's borders in the level view (Algorithm 1 with hints), Eq. 3."""
         cfg = self.config
+        band = self._kerb_band(fa, yaw_rad_predicted)
+        x0, y0, x1, y1 = band.roi
+        if x1 - x0 < cfg.border_roi_min_px or y1 - y0 < cfg.border_roi_min_px:
+            fa.reason = NOT_IN_VIEW
+            return
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        roi = cv2.warpPerspective(fa.image, shift @ fa.h_lvl, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                  borderMode=cv2.BORDER_REPLICATE)
+        mask = self._border_mask(roi.shape, fa.valid_poly, band.corners, x0, y0)
+        shift_off = float(band.normal @ np.array([x0, y0]))
+        offs = (band.offsets_px[0] - shift_off, band.offsets_px[1] - shift_off)
+        borders = extract_borders(roi, cfg.borders, direction_hint_rad=band.direction_rad,
+                                  width_hint_px=self.street_width_m / fa.gsd_baro,
+                                  street_polarity=self.model.borders.polarity, expected_offsets_px=offs,
+                                  offset_tol_px=band.offset_tol_px, mask=mask)
+        fa.roi_origin_px = (x0, y0)
+        fa.borders = borders
+        if not borders.ok:
+            fa.reason = NO_BORDERS
+            return
+        fa.alignment = align_to_template(borders, self.model, predicted_yaw_rad=yaw_rad_predicted)
+
+    def _kerb_band(self, fa: FrameAlignment, yaw_rad_predicted: float) -> _KerbBand:
+        """Where the prediction puts the template's kerbs in the level view, and the window to search.
+
+        Expected direction (Eq. 3 read backwards) and, from the template's kerb offsets about its
+        centre, where each kerb should run (level-view offsets along the normal); the position may
+        be off by the search radius, so each kerb lies within ``offset_tol_px`` of that. Only the
+        band that can hold the two kerbs is searched: the part of the window around the template
+        between the two offset ranges (plus ``border_band_pad_px`` for the edge operators).
+        """
+        cfg = self.config
         u_wp, v_wp = fa.wp_level_px
-        valid_poly, gsd_baro, h_lvl, radius_m = fa.valid_poly, fa.gsd_baro, fa.h_lvl, fa.radius_m
+        valid_poly, gsd_baro, radius_m = fa.valid_poly, fa.gsd_baro, fa.radius_m
         th, tw = self.template.shape
         half_t_m = 0.5 * math.hypot(th, tw) * self.gsd_t
-        # 2. Borders in the level view around the predicted template (Algorithm 1 with hints).
-        # Expected direction (Eq. 3 read backwards) and, from the template's kerb offsets about its
-        # centre, where each kerb should run (level-view offsets along the normal n_f); the
-        # position may be off by the search radius, so each kerb lies within offset_tol of that.
         expected_dir = self.model.borders.angle_rad - yaw_rad_predicted
         d_f = np.array([math.cos(expected_dir), math.sin(expected_dir)])
         n_f = np.array([-d_f[1], d_f[0]])
@@ -377,11 +494,10 @@ class LandmarkMatcher:
         base = float(n_f @ np.array([u_wp, v_wp]))
         offs_abs = sorted(base + o * scale_t for o in self.model.border_offsets_from_centre_px())
         offset_tol_px = (radius_m + cfg.border_offset_margin_m) / gsd_baro
-        # Only the band that can hold the two kerbs is searched: the part of the window around
-        # the template between the two offset ranges (plus a few pixels for the edge operators).
         half_roi_px = (half_t_m + radius_m + cfg.border_margin_m) / gsd_baro
         reach = 2.0 * half_roi_px
-        lo, hi = offs_abs[0] - offset_tol_px - 4.0, offs_abs[1] + offset_tol_px + 4.0
+        pad = cfg.border_band_pad_px
+        lo, hi = offs_abs[0] - offset_tol_px - pad, offs_abs[1] + offset_tol_px + pad
         centre_t = float(d_f @ np.array([u_wp, v_wp]))
         band = np.array([o * n_f + t * d_f for o, t in ((lo, centre_t - reach), (lo, centre_t + reach),
                                                          (hi, centre_t + reach), (hi, centre_t - reach))])
@@ -389,31 +505,20 @@ class LandmarkMatcher:
         y0 = max(math.floor(v_wp - half_roi_px), math.floor(valid_poly[:, 1].min()), math.floor(band[:, 1].min()))
         x1 = min(math.ceil(u_wp + half_roi_px), math.ceil(valid_poly[:, 0].max()), math.ceil(band[:, 0].max()))
         y1 = min(math.ceil(v_wp + half_roi_px), math.ceil(valid_poly[:, 1].max()), math.ceil(band[:, 1].max()))
-        if x1 - x0 < 32 or y1 - y0 < 32:
-            fa.reason = NOT_IN_VIEW
-            return
-        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        roi = cv2.warpPerspective(fa.image, shift @ h_lvl, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_REPLICATE)
-        mask = np.zeros(roi.shape, np.uint8)
+        return _KerbBand(expected_dir, n_f, (offs_abs[0], offs_abs[1]), offset_tol_px, band, (x0, y0, x1, y1))
+
+    def _border_mask(self, shape: tuple[int, int], valid_poly: np.ndarray, band: np.ndarray, x0: int,
+                     y0: int) -> np.ndarray:
+        """The pixels of the border search window to look at: inside the frame, off its outline
+        (``frame_edge_mask_px``), inside the kerb band."""
+        mask = np.zeros(shape, np.uint8)
         poly_roi = np.round((valid_poly - [x0, y0]) * 16).astype(np.int32)
         cv2.fillConvexPoly(mask, poly_roi, 255, cv2.LINE_8, 4)
-        cv2.polylines(mask, [poly_roi], True, 0, 7, cv2.LINE_8, 4)
-        band_mask = np.zeros(roi.shape, np.uint8)
+        cv2.polylines(mask, [poly_roi], True, 0, self.config.frame_edge_mask_px, cv2.LINE_8, 4)
+        band_mask = np.zeros(shape, np.uint8)
         cv2.fillConvexPoly(band_mask, np.round((band - [x0, y0]) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
         cv2.bitwise_and(mask, band_mask, dst=mask)
-        shift_off = float(n_f @ np.array([x0, y0]))
-        offs = (offs_abs[0] - shift_off, offs_abs[1] - shift_off)
-        borders = extract_borders(roi, cfg.borders, direction_hint_rad=expected_dir,
-                                  width_hint_px=self.street_width_m / gsd_baro,
-                                  street_polarity=self.model.borders.polarity, expected_offsets_px=offs,
-                                  offset_tol_px=offset_tol_px, mask=mask)
-        fa.roi_origin_px = (x0, y0)
-        fa.borders = borders
-        if not borders.ok:
-            fa.reason = NO_BORDERS
-            return
-        fa.alignment = align_to_template(borders, self.model, predicted_yaw_rad=yaw_rad_predicted)
+        return mask
 
     def reset(self) -> None:
         """Forget the alignment learnt from the last fix (the next frame runs Algorithm 1)."""
@@ -468,154 +573,207 @@ class LandmarkMatcher:
 
     def _match(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
                predicted_cov_ne_m2) -> LandmarkFix:
-        cfg = self.config
-        fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
+        """One frame through the pipeline of paper section 5.2, one method per step."""
+        fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,  # predict, level
                            predicted_east_m, predicted_cov_ne_m2)
         if fa.reason is not None:
             return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m)
-        image, h_lvl, gsd_baro, cov = fa.image, fa.h_lvl, fa.gsd_baro, fa.cov
-        d_n, d_e, radius_m = fa.d_n, fa.d_e, fa.radius_m
-        f = self.camera.fx_px
-        th, tw = self.template.shape
-        reuse = (cfg.reuse_alignment and self._calibration is not None and self._since_fix < cfg.reuse_max_frames
-                 and self._since_borders + 1 < cfg.borders_every)
-        if reuse:
+        start = self._start_alignment(fa, yaw_rad_predicted)  # borders + Eq. 3 (or the last fix's alignment)
+        if isinstance(start, LandmarkFix):
+            return start
+        peak = self._ncc_search(fa, start, yaw_rad_predicted)  # warp the window, correlate
+        rejected, second = self._check_peak(peak, start.info)  # on the window's edge? weak?
+        if rejected is not None:
+            return rejected
+        ranked = self._refine_and_rank(peak, second, start.info)  # refine scale/rotation; unique?
+        if isinstance(ranked, LandmarkFix):
+            return ranked
+        return self._vetted_fix(fa, ranked, start.info, alt_m, predicted_north_m, predicted_east_m)
+
+    def _reuse_due(self) -> bool:
+        """Align with the last fix's calibration instead of this frame's borders (see :meth:`match`)?"""
+        cfg = self.config
+        return (cfg.reuse_alignment and self._calibration is not None and self._since_fix < cfg.reuse_max_frames
+                and self._since_borders + 1 < cfg.borders_every)
+
+    def _start_alignment(self, fa: FrameAlignment, yaw_rad_predicted: float) -> _Start | LandmarkFix:
+        """Steps 2-3: the rotation psi and the scale s_est the window is warped at.
+
+        From the last fix (AHRS yaw and baro scale corrected by what it measured) while
+        :meth:`_reuse_due`; else from this frame's kerbs (Algorithm 1, Eq. 3), Eq. 3's scale checked
+        against the baro's; else, no kerbs found, from the prediction (``align_by_prediction``).
+        """
+        cfg = self.config
+        if self._reuse_due():
             yaw_offset, scale_ratio = self._calibration
-            psi, s_est = yaw_rad_predicted + yaw_offset, gsd_baro * scale_ratio
             self._since_borders += 1
-            common = {"search_radius_m": radius_m, "aligned_by": "previous_fix"}
-        else:
-            self._since_borders = 0
-            self._offset_confirmed = False
-            self._find_borders(fa, yaw_rad_predicted)
-            if fa.alignment is None and not (cfg.align_by_prediction and fa.reason == NO_BORDERS):
+            return _Start(yaw_rad_predicted + yaw_offset, fa.gsd_baro * scale_ratio, True,
+                          {"search_radius_m": fa.radius_m, "aligned_by": "previous_fix"})
+        self._since_borders = 0
+        self._offset_confirmed = False
+        self._find_borders(fa, yaw_rad_predicted)
+        if fa.alignment is None:
+            if not (cfg.align_by_prediction and fa.reason == NO_BORDERS):
                 return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m, borders=fa.borders)
-        if not reuse and fa.alignment is None:
             # No kerbs in this frame (trees, cars, shadow, a wide junction): align with the predicted
             # heading and the baro scale, let the correlation refine both; every check still applies.
-            psi, s_est = yaw_rad_predicted, gsd_baro
-            common = {"search_radius_m": radius_m, "aligned_by": "prediction", "borders": fa.borders}
-        elif not reuse:
-            psi, s_est = fa.alignment.psi_rad, fa.alignment.scale_m_px
-            common = {"psi_borders_rad": psi, "scale_m_px": s_est, "width_px": fa.alignment.width_px,
-                      "alt_from_borders_m": s_est * f, "alt_from_scale_m": s_est * f, "search_radius_m": radius_m,
-                      "borders": fa.borders, "aligned_by": "borders"}
-            if abs(s_est / gsd_baro - 1.0) > cfg.scale_tol:
-                return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **common)
+            return _Start(yaw_rad_predicted, fa.gsd_baro, False,
+                          {"search_radius_m": fa.radius_m, "aligned_by": "prediction", "borders": fa.borders})
+        psi, s_est = fa.alignment.psi_rad, fa.alignment.scale_m_px
+        f = self.camera.fx_px
+        info = {"psi_borders_rad": psi, "scale_m_px": s_est, "width_px": fa.alignment.width_px,
+                "alt_from_borders_m": s_est * f, "alt_from_scale_m": s_est * f, "search_radius_m": fa.radius_m,
+                "borders": fa.borders, "aligned_by": "borders"}
+        if abs(s_est / fa.gsd_baro - 1.0) > cfg.scale_tol:
+            return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **info)
+        return _Start(psi, s_est, False, info)
 
-        # 3-4. Warp to the template grid over the search window and correlate.
-        r_px = math.ceil(radius_m / self.gsd_t)
-        nu_wp = np.array([d_e, -d_n]) / self.gsd_t  # predicted template centre, north-up px from the nadir
-        fill = float(cv2.mean(image)[0])
-        if common["aligned_by"] == "prediction" and cfg.prediction_yaw_search_rad > 0:
-            psi, searched = self._search_heading(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
+    def _ncc_search(self, fa: FrameAlignment, start: _Start, yaw_rad_predicted: float) -> _Peak:
+        """Step 4: warp the search window to the template grid at (psi, s_est) and correlate.
+
+        Where that answer is weak or in doubt, the correlation also decides between alternatives:
+        headings around psi (``prediction_yaw_search_rad``), the baro scale instead of Eq. 3's, the
+        bare prediction instead of the learnt heading offset. Sets ``aligned_by`` accordingly.
+        """
+        cfg, info = self.config, start.info
+        win = _Window(fa.image, fa.h_lvl, np.array([fa.d_e, -fa.d_n]) / self.gsd_t,
+                      math.ceil(fa.radius_m / self.gsd_t), float(cv2.mean(fa.image)[0]), fa.gsd_baro)
+        psi = start.psi
+        if info["aligned_by"] == "prediction" and cfg.prediction_yaw_search_rad > 0:
+            psi, searched = self._search_heading(win, psi, start.s_est)
             if searched:
-                common["aligned_by"] = "heading_search"
-        score, peak, res, origin = self._correlate(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
-        if (common["aligned_by"] == "borders" and cfg.prediction_yaw_search_rad > 0 and res is not None
-                and score < cfg.min_score):
+                info["aligned_by"] = "heading_search"
+        peak = _Peak(win, psi, start.s_est, *self._correlate(win, psi, start.s_est))
+        if (info["aligned_by"] == "borders" and cfg.prediction_yaw_search_rad > 0 and peak.res is not None
+                and peak.score < cfg.min_score):
             # Kerbs found but a weak peak: Eq. 3's psi carries the template's border direction
             # error (a degree or more on wide, striped crossings). Search the heading around it.
-            psi_s, searched = self._search_heading(image, h_lvl, psi, s_est, nu_wp, r_px, fill)
-            if searched:
-                alt = self._correlate(image, h_lvl, psi_s, s_est, nu_wp, r_px, fill)
-                if alt[2] is not None and alt[0] > score:
-                    score, peak, res, origin = alt
-                    psi = psi_s
-                    common["aligned_by"] = "heading_search"
-        s_warp = s_est
-        if (not reuse and abs(s_est / gsd_baro - 1.0) > cfg.second_scale_above and res is not None
-                and score < cfg.min_score):
+            psi_s, searched = self._search_heading(win, psi, start.s_est)
+            if searched and self._try_alternative(peak, psi_s, start.s_est):
+                info["aligned_by"] = "heading_search"
+        if (not start.reuse and abs(start.s_est / fa.gsd_baro - 1.0) > cfg.second_scale_above
+                and peak.res is not None and peak.score < cfg.min_score):
             # Borders a few percent off the barometric scale: a kerb and a crossing's stripe ends, or
             # the baro is off. Let the correlation decide between the two scales.
-            alt = self._correlate(image, h_lvl, psi, gsd_baro, nu_wp, r_px, fill)
-            if alt[2] is not None and alt[0] > score:
-                score, peak, res, origin = alt
-                s_warp = gsd_baro
-        if (reuse and not self._offset_confirmed and abs(psi - yaw_rad_predicted) > cfg.reuse_second_yaw_above_rad
-                and res is not None):
-            # The learnt heading offset is right if the prediction is the raw AHRS yaw; if the
-            # estimator has already applied the last fix's yaw, the prediction itself is. Let the
-            # correlation decide once per calibration (no double correction).
-            alt = self._correlate(image, h_lvl, yaw_rad_predicted, s_est, nu_wp, r_px, fill)
-            if alt[2] is not None and alt[0] > score:
-                score, peak, res, origin = alt
-                psi = yaw_rad_predicted
-            else:
-                self._offset_confirmed = True
-        if res is None:
-            return LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=psi, **common)
-        iy, ix = peak
-        if ix in (0, res.shape[1] - 1) or iy in (0, res.shape[0] - 1):
-            return LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=psi, score=score, **common)
-        second, iy2, ix2 = separate_peak(res, iy, ix, cfg.peak_exclusion_px)
-        scores = {"score": score, "second_score": second}
-        if score < cfg.min_score - cfg.refine_max_gain:  # refinement cannot lift it over the bar
-            return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
-        s_est = s_warp
+            self._try_alternative(peak, peak.psi, fa.gsd_baro)
+        # The learnt heading offset is right if the prediction is the raw AHRS yaw; if the estimator
+        # has already applied the last fix's yaw, the prediction itself is. Let the correlation
+        # decide once per calibration (no double correction).
+        if (start.reuse and not self._offset_confirmed and peak.res is not None
+                and abs(peak.psi - yaw_rad_predicted) > cfg.reuse_second_yaw_above_rad
+                and not self._try_alternative(peak, yaw_rad_predicted, start.s_est)):
+            self._offset_confirmed = True
+        return peak
+
+    def _try_alternative(self, peak: _Peak, psi: float, s: float) -> bool:
+        """Correlate the window at (psi, s) as well; keep it in ``peak`` if it scores higher."""
+        score, loc, res, origin = self._correlate(peak.window, psi, s)
+        if res is None or score <= peak.score:
+            return False
+        peak.psi, peak.s_warp, peak.score, peak.loc, peak.res, peak.origin = psi, s, score, loc, res, origin
+        return True
+
+    def _check_peak(self, peak: _Peak, info: dict) -> tuple[LandmarkFix | None, tuple[float, int, int]]:
+        """Step 5a: a peak on the window's edge (the landmark may lie beyond) or too weak for any
+        refinement to lift over the bar is rejected; else its best separate rival is found."""
+        cfg = self.config
+        if peak.res is None:
+            return LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=peak.psi, **info), (-1.0, -1, -1)
+        iy, ix = peak.loc
+        if ix in (0, peak.res.shape[1] - 1) or iy in (0, peak.res.shape[0] - 1):
+            return (LandmarkFix(False, OUTSIDE_SEARCH_WINDOW, yaw_rad=peak.psi, score=peak.score, **info),
+                    (-1.0, -1, -1))
+        second = separate_peak(peak.res, iy, ix, cfg.peak_exclusion_px)
+        if peak.score < cfg.min_score - cfg.refine_max_gain:  # refinement cannot lift it over the bar
+            return (LandmarkFix(False, PEAK_WEAK, yaw_rad=peak.psi, score=peak.score, second_score=second[0], **info),
+                    second)
+        return None, second
+
+    def _template_centre(self, peak: _Peak, iy: float, ix: float) -> np.ndarray:
+        """Where the template's centre sits (north-up px from the nadir) for a peak at (iy, ix)."""
+        th, tw = self.template.shape
+        return peak.origin + np.array([ix, iy], dtype=np.float64) + (np.array([tw, th]) - 1) / 2.0
+
+    def _refine_and_rank(self, peak: _Peak, second: tuple[float, int, int],
+                         info: dict) -> _Ranked | LandmarkFix:
+        """Step 5b: sub-pixel peak, rotation and scale refined by the correlation, and uniqueness.
+
+        A separate rival within ``max_second_ratio`` of the peak is refined too; the peak stays
+        unique only if the rival leaves ``min_residual_ratio`` times more of the template
+        unexplained. If not, the frame may still measure the heading (``heading_only``).
+        """
+        cfg, win = self.config, peak.window
+        res, (iy, ix), score = peak.res, peak.loc, peak.score
+        psi, s_est = peak.psi, peak.s_warp
         dx, _ = _parabola_peak(res[iy, ix - 1], res[iy, ix], res[iy, ix + 1])
         dy, _ = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
-        centre_nu = origin + np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
-        refined = None
-        if second > cfg.max_second_ratio * score:
+        centre_nu = self._template_centre(peak, iy + dy, ix + dx)
+        scores = {"score": score, "second_score": second[0]}
+        if second[0] > cfg.max_second_ratio * score:
             if not cfg.refine:
-                return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
-            refined = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score, rotate=True)
+                return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **info)
+            refined = self._refine(win, psi, s_est, centre_nu, score, rotate=True)
             psi_r, s_r, _c, score_r = refined
             clear = False
             if cfg.min_residual_ratio > 0:
                 # Refine the rival too (same start), then compare what each leaves unexplained.
-                centre2 = origin + np.array([ix2, iy2], dtype=np.float64) + (np.array([tw, th]) - 1) / 2.0
-                second_r = self._refine(image, h_lvl, psi, s_est, centre2, fill, second, rotate=True)[3]
-                scores["second_score"] = second_r
+                centre2 = self._template_centre(peak, second[1], second[2])
+                scores["second_score"] = second_r = self._refine(win, psi, s_est, centre2, second[0], rotate=True)[3]
                 clear = (1.0 - second_r) >= cfg.min_residual_ratio * (1.0 - score_r)
             if not clear:
                 if not cfg.heading_from_ambiguous_peak:
-                    return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **common)
+                    return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **info)
                 # Where is ambiguous, which way is not: the rotation the correlation settles on at
                 # the best peak is the heading (the look-alike place has the same street directions).
-                ok = score_r >= cfg.heading_only_min_score and abs(s_r / gsd_baro - 1.0) <= cfg.scale_tol
+                ok = (score_r >= cfg.heading_only_min_score
+                      and abs(s_r / win.gsd_baro - 1.0) <= cfg.scale_tol)
                 return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi_r if ok else psi, heading_only=ok,
-                                   score=score_r, second_score=scores["second_score"], **common)
-
-        if refined is not None:
+                                   score=score_r, second_score=scores["second_score"], **info)
             psi, s_est, centre_nu, score = refined
         elif cfg.refine:
-            psi, s_est, centre_nu, score = self._refine(image, h_lvl, psi, s_est, centre_nu, fill, score,
-                                                        rotate=common["aligned_by"] in ("prediction",
-                                                                                         "heading_search"))
+            psi, s_est, centre_nu, score = self._refine(
+                win, psi, s_est, centre_nu, score, rotate=info["aligned_by"] in ("prediction", "heading_search"))
         scores["score"] = score
-        if score < cfg.min_score:
-            return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **common)
-        if abs(s_est / gsd_baro - 1.0) > cfg.scale_tol:  # the correlation's scale disagrees with the baro
-            common.update(alt_from_scale_m=s_est * f)
-            return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **scores, **common)
-        # 5. Vehicle position: the waypoint sits at centre_nu (north-up px, x east / y south) from the nadir.
-        off_e, off_s = centre_nu * self.gsd_t
-        north = self.waypoint_ne[0] + off_s
-        east = self.waypoint_ne[1] - off_e
-        offset_m = math.hypot(off_e, off_s)
-        var = ((cfg.match_sigma_px * self.gsd_t) ** 2 + (alt_m * cfg.attitude_sigma_rad) ** 2
-               + (offset_m * cfg.scale_sigma) ** 2 + (offset_m * cfg.yaw_sigma_rad) ** 2)
-        r_fix = np.eye(2) * var
+        return _Ranked(psi, s_est, centre_nu, scores)
+
+    def _vetted_fix(self, fa: FrameAlignment, ranked: _Ranked, info: dict, alt_m: float,
+                    predicted_north_m: float, predicted_east_m: float) -> LandmarkFix:
+        """Steps 6-7: the integrity gates (score, the correlation's scale against the baro), then
+        the vehicle's position, its covariance and the innovation gate against the prediction."""
+        cfg, f = self.config, self.camera.fx_px
+        psi, s_est, scores = ranked.psi, ranked.s_est, ranked.scores
+        if scores["score"] < cfg.min_score:
+            return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **info)
+        info["alt_from_scale_m"] = s_est * f
+        if abs(s_est / fa.gsd_baro - 1.0) > cfg.scale_tol:  # the correlation's scale disagrees with the baro
+            return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **scores, **info)
+        north, east, r_fix = self._position(ranked.centre_nu, alt_m)
         innov = np.array([north - predicted_north_m, east - predicted_east_m])
-        s_mat = cov + r_fix
         try:
-            d2 = float(innov @ np.linalg.solve(s_mat, innov))
+            d2 = float(innov @ np.linalg.solve(fa.cov + r_fix, innov))
         except np.linalg.LinAlgError:
             d2 = float("inf")
-        common.update(alt_from_scale_m=s_est * f)
         fix = {"north_m": north, "east_m": east, "cov_ne_m2": r_fix, "yaw_rad": psi, "innovation_ne_m": innov,
-               "mahalanobis2": d2, **scores, **common}
-        fix["score"] = score
+               "mahalanobis2": d2, **scores, **info}
         if d2 > cfg.gate_chi2:
             return LandmarkFix(False, INNOVATION_GATE, **fix)
         return LandmarkFix(True, None, **fix)
 
+    def _position(self, centre_nu: np.ndarray, alt_m: float) -> tuple[float, float, np.ndarray]:
+        """Step 7: the vehicle's (north, east) and covariance; the waypoint sits at ``centre_nu``
+        (north-up template px, x east / y south) from the nadir."""
+        cfg = self.config
+        off_e, off_s = centre_nu * self.gsd_t
+        offset_m = math.hypot(off_e, off_s)
+        var = ((cfg.match_sigma_px * self.gsd_t) ** 2 + (alt_m * cfg.attitude_sigma_rad) ** 2
+               + (offset_m * cfg.scale_sigma) ** 2 + (offset_m * cfg.yaw_sigma_rad) ** 2)
+        return self.waypoint_ne[0] + off_s, self.waypoint_ne[1] - off_e, np.eye(2) * var
+
     # ------------------------------------------------------------------------------------------
 
     def _visible_fraction(self, u: float, v: float, yaw: float, gsd: float, poly: np.ndarray) -> float:
-        """Fraction of a 5x5 grid over the template footprint (at the predicted place) inside the frame."""
+        """Fraction of a ``visibility_grid`` square grid over the template footprint (at the
+        predicted place) inside the frame."""
         pts = self._footprint_grid @ (rotation_2d(-yaw).T * (self.gsd_t / gsd)) + (u, v)
         return float(points_in_convex_polygon(pts, poly).mean())
 
@@ -627,35 +785,38 @@ class LandmarkMatcher:
         a[:2, 2] = -a[:2, :2] @ np.array([cam.cx_px, cam.cy_px]) - origin_nu
         return a @ h_lvl
 
-    def _correlate(self, image, h_lvl, psi, s_est, nu_wp, r_px, fill):
+    def _correlate(self, win: _Window, psi: float, s_est: float):
+        """The window warped at (psi, s_est) against the template: (score, (row, col), surface, origin)."""
         th, tw = self.template.shape
-        size = (tw + 2 * r_px, th + 2 * r_px)
-        origin = nu_wp - (np.array(size, dtype=np.float64) - 1) / 2.0
-        patch = cv2.warpPerspective(image, self._warp(psi, s_est, origin, h_lvl), size, flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+        size = (tw + 2 * win.r_px, th + 2 * win.r_px)
+        origin = win.nu_wp - (np.array(size, dtype=np.float64) - 1) / 2.0
+        patch = cv2.warpPerspective(win.image, self._warp(psi, s_est, origin, win.h_lvl), size,
+                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=win.fill)
         res = cv2.matchTemplate(represent(patch, self.config.appearance), self._tpl_repr, self._method)
         if res.size == 0:
             return -1.0, (0, 0), None, origin
         _, score, _, loc = cv2.minMaxLoc(res)
         return float(score), (loc[1], loc[0]), res, origin
 
-    def _score_at(self, image, h_lvl, psi, s, centre_nu, fill, margin, half: bool = False) -> tuple[float, np.ndarray]:
-        """Best NCC and its sub-pixel template centre with the template near ``centre_nu``.
+    def _score_at(self, image, win: _Window, psi, s, centre_nu, half: bool = False) -> tuple[float, np.ndarray]:
+        """Best NCC and its sub-pixel template centre with the template near ``centre_nu``
+        (within ``refine_margin_px`` steps).
 
         ``half``: on the half-resolution grid (``image`` must then be pre-smoothed, the template is
         its pyrDown): four times fewer pixels, enough to compare trial rotations and scales.
         """
         th, tw = self.template.shape
+        margin = self.config.refine_margin_px
         step = 2.0 if half else 1.0
         tpl = self._template_half if half else self.template
         tpl_repr = self._tpl_half_repr if half else self._tpl_repr
         origin = np.round(centre_nu - (np.array([tw, th]) - 1) / 2.0) - margin * step
         size = (tpl.shape[1] + 2 * margin, tpl.shape[0] + 2 * margin)
-        h = self._warp(psi, s, origin, h_lvl)
+        h = self._warp(psi, s, origin, win.h_lvl)
         if half:
             h = np.diag([0.5, 0.5, 1.0]) @ h
         patch = cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=fill)
+                                    borderValue=win.fill)
         res = cv2.matchTemplate(represent(patch, self.config.appearance), tpl_repr, self._method)
         _, score, _, loc = cv2.minMaxLoc(res)
         ix, iy = loc
@@ -669,7 +830,7 @@ class LandmarkMatcher:
             val = max(val, vy)
         return val, origin + step * np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
 
-    def _search_heading(self, image, h_lvl, psi0, s, nu_wp, r_px, fill) -> tuple[float, bool]:
+    def _search_heading(self, win: _Window, psi0: float, s: float) -> tuple[float, bool]:
         """Correlate over headings psi0 +- prediction_yaw_search_rad; the best by a parabola.
 
         Returns (heading, True) when the best lies inside the range (a measurement of the
@@ -681,7 +842,7 @@ class LandmarkMatcher:
         cands = [psi0 + k * step for k in range(-n, n + 1)]
         scores = []
         for p in cands:
-            sc, _peak, res, _origin = self._correlate(image, h_lvl, p, s, nu_wp, r_px, fill)
+            sc, _peak, res, _origin = self._correlate(win, p, s)
             scores.append(sc if res is not None else -1.0)
         k = int(np.argmax(scores))
         if 0 < k < len(cands) - 1:
@@ -689,57 +850,65 @@ class LandmarkMatcher:
             return cands[k] + max(-1.0, min(1.0, off)) * step, True
         return cands[k], False
 
-    def _refine(self, image, h_lvl, psi, s, centre_nu, fill, score, rotate: bool = False):
+    def _refine(self, win: _Window, psi, s, centre_nu, score, rotate: bool = False):
         """Scale and rotation from the correlation itself: coordinate steps with 3-point parabolas.
 
         Each trial warps a patch a few pixels larger than the template at the trial rotation and
         scale and takes its best sub-pixel NCC, on the half-resolution grid (the trials compare
         whole-template agreement, which does not need full resolution). Rotation and scale act
-        about the nadir, so a trial also moves the expected template centre. A step whose parabola
-        vertex falls outside its bracket moves one step that way and tries again. The result is
-        scored once more at full resolution for the position.
+        about the nadir, so a trial also moves the expected template centre. The result is scored
+        once more at full resolution for the position. Returns (psi, s, centre_nu, score).
         """
         cfg = self.config
-        m = cfg.refine_margin_px
-        smooth = cv2.GaussianBlur(image, (5, 5), 1.0)
-        cur_val, cur_c = self._score_at(smooth, h_lvl, psi, s, centre_nu, fill, m, half=True)
-        cur_psi, cur_s = psi, s
-
-        def trial(p: float, sc: float) -> tuple[float, np.ndarray]:
-            c_pred = rotation_2d(p - cur_psi) @ cur_c * (sc / cur_s)
-            return self._score_at(smooth, h_lvl, p, sc, c_pred, fill, m, half=True)
-
+        k = cfg.half_res_blur_px
+        smooth = cv2.GaussianBlur(win.image, (k, k), cfg.half_res_blur_sigma_px)
+        cur = (psi, s, *self._score_at(smooth, win, psi, s, centre_nu, half=True))
         stages = [("scale", cfg.refine_scale_step * 2.0)]
         if cfg.refine_rotation or rotate:
             stages.append(("rot", cfg.refine_rotation_step_rad))
         if cfg.refine_fine_scale:
             stages.append(("scale", cfg.refine_scale_step * 0.6))
         for kind, step in stages:
-            for _attempt in range(2):
-                if kind == "scale":
-                    lo, hi = trial(cur_psi, cur_s * (1 - step)), trial(cur_psi, cur_s * (1 + step))
-                else:
-                    lo, hi = trial(cur_psi - step, cur_s), trial(cur_psi + step, cur_s)
-                off, _ = _parabola_peak(lo[0], cur_val, hi[0])
-                if abs(off) < 0.999 or max(lo[0], hi[0]) <= cur_val:
-                    new_psi = cur_psi + (off * step if kind == "rot" else 0.0)
-                    new_s = cur_s * (1 + off * step) if kind == "scale" else cur_s
-                    val, c = trial(new_psi, new_s)
-                    if val >= cur_val:
-                        cur_psi, cur_s, cur_val, cur_c = new_psi, new_s, val, c
-                    break
-                # Still climbing: move to the better neighbour and bracket again.
-                better = hi if hi[0] > lo[0] else lo
-                sign = 1.0 if better is hi else -1.0
-                if kind == "scale":
-                    cur_s = cur_s * (1 + sign * step)
-                else:
-                    cur_psi = cur_psi + sign * step
-                cur_val, cur_c = better
+            cur = self._refine_stage(smooth, win, cur, kind, step)
+        cur_psi, cur_s = cur[0], cur[1]
         # Full resolution at the refined rotation and scale; keep the unrefined answer if better.
         c_pred = rotation_2d(cur_psi - psi) @ centre_nu * (cur_s / s)
-        final, c_final = self._score_at(image, h_lvl, cur_psi, cur_s, c_pred, fill, m)
-        first, c_first = self._score_at(image, h_lvl, psi, s, centre_nu, fill, m) if final < score else (-1.0, None)
+        final, c_final = self._score_at(win.image, win, cur_psi, cur_s, c_pred)
+        first, c_first = self._score_at(win.image, win, psi, s, centre_nu) if final < score else (-1.0, None)
         if c_first is not None and first > final:
             return psi, s, c_first, first
         return cur_psi, cur_s, c_final, final
+
+    def _refine_stage(self, smooth, win: _Window, cur: tuple, kind: str, step: float) -> tuple:
+        """One coordinate of :meth:`_refine` (``kind`` "scale" or "rot"): trials one ``step`` either
+        side, the parabola's vertex tried last. A vertex outside its bracket (the score still
+        climbing) moves one step that way and brackets again, ``refine_max_moves`` times at most.
+        ``cur`` is (psi, s, score, template centre)."""
+        cur_psi, cur_s, cur_val, cur_c = cur
+
+        def trial(p: float, sc: float) -> tuple[float, np.ndarray]:
+            c_pred = rotation_2d(p - cur_psi) @ cur_c * (sc / cur_s)
+            return self._score_at(smooth, win, p, sc, c_pred, half=True)
+
+        for _attempt in range(self.config.refine_max_moves + 1):
+            if kind == "scale":
+                lo, hi = trial(cur_psi, cur_s * (1 - step)), trial(cur_psi, cur_s * (1 + step))
+            else:
+                lo, hi = trial(cur_psi - step, cur_s), trial(cur_psi + step, cur_s)
+            off, _ = _parabola_peak(lo[0], cur_val, hi[0])
+            if abs(off) < _VERTEX_INSIDE or max(lo[0], hi[0]) <= cur_val:
+                new_psi = cur_psi + (off * step if kind == "rot" else 0.0)
+                new_s = cur_s * (1 + off * step) if kind == "scale" else cur_s
+                val, c = trial(new_psi, new_s)
+                if val >= cur_val:
+                    cur_psi, cur_s, cur_val, cur_c = new_psi, new_s, val, c
+                break
+            # Still climbing: move to the better neighbour and bracket again.
+            better = hi if hi[0] > lo[0] else lo
+            sign = 1.0 if better is hi else -1.0
+            if kind == "scale":
+                cur_s = cur_s * (1 + sign * step)
+            else:
+                cur_psi = cur_psi + sign * step
+            cur_val, cur_c = better
+        return cur_psi, cur_s, cur_val, cur_c
