@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from streetnavd.core.appearance import Correlation, represent
 from streetnavd.core.appearance import method as appearance_method
-from streetnavd.core.appearance import represent
 from streetnavd.core.borders import (
     Alignment,
     BorderConfig,
@@ -307,7 +307,7 @@ class _KerbBand:
     roi: tuple[int, int, int, int]  # x0, y0, x1, y1: the window searched, inside the frame
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Window:
     """Where step 4 looks: the frame, its levelling, and the window about the predicted template centre."""
 
@@ -317,6 +317,7 @@ class _Window:
     r_px: int  # search radius, template px
     fill: float  # grey level given to what lies outside the frame
     gsd_baro: float  # the baro's ground scale, m per level-view px
+    smooth: np.ndarray | None = None  # the frame pre-smoothed for half-resolution trials (once per frame)
 
 
 @dataclass
@@ -375,6 +376,7 @@ class LandmarkMatcher:
         self._method = appearance_method(config.appearance)
         self._tpl_repr = represent(self.template, config.appearance)
         self._tpl_half_repr = represent(self._template_half, config.appearance)
+        self._correlations: dict[tuple[bool, int, int], Correlation] = {}  # (half, patch h, w): template spectra
         g = np.linspace(-0.5, 0.5, config.visibility_grid)
         gx, gy = np.meshgrid(g * self.template.shape[1], g * self.template.shape[0])
         self._footprint_grid = np.stack([gx.ravel(), gy.ravel()], axis=1)  # template px about its centre
@@ -777,13 +779,32 @@ class LandmarkMatcher:
         pts = self._footprint_grid @ (rotation_2d(-yaw).T * (self.gsd_t / gsd)) + (u, v)
         return float(points_in_convex_polygon(pts, poly).mean())
 
-    def _warp(self, psi: float, scale_m_px: float, origin_nu: np.ndarray, h_lvl: np.ndarray) -> np.ndarray:
+    def _warp(self, psi: float, scale_m_px: float, origin_nu, h_lvl: np.ndarray) -> np.ndarray:
         """Homography frame px -> patch px: level view, about the nadir, rotated by psi, to template GSD."""
-        cam = self.camera
-        a = np.eye(3)
-        a[:2, :2] = (scale_m_px / self.gsd_t) * rotation_2d(psi)
-        a[:2, 2] = -a[:2, :2] @ np.array([cam.cx_px, cam.cy_px]) - origin_nu
+        k = scale_m_px / self.gsd_t
+        c, s = k * math.cos(psi), k * math.sin(psi)  # k * rotation_2d(psi) = [[c, -s], [s, c]]
+        cx, cy = self.camera.cx_px, self.camera.cy_px
+        a = np.array([[c, -s, -(c * cx - s * cy) - origin_nu[0]],
+                      [s, c, -(s * cx + c * cy) - origin_nu[1]],
+                      [0.0, 0.0, 1.0]])
         return a @ h_lvl
+
+    def _correlation(self, half: bool, shape: tuple[int, int]) -> Correlation:
+        """The template's (or its half-resolution version's) correlation with patches of ``shape``."""
+        key = (half, shape[0], shape[1])
+        corr = self._correlations.get(key)
+        if corr is None:
+            tpl = self._tpl_half_repr if half else self._tpl_repr
+            corr = self._correlations[key] = Correlation(tpl, self.config.appearance, shape)
+        return corr
+
+    def _smoothed(self, win: _Window) -> np.ndarray:
+        """The frame smoothed for the half-resolution trials (``half_res_blur_px``), once per frame."""
+        if win.smooth is None:
+            cfg = self.config
+            k = cfg.half_res_blur_px
+            win.smooth = cv2.GaussianBlur(win.image, (k, k), cfg.half_res_blur_sigma_px)
+        return win.smooth
 
     def _correlate(self, win: _Window, psi: float, s_est: float):
         """The window warped at (psi, s_est) against the template: (score, (row, col), surface, origin)."""
@@ -792,14 +813,15 @@ class LandmarkMatcher:
         origin = win.nu_wp - (np.array(size, dtype=np.float64) - 1) / 2.0
         patch = cv2.warpPerspective(win.image, self._warp(psi, s_est, origin, win.h_lvl), size,
                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=win.fill)
-        res = cv2.matchTemplate(represent(patch, self.config.appearance), self._tpl_repr, self._method)
+        res = self._correlation(False, (size[1], size[0]))(represent(patch, self.config.appearance))
         if res.size == 0:
             return -1.0, (0, 0), None, origin
         _, score, _, loc = cv2.minMaxLoc(res)
         return float(score), (loc[1], loc[0]), res, origin
 
-    def _score_at(self, image, win: _Window, psi, s, centre_nu, half: bool = False) -> tuple[float, np.ndarray]:
-        """Best NCC and its sub-pixel template centre with the template near ``centre_nu``
+    def _score_at(self, image, win: _Window, psi: float, s: float, centre: tuple[float, float],
+                  half: bool = False) -> tuple[float, tuple[float, float]]:
+        """Best NCC and its sub-pixel template centre (x, y) with the template near ``centre``
         (within ``refine_margin_px`` steps).
 
         ``half``: on the half-resolution grid (``image`` must then be pre-smoothed, the template is
@@ -808,27 +830,26 @@ class LandmarkMatcher:
         th, tw = self.template.shape
         margin = self.config.refine_margin_px
         step = 2.0 if half else 1.0
-        tpl = self._template_half if half else self.template
-        tpl_repr = self._tpl_half_repr if half else self._tpl_repr
-        origin = np.round(centre_nu - (np.array([tw, th]) - 1) / 2.0) - margin * step
-        size = (tpl.shape[1] + 2 * margin, tpl.shape[0] + 2 * margin)
-        h = self._warp(psi, s, origin, win.h_lvl)
+        tpl_h, tpl_w = (self._template_half if half else self.template).shape
+        ox = round(centre[0] - (tw - 1) / 2.0) - margin * step
+        oy = round(centre[1] - (th - 1) / 2.0) - margin * step
+        size = (tpl_w + 2 * margin, tpl_h + 2 * margin)
+        h = self._warp(psi, s, (ox, oy), win.h_lvl)
         if half:
-            h = np.diag([0.5, 0.5, 1.0]) @ h
+            h[:2] *= 0.5
         patch = cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=win.fill)
-        res = cv2.matchTemplate(represent(patch, self.config.appearance), tpl_repr, self._method)
-        _, score, _, loc = cv2.minMaxLoc(res)
-        ix, iy = loc
+        res = self._correlation(half, (size[1], size[0]))(represent(patch, self.config.appearance))
+        _, peak, _, (ix, iy) = cv2.minMaxLoc(res)
         dx = dy = 0.0
-        val = float(score)
+        val = peak
         if 0 < ix < res.shape[1] - 1:
-            dx, vx = _parabola_peak(res[iy, ix - 1], res[iy, ix], res[iy, ix + 1])
+            dx, vx = _parabola_peak(float(res[iy, ix - 1]), peak, float(res[iy, ix + 1]))
             val = max(val, vx)
         if 0 < iy < res.shape[0] - 1:
-            dy, vy = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
+            dy, vy = _parabola_peak(float(res[iy - 1, ix]), peak, float(res[iy + 1, ix]))
             val = max(val, vy)
-        return val, origin + step * np.array([ix + dx, iy + dy]) + (np.array([tw, th]) - 1) / 2.0
+        return val, (ox + step * (ix + dx) + (tw - 1) / 2.0, oy + step * (iy + dy) + (th - 1) / 2.0)
 
     def _search_heading(self, win: _Window, psi0: float, s: float) -> tuple[float, bool]:
         """Correlate over headings psi0 +- prediction_yaw_search_rad; the best by a parabola.
@@ -860,9 +881,9 @@ class LandmarkMatcher:
         once more at full resolution for the position. Returns (psi, s, centre_nu, score).
         """
         cfg = self.config
-        k = cfg.half_res_blur_px
-        smooth = cv2.GaussianBlur(win.image, (k, k), cfg.half_res_blur_sigma_px)
-        cur = (psi, s, *self._score_at(smooth, win, psi, s, centre_nu, half=True))
+        smooth = self._smoothed(win)
+        centre = (float(centre_nu[0]), float(centre_nu[1]))
+        cur = (psi, s, *self._score_at(smooth, win, psi, s, centre, half=True))
         stages = [("scale", cfg.refine_scale_step * 2.0)]
         if cfg.refine_rotation or rotate:
             stages.append(("rot", cfg.refine_rotation_step_rad))
@@ -872,12 +893,12 @@ class LandmarkMatcher:
             cur = self._refine_stage(smooth, win, cur, kind, step)
         cur_psi, cur_s = cur[0], cur[1]
         # Full resolution at the refined rotation and scale; keep the unrefined answer if better.
-        c_pred = rotation_2d(cur_psi - psi) @ centre_nu * (cur_s / s)
-        final, c_final = self._score_at(win.image, win, cur_psi, cur_s, c_pred)
-        first, c_first = self._score_at(win.image, win, psi, s, centre_nu) if final < score else (-1.0, None)
-        if c_first is not None and first > final:
-            return psi, s, c_first, first
-        return cur_psi, cur_s, c_final, final
+        final, c_final = self._score_at(win.image, win, cur_psi, cur_s, _moved(centre, cur_psi - psi, cur_s / s))
+        if final < score:
+            first, c_first = self._score_at(win.image, win, psi, s, centre)
+            if first > final:
+                return psi, s, np.array(c_first), first
+        return cur_psi, cur_s, np.array(c_final), final
 
     def _refine_stage(self, smooth, win: _Window, cur: tuple, kind: str, step: float) -> tuple:
         """One coordinate of :meth:`_refine` (``kind`` "scale" or "rot"): trials one ``step`` either
@@ -886,9 +907,8 @@ class LandmarkMatcher:
         ``cur`` is (psi, s, score, template centre)."""
         cur_psi, cur_s, cur_val, cur_c = cur
 
-        def trial(p: float, sc: float) -> tuple[float, np.ndarray]:
-            c_pred = rotation_2d(p - cur_psi) @ cur_c * (sc / cur_s)
-            return self._score_at(smooth, win, p, sc, c_pred, half=True)
+        def trial(p: float, sc: float) -> tuple[float, tuple[float, float]]:
+            return self._score_at(smooth, win, p, sc, _moved(cur_c, p - cur_psi, sc / cur_s), half=True)
 
         for _attempt in range(self.config.refine_max_moves + 1):
             if kind == "scale":
@@ -912,3 +932,10 @@ class LandmarkMatcher:
                 cur_psi = cur_psi + sign * step
             cur_val, cur_c = better
         return cur_psi, cur_s, cur_val, cur_c
+
+
+def _moved(centre: tuple[float, float], d_psi: float, ratio: float) -> tuple[float, float]:
+    """A template centre (north-up px from the nadir) after rotating the warp by ``d_psi`` and
+    scaling it by ``ratio`` (both act about the nadir): ``rotation_2d(d_psi) @ centre * ratio``."""
+    c, s = math.cos(d_psi), math.sin(d_psi)
+    return (c * centre[0] - s * centre[1]) * ratio, (s * centre[0] + c * centre[1]) * ratio
