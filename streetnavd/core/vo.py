@@ -43,6 +43,7 @@ an increment; it starts a new keyframe so the next frame can be measured.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -262,11 +263,36 @@ class VisualOdometry:
         Returns (c, delta, inlier mask, cov of c, rms_px) or None when the geometry is degenerate.
         """
         cfg = self.config
+        sys_ = self._pinhole_system(ground, xy, r_ned_from_cam, c_guess, yaw_guess_rad)
+        found = self._ransac(sys_)
+        if found is None:
+            return None
+        u, inl = found
+        if sys_.m == 4 and cfg.solve_ground_slope:
+            sys_, u = self._with_ground_slope(sys_, ground, u)
+        fit = self._reweighted_fit(sys_, u, inl)
+        if fit is None:
+            return None
+        u, inl, ata1, sigma2, rms_px = fit
+        cov = sigma2 * np.linalg.inv(ata1)
+        if sys_.m >= 4:
+            delta = float(u[3])
+            if abs(delta) >= cfg.max_yaw_correction_rad:
+                return None
+            cd, sd = math.cos(delta), math.sin(delta)
+            c = np.array([cd * u[0] - sd * u[1], sd * u[0] + cd * u[1], u[2]])  # C = Rz(delta) C'
+        else:
+            delta = 0.0
+            c = u
+        return c, delta, inl, cov[:3, :3], rms_px
+
+    def _pinhole_system(self, ground, xy, r_ned_from_cam, c_guess, yaw_guess_rad) -> _System:
+        """The two pinhole equations per point (see :meth:`_solve`) and the prediction as unknowns."""
         n = len(ground)
         r_cam = r_ned_from_cam.T
         a1, a2, b1, b2 = self._equations(ground, xy, r_cam)
         r3 = r3_of(r_cam)
-        if cfg.solve_yaw:
+        if self.config.solve_yaw:
             w = np.stack([ground[:, 1], -ground[:, 0], np.zeros(n)], axis=1)
             a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1, w)[:, None]], axis=1)
             a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2, w)[:, None]], axis=1)
@@ -277,18 +303,17 @@ class VisualOdometry:
         else:
             w_depth = np.zeros(n)
             u_guess = c_guess
-        m = a1.shape[1]
-        f = self.camera.fx_px
+        return _System(a1, a2, b1, b2, ground @ r3, r3, w_depth, u_guess, a1.shape[1])
 
-        def depth_of(u: np.ndarray) -> np.ndarray:  # u: (..., m) -> (..., n)
-            d = ground @ r3 - np.asarray(u[..., :3] @ r3)[..., None]
-            return d + u[..., 3:4] * w_depth if m == 4 else d
-
-        # Hypotheses: pairs of points (2 points x 2 equations for 3 or 4 unknowns).
+    def _ransac(self, sys_: _System) -> tuple[np.ndarray, np.ndarray] | None:
+        """The hypothesis (a pair of points, or the prediction) with the most inliers, and those."""
+        cfg = self.config
+        a1, a2, b1, b2, m = sys_.a1, sys_.a2, sys_.b1, sys_.b2, sys_.m
+        n = len(b1)
         h = cfg.ransac_hypotheses
         i = self._rng.integers(0, n, h)
         j = (i + 1 + self._rng.integers(0, n - 1, h)) % n
-        a = np.stack([a1[i], a2[i], a1[j], a2[j]], axis=1)  # (h, 4, m)
+        a = np.stack([a1[i], a2[i], a1[j], a2[j]], axis=1)  # (h, 4, m): 2 points x 2 equations
         b = np.stack([b1[i], b2[i], b1[j], b2[j]], axis=1)  # (h, 4)
         ata = np.einsum("hki,hkj->hij", a, a)
         atb = np.einsum("hki,hk->hi", a, b)
@@ -296,88 +321,99 @@ class VisualOdometry:
         if not good.any():
             return None
         u_h = np.linalg.solve(ata[good] + np.eye(m) * 1e-12, atb[good][..., None])[..., 0]  # (g, m)
-        u_h = np.concatenate([u_h, u_guess[None, :]])  # the prediction is a hypothesis too
+        u_h = np.concatenate([u_h, sys_.u_guess[None, :]])  # the prediction is a hypothesis too
         if m == 4:
             u_h = u_h[np.abs(u_h[:, 3]) < cfg.max_yaw_correction_rad]
             if len(u_h) == 0:
                 return None
-        depth = depth_of(u_h)  # (g, n)
-        depth = np.where(depth > 1e-3, depth, np.inf)
-        e1 = (u_h @ a1.T - b1[None, :]) / depth
-        e2 = (u_h @ a2.T - b2[None, :]) / depth
-        err_px = f * np.sqrt(e1 * e1 + e2 * e2)
-        inl_count = (err_px < cfg.ransac_threshold_px).sum(axis=1)
-        best = int(np.argmax(inl_count))
-        inl = err_px[best] < cfg.ransac_threshold_px
-        u = u_h[best]
-        prior_rows = None
-        if m == 4 and cfg.solve_ground_slope:
-            # The ground is not flat: a slope under the footprint makes the flow shear across the
-            # motion, which a heading-only model reads as a rotation (1.7 % of slope is 0.1 deg per
-            # 12 m keyframe at 100 m, the same sign street after street). Two more unknowns, the
-            # ground slope (north, east) since the keyframe's back-projection, with a weak prior;
-            # a rotation also moves points across the motion, a slope does not, so they separate.
-            rel = ground - self._c_kf  # keyframe rays to the points (keyframe NED)
-            depth_kf = np.maximum(rel[:, 2], 1e-3)
-            q_n = -rel * (rel[:, 0] / depth_kf)[:, None]  # dX / d(slope north)
-            q_e = -rel * (rel[:, 1] / depth_kf)[:, None]  # dX / d(slope east)
-            a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1[:, :3], q_n)[:, None],
-                                 -np.einsum("ij,ij->i", a1[:, :3], q_e)[:, None]], axis=1)
-            a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2[:, :3], q_n)[:, None],
-                                 -np.einsum("ij,ij->i", a2[:, :3], q_e)[:, None]], axis=1)
-            u = np.concatenate([u, np.zeros(2)])
-            lam = (cfg.flow_sigma_px / f) / cfg.ground_slope_sigma
-            prior_rows = np.zeros((2, 6))
-            prior_rows[0, 4] = prior_rows[1, 5] = lam
+        depth = sys_.depth(u_h)  # (g, n)
+        # Reprojection error under the threshold, squared and without the division by the depth;
+        # a point at or behind the camera (depth <= 1e-3) counts, as its error is taken as 0.
+        r1 = u_h @ a1.T - b1[None, :]
+        r2 = u_h @ a2.T - b2[None, :]
+        thr = cfg.ransac_threshold_px / self.camera.fx_px
+        inside = (r1 * r1 + r2 * r2 < (thr * thr) * (depth * depth)) | (depth <= 1e-3)
+        best = int(np.argmax(inside.sum(axis=1)))
+        return u_h[best], inside[best]
+
+    def _with_ground_slope(self, sys_: _System, ground: np.ndarray, u: np.ndarray) -> tuple[_System, np.ndarray]:
+        """Two more unknowns, the ground slope (north, east) since the keyframe's back-projection.
+
+        The ground is not flat: a slope under the footprint makes the flow shear across the
+        motion, which a heading-only model reads as a rotation (1.7 % of slope is 0.1 deg per
+        12 m keyframe at 100 m, the same sign street after street); with a weak prior
+        (``ground_slope_sigma``). A rotation also moves points across the motion, a slope does
+        not, so they separate."""
+        cfg = self.config
+        a1, a2 = sys_.a1, sys_.a2
+        rel = ground - self._c_kf  # keyframe rays to the points (keyframe NED)
+        depth_kf = np.maximum(rel[:, 2], 1e-3)
+        q_n = -rel * (rel[:, 0] / depth_kf)[:, None]  # dX / d(slope north)
+        q_e = -rel * (rel[:, 1] / depth_kf)[:, None]  # dX / d(slope east)
+        a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1[:, :3], q_n)[:, None],
+                             -np.einsum("ij,ij->i", a1[:, :3], q_e)[:, None]], axis=1)
+        a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2[:, :3], q_n)[:, None],
+                             -np.einsum("ij,ij->i", a2[:, :3], q_e)[:, None]], axis=1)
+        lam = (cfg.flow_sigma_px / self.camera.fx_px) / cfg.ground_slope_sigma
+        prior = np.zeros((2, 6))
+        prior[0, 4] = prior[1, 5] = lam
+        return (dataclasses.replace(sys_, a1=a1, a2=a2, m=6, prior=prior),
+                np.concatenate([u, np.zeros(2)]))
+
+    def _reweighted_fit(self, sys_: _System, u: np.ndarray, inl: np.ndarray):
+        """Least squares on the inliers weighted by 1/depth, inliers re-selected until they settle
+        (at most 5 rounds with the above-ground cut, else 3); (u, inliers, normal matrix, residual
+        variance, rms px) or None. A point ahead of its ground prediction along the translation's
+        flow by more than ``above_ground_cut_px`` is off the ground and is no inlier."""
+        cfg = self.config
+        f = self.camera.fx_px
+        n = len(sys_.b1)
+        a_all = np.concatenate([sys_.a1, sys_.a2])  # (2n, m): both equations of every point
+        b_all = np.concatenate([sys_.b1, sys_.b2])
         cut = cfg.above_ground_cut_px
+        d_all = np.maximum(sys_.depth(u[:4] if sys_.m >= 4 else u), 1e-3)
         for _ in range(5 if cut > 0 else 3):
             if inl.sum() < 3:
                 return None
-            wgt = 1.0 / np.maximum(depth_of(u[:4] if m == 4 else u)[inl], 1e-3)
-            aa = np.concatenate([a1[inl] * wgt[:, None], a2[inl] * wgt[:, None]])
-            bb = np.concatenate([b1[inl] * wgt, b2[inl] * wgt])
-            if prior_rows is not None:
-                aa = np.concatenate([aa, prior_rows])
-                bb = np.concatenate([bb, np.zeros(2)])
-            ata1 = aa.T @ aa
-            if np.linalg.cond(ata1) > 1e12:
+            w_used = 1.0 / d_all
+            wgt = np.tile(inl * w_used, 2)  # 1/depth on inliers, 0 elsewhere
+            aw = a_all * wgt[:, None]
+            ata1 = aw.T @ aw
+            atb = aw.T @ (b_all * wgt)
+            if sys_.prior is not None:
+                ata1 = ata1 + sys_.prior.T @ sys_.prior
+            if _ill_conditioned(ata1):
                 return None
-            u = np.linalg.solve(ata1, aa.T @ bb)
-            d_all = np.maximum(depth_of(u[:4] if m == 4 else u), 1e-3)
-            e1 = (a1 @ u - b1) / d_all
-            e2 = (a2 @ u - b2) / d_all
+            u = np.linalg.solve(ata1, atb)
+            rows_inl = inl
+            d_all = np.maximum(sys_.depth(u[:4] if sys_.m >= 4 else u), 1e-3)
+            res = a_all @ u - b_all
+            e1, e2 = res[:n] / d_all, res[n:] / d_all
             err = f * np.sqrt(e1 * e1 + e2 * e2)
             new_inl = err < cfg.ransac_threshold_px
             if cut > 0:
                 # (e1, e2) is observed minus predicted (normalized). The flow the translation since
                 # the keyframe gives a ground point is -(a . dC) / depth; a point above the ground
                 # moves further along it (by flow * h / (depth - h)), a point on the ground does not.
-                d_c = u[:3] - self._c_kf
-                tf1 = -(a1[:, :3] @ d_c) / d_all
-                tf2 = -(a2[:, :3] @ d_c) / d_all
-                tf = np.sqrt(tf1 * tf1 + tf2 * tf2)
-                ahead = f * (e1 * tf1 + e2 * tf2) / np.maximum(tf, 1e-12)
-                new_inl &= ~((f * tf > cfg.above_ground_min_flow_px) & (ahead > cut))
+                tf = -(a_all[:, :3] @ (u[:3] - self._c_kf))
+                tf1, tf2 = tf[:n] / d_all, tf[n:] / d_all
+                tfn = np.sqrt(tf1 * tf1 + tf2 * tf2)
+                ahead = f * (e1 * tf1 + e2 * tf2) / np.maximum(tfn, 1e-12)
+                new_inl &= ~((f * tfn > cfg.above_ground_min_flow_px) & (ahead > cut))
             if (new_inl == inl).all():
                 break
             inl = new_inl
         if inl.sum() < 3:
             return None
-        res = (aa @ u - bb)
-        dof = max(1, len(bb) - len(u))
-        sigma2 = float(res @ res) / dof
-        cov = sigma2 * np.linalg.inv(ata1)
+        # Residual variance of the last fit: its inlier equations with its weights, and the prior.
+        r_fit = np.concatenate([(res[:n] * w_used)[rows_inl], (res[n:] * w_used)[rows_inl]])
+        n_rows = 2 * int(rows_inl.sum())
+        if sys_.prior is not None:
+            r_fit = np.concatenate([r_fit, sys_.prior @ u])
+            n_rows += 2
+        sigma2 = float(r_fit @ r_fit) / max(1, n_rows - len(u))
         rms_px = float(np.sqrt(np.mean(err[inl] ** 2)))
-        if m == 4:
-            delta = float(u[3])
-            if abs(delta) >= cfg.max_yaw_correction_rad:
-                return None
-            cd, sd = math.cos(delta), math.sin(delta)
-            c = np.array([cd * u[0] - sd * u[1], sd * u[0] + cd * u[1], u[2]])  # C = Rz(delta) C'
-        else:
-            delta = 0.0
-            c = u
-        return c, delta, inl, cov[:3, :3], rms_px
+        return u, inl, ata1, sigma2, rms_px
 
     # ---- the step -------------------------------------------------------------------------------
 
@@ -506,3 +542,32 @@ def _rz(yaw_rad: float) -> np.ndarray:
 def r3_of(r_cam_from_ned: np.ndarray) -> np.ndarray:
     """The optical axis in NED (third row of R_cam_from_ned): depth = r3 . (X - C)."""
     return r_cam_from_ned[2]
+
+
+@dataclass(frozen=True)
+class _System:
+    """The linear pinhole equations of :meth:`VisualOdometry._solve`, two per point (rows of a1, a2)."""
+
+    a1: np.ndarray  # (n, m)
+    a2: np.ndarray
+    b1: np.ndarray  # (n,)
+    b2: np.ndarray
+    ground_depth: np.ndarray  # (n,) r3 . X: depth of each point from a camera at the origin
+    r3: np.ndarray  # the optical axis in NED
+    w_depth: np.ndarray  # (n,) d(depth)/d(delta)
+    u_guess: np.ndarray  # the prediction, as unknowns
+    m: int  # unknowns: 3 (position), 4 (+ heading), 6 (+ ground slope)
+    prior: np.ndarray | None = None  # (2, m) prior rows (ground slope)
+
+    def depth(self, u: np.ndarray) -> np.ndarray:
+        """Depth of every point for unknowns ``u`` ((m,) or (g, m)): (n,) or (g, n)."""
+        d = self.ground_depth - np.asarray(u[..., :3] @ self.r3)[..., None]
+        if u.shape[-1] >= 4:
+            d = d + u[..., 3:4] * self.w_depth
+        return d
+
+
+def _ill_conditioned(ata: np.ndarray) -> bool:
+    """Condition number (2-norm) of the symmetric normal matrix above 1e12: degenerate geometry."""
+    ev = np.linalg.eigvalsh(ata)
+    return not ev[0] > 0 or ev[-1] / ev[0] > 1e12
