@@ -204,6 +204,7 @@ def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, t
     assert stamped > 1.0 and stamped > 5.0 * auto_off, (stamped, auto_off)
 
 
+@pytest.mark.xdist_group("closed_loop_yaw_source_6")  # a flight of its own: need not wait for the one above
 def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_true_one(paper):
     """EK3_SRC1_YAW=6: ArduPilot's heading comes from our estimates. Sent back the AHRS's own yaw
     (as before session 7), the estimate's heading and the autopilot's chased each other: the

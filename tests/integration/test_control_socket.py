@@ -185,6 +185,7 @@ def test_an_upload_is_refused_while_flying_and_stored_but_not_flown_with_force(w
     assert d.in_loop(lambda: d.service.pending) is None
 
 
+@pytest.mark.slow
 def test_concurrent_uploads_over_the_socket_leave_one_whole_mission_and_it_is_the_active_one(world):
     d, sock, state = world["daemon"], world["sock"], world["state"]
     reqs = [upload_request(world["a"])[1], upload_request(world["b"])[1]]

@@ -111,6 +111,7 @@ def _stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> int:
     return proc.returncode
 
 
+@pytest.mark.slow
 def test_daemon_process_waits_then_ready_then_watchdog_then_stopping(tmp_path, listener):
     port = free_udp_port()
     cfg = _write_flight_files(tmp_path, port)
@@ -238,6 +239,7 @@ class StubNav:
     complete = False
 
 
+@pytest.mark.slow
 def test_a_blocked_main_loop_stops_the_watchdog_while_other_threads_run(listener):
     mission = Mission(name="wedge", altitude_m=100.0, waypoints=(Waypoint("a", 10.0, 0.0),),
                       origin=Origin(56.469, 84.948, 120.0))

@@ -78,6 +78,7 @@ def test_process_answers_and_stops_on_sigterm(tmp_path):
     assert "fake autopilot link" in log and "fake autopilot stopped" in log
 
 
+@pytest.mark.slow
 def test_process_stops_on_sigint(tmp_path):
     with fake_process(tmp_path) as fp:
         fp.proc.send_signal(signal.SIGINT)
@@ -92,6 +93,7 @@ def test_duration_option_ends_the_run(tmp_path):
     assert proc.returncode == 0
 
 
+@pytest.mark.slow
 def test_tcpin_link(tmp_path):
     port = free_tcp_port()
     args = [sys.executable, "-m", "streetnavd", "fake-autopilot", "--listen", f"tcpin:127.0.0.1:{port}"]
@@ -127,6 +129,7 @@ def test_udpout_link_sends_to_a_listener():
         listener.close()
 
 
+@pytest.mark.slow
 def test_signing_options_as_a_process(tmp_path):
     key_file = tmp_path / "key.txt"
     key_file.write_text("process passphrase\n")

@@ -157,6 +157,7 @@ def test_body_frame_velocity_is_relative_to_heading(lockstep):
     assert abs(vn) < 0.1
 
 
+@pytest.mark.slow
 def test_position_target_is_flown_and_does_not_expire(lockstep):
     each = _airborne(lockstep)
     _position(lockstep, 20.0, 10.0, -15.0)
@@ -365,6 +366,7 @@ def test_do_reposition_command_int_flies_to_a_location(lockstep):
 
 
 @pytest.mark.parametrize("guid_options", [0, 16])
+@pytest.mark.slow
 def test_guided_velocity_holds_the_integrated_position_target_unless_guid_options_bit_4(lockstep_factory,
                                                                                        guid_options):
     """ArduCopter GUIDED integrates the velocity target into a position target and holds the EKF's

@@ -120,11 +120,13 @@ def _fuzz_file(load, original: Path, out: Path, n: int, seed: int) -> Counter:
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.name)
+@pytest.mark.slow
 def test_mutated_configs_load_or_are_refused_with_input_error(tmp_path, config):
     outcomes = _fuzz_file(load_config, config, tmp_path / "mutated.yaml", n=250, seed=sum(config.name.encode()))
     assert outcomes["refused"] > 60 and outcomes["loaded"] > 10, outcomes
 
 
+@pytest.mark.slow
 def test_mutated_missions_load_or_are_refused_with_input_error(tmp_path, paper):
     src = paper.mission.source
     assert src is not None and src.exists()

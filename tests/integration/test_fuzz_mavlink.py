@@ -25,6 +25,7 @@ from tests.integration.test_safety import MISSION, fly, make_bench, received
 MAV = dialect_module()
 
 
+@pytest.mark.slow
 def test_parser_and_daemon_handling_survive_10k_fuzzed_datagrams():
     handle, link = daemon_handler()
     try:
@@ -95,6 +96,7 @@ def handler():
 @given(frame=st.sampled_from(_FRAMES), edits=st.lists(st.tuples(st.integers(0, 300), st.integers(0, 255)),
                                                      max_size=6),
        cut=st.integers(0, 300), junk=st.binary(max_size=64))
+@pytest.mark.slow
 def test_hypothesis_mutations_never_raise(handler, frame, edits, cut, junk):
     b = bytearray(frame)
     for i, v in edits:
@@ -111,6 +113,7 @@ STORM_KEY = key_from_passphrase("flying storm")
 
 
 @pytest.mark.parametrize("storm", ["line noise", "forgeries, signed link"])
+@pytest.mark.slow
 def test_a_flying_daemon_under_a_storm_keeps_flying_and_its_logs_and_mission_survive(tmp_path, storm):
     """Line noise (broken frames, other systems' frames) on a plain link; forgeries (frames as the
     autopilot, CRC fixed, arbitrary values) on a signed link: unsigned, such frames *are* the

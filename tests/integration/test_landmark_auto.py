@@ -21,12 +21,20 @@ from streetnavd.mission import load_mission
 PATH = "0,0:-45,-2:-60,57:-62,96:-64,132"
 
 
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory) -> Path:
+    """``world --seed 0 --no-scenario --map-gap none``, once for both tests (they only read it).
+
+    The flight day's own image as the map: these tests are of the pipeline (world -> landmark make
+    -> sim --mission); matching across a map gap is issue 17's (tests/unit/test_map_gap.py)."""
+    out = tmp_path_factory.mktemp("landmark-auto") / "world"
+    assert main(["world", "--seed", "0", "--out", str(out), "--no-scenario", "--map-gap", "none"]) == 0
+    return out
+
+
 @pytest.mark.slow
-def test_auto_landmarks_fly_in_sim(tmp_path: Path, capsys):
-    world_dir, out = tmp_path / "world", tmp_path / "mission"
-    # The flight day's own image as the map: this test is of the pipeline (world -> landmark make
-    # -> sim --mission); matching across a map gap is issue 17's (tests/unit/test_map_gap.py).
-    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario", "--map-gap", "none"]) == 0
+def test_auto_landmarks_fly_in_sim(world_dir: Path, tmp_path: Path, capsys):
+    out = tmp_path / "mission"
     meta = json.loads((world_dir / "orthophoto.json").read_text())
     origin = "{lat_deg!r},{lon_deg!r},{alt_m!r}".format(**meta["origin"])
     tif = world_dir / "orthophoto.tif"
@@ -89,11 +97,8 @@ waypoints:
 
 
 @pytest.mark.slow
-def test_start_template_from_landmark_make_fixes_the_climb_in_sim(tmp_path: Path, capsys):
-    world_dir, out = tmp_path / "world", tmp_path / "mission"
-    # The flight day's own image as the map: this test is of the pipeline (world -> landmark make
-    # -> sim --mission); matching across a map gap is issue 17's (tests/unit/test_map_gap.py).
-    assert main(["world", "--seed", "0", "--out", str(world_dir), "--no-scenario", "--map-gap", "none"]) == 0
+def test_start_template_from_landmark_make_fixes_the_climb_in_sim(world_dir: Path, tmp_path: Path, capsys):
+    out = tmp_path / "mission"
     meta = json.loads((world_dir / "orthophoto.json").read_text())
     ortho_args = [str(world_dir / "orthophoto.png"), "--gsd-m-px", str(meta["gsd_m_px"]), "--origin-px",
                   ",".join(str(v) for v in meta["origin_px"])]

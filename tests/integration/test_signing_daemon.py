@@ -162,6 +162,7 @@ def test_the_daemon_keeps_its_signing_timestamp_near_the_wall_clock(signed_bench
     assert bench.ap.counters()["link_signature_rejected"] == 0  # and the autopilot still accepts it
 
 
+@pytest.mark.slow
 def test_a_signed_closed_loop_completes_a_short_mission(paper):
     from streetnavd.simulation import SimOptions, run_simulation
 

@@ -101,6 +101,7 @@ def fake_autopilot(tmp_path):
             proc.wait(5)
 
 
+@pytest.mark.slow
 def test_daemon_tlog_holds_its_estimates_and_setpoints_on_the_flights_clock(tmp_path, fake_autopilot):
     mission = Mission(name="tlog-test", altitude_m=5.0, waypoints=(Waypoint("a", 200.0, 0.0),),
                       origin=Origin(56.4690, 84.9480, 120.0))

@@ -18,6 +18,8 @@ import pytest
 from streetnavd.camera.faulty import CameraFault
 from streetnavd.simulation import SimOptions, run_simulation
 
+pytestmark = pytest.mark.slow
+
 #: Mid-leg wp1 -> wp2 on the fitted ArduCopter dynamics (seed 0), 6 s: from 7-8 m/s the stop takes
 #: 1 s (VO lost) + the 3 m/s^2 ramp + the vehicle's lag, so a 4 s fog ended before the hold.
 FOG_S = (62.0, 68.0)

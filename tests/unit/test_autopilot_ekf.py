@@ -445,6 +445,7 @@ def test_a_perfect_position_keeps_the_tilt_through_3_m_s2_manoeuvres():
     assert np.degrees(np.max(np.abs(err))) < 0.1
 
 
+@pytest.mark.slow
 def test_a_wandering_position_is_partly_explained_as_tilt_less_so_with_more_measurement_noise():
     """EKF3's loop: the filter explains a 1 m wander (tau 6 s) of the external position partly as tilt,
     the more the more it trusts the position (VISO_POS_M_NSE). The scalar [p, v, tilt] experiment with

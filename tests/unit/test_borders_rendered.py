@@ -102,6 +102,7 @@ def _is_true_kerb_pair(paper, cam, i, pose, fa) -> bool:
     return which[0] != which[1]
 
 
+@pytest.mark.slow
 def test_algorithm1_finds_the_kerbs_of_the_landmark_street_at_many_yaws(paper, rendered_alignments):
     cam, cases = rendered_alignments
     found = [(i, pose, fa) for i, pose, fa in cases if fa.borders is not None and fa.borders.ok]
@@ -114,6 +115,7 @@ def test_algorithm1_finds_the_kerbs_of_the_landmark_street_at_many_yaws(paper, r
     assert correct >= 0.9 * len(found), f"only {correct} of {len(found)} found pairs are the true kerbs: {wrong}"
 
 
+@pytest.mark.slow
 def test_eq3_angle_within_half_a_degree_and_scale_within_2_percent(paper, rendered_alignments):
     cam, cases = rendered_alignments
     rows = []  # (true kerb pair?, |psi error| deg, |scale error|)

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from streetnavd.recording import Recording
 
 
@@ -43,12 +45,14 @@ def test_bad_camera_size_is_a_usage_error():
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
 
 
+@pytest.mark.slow
 def test_bad_replay_latency_is_a_usage_error(tmp_path):
     for bad in ("fast", "nan", "inf", "-5000", "1e6"):
         r = _run("replay", str(tmp_path), "--camera-latency-ms", bad, "--out", str(tmp_path / "t.csv"))
         assert r.returncode == 2 and "must be auto or a number of ms in -1000..5000" in r.stderr, bad
 
 
+@pytest.mark.slow
 def test_bad_seeds_and_output_paths_are_usage_errors(tmp_path):
     a_file = tmp_path / "f.txt"
     a_file.write_text("x")
@@ -63,10 +67,11 @@ def test_bad_seeds_and_output_paths_are_usage_errors(tmp_path):
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
 
 
-def test_sim_flyover_writes_a_replayable_recording(tmp_path):
-    out = tmp_path / "rec"
-    report = tmp_path / "report.json"
-    r = _run("sim", "--flyover", "--record", str(out), "--frame-rate-hz", "2", "--report", str(report), cwd=tmp_path)
+@pytest.mark.slow
+def test_sim_flyover_writes_a_replayable_recording(flyover_2hz):
+    # ``sim --flyover --record REC --frame-rate-hz 2 --report REPORT`` as a process (tests/unit/conftest.py;
+    # test_replay_exit replays the same recording).
+    r, out, report = flyover_2hz, flyover_2hz.record, flyover_2hz.report
     assert r.returncode == 0, r.stderr
     assert "flew 425 m" in r.stdout
     rec = Recording(out)

@@ -132,6 +132,7 @@ def test_only_the_stored_version_and_the_one_before_it_are_kept(tmp_path):
     assert store.current_version() == versions[-1]
 
 
+@pytest.mark.slow
 def test_concurrent_uploads_leave_one_whole_mission_never_a_mix(tmp_path):
     """Six threads store two different missions 36 times while two readers keep loading the stored one."""
     sources = [write_mission_dir(tmp_path / "a", "alpha", seed=10, n_waypoints=3),

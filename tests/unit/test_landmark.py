@@ -25,8 +25,10 @@ from streetnavd.core.landmark import (
     separate_peak,
 )
 from streetnavd.core.vision_geometry import level_from_cam
+from streetnavd.sim.map_gap import MapCapture
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.scenarios import build_scenario
+from tests.conftest import cached_world
 
 ALT_M = 100.0
 PRED_SIGMA_M = 2.0
@@ -77,6 +79,7 @@ def _error_m(fix, pose) -> float:
     return math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m)
 
 
+@pytest.mark.slow
 def test_fixes_within_20_m_at_any_yaw_are_within_0_3_m(paper, setup):
     _cam, matchers, rend = setup
     rng = np.random.default_rng(41)
@@ -215,9 +218,11 @@ def test_look_alike_intersections_are_rejected(paper, setup):
 def map_capture(request, paper):
     """The paper scenario with its templates cut from another capture of the city (sim/map_gap.py):
     the frames still show the flight day."""
+    cached_world(paper.world.config, MapCapture.for_gap(request.param, 0))  # made once for every xdist worker
     return build_scenario("paper", 0, world=paper.world, map_gap=request.param)
 
 
+@pytest.mark.slow
 def test_the_same_place_in_another_capture_is_accepted(map_capture, setup):
     """A real map is another capture: other sun and shadows, parked cars, season, tone, a 0.25-0.3
     m/px JPEG (and for years, new and demolished buildings, a non-true ortho). The same place must
@@ -241,6 +246,7 @@ def test_the_same_place_in_another_capture_is_accepted(map_capture, setup):
     assert max(errors) < 0.5
 
 
+@pytest.mark.slow
 def test_a_look_alike_place_is_refused_across_the_gap(map_capture, setup):
     """Map-capture templates against frames over other intersections with a street of the same
     width, presented as the landmark (as test_look_alike_intersections_are_rejected)."""
@@ -331,6 +337,7 @@ def test_second_peak_needs_a_valley():
     assert separate_peak(two, 20, 10, 4)[0] == pytest.approx(0.9, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_fixes_along_the_flight_with_alignment_reuse_and_look_alikes_after_it(paper, setup):
     """The scripted flight through all 7 waypoints at 5 Hz, every frame within 20 m matched.
 

@@ -23,6 +23,7 @@ def worlds():
     return flight, maps
 
 
+@pytest.mark.slow
 def test_the_flight_day_is_the_same_city_with_or_without_maps(worlds):
     flight, maps = worlds
     again = generate_world(CFG)
@@ -41,6 +42,7 @@ def test_none_is_no_gap_and_unknown_gaps_are_refused():
 
 
 @pytest.mark.parametrize("gap", ["weeks", "season", "years"])
+@pytest.mark.slow
 def test_parked_cars_and_sun_differ(worlds, gap):
     flight, maps = worlds
     m, cap = maps[gap], MapCapture.for_gap(gap, CFG.seed)
@@ -55,6 +57,7 @@ def test_parked_cars_and_sun_differ(worlds, gap):
 
 
 @pytest.mark.parametrize("gap", ["weeks", "season", "years"])
+@pytest.mark.slow
 def test_the_map_has_its_own_resolution(worlds, gap):
     flight, maps = worlds
     def fine_energy(img):
@@ -64,6 +67,7 @@ def test_the_map_has_its_own_resolution(worlds, gap):
     assert fine_energy(maps[gap].ortho_bgr) < 0.5 * fine_energy(flight.ortho_bgr)
 
 
+@pytest.mark.slow
 def test_seasons_change_canopies(worlds):
     flight, maps = worlds
     cap = MapCapture.for_gap("season", CFG.seed)
@@ -74,6 +78,7 @@ def test_seasons_change_canopies(worlds):
     assert maps["weeks"].material[flight.material == TREE].tolist().count(TREE) > 0.95 * (flight.material == TREE).sum()
 
 
+@pytest.mark.slow
 def test_years_change_buildings_and_lean_roofs(worlds):
     flight, maps = worlds
     yrs = maps["years"]
@@ -87,6 +92,7 @@ def test_years_change_buildings_and_lean_roofs(worlds):
     assert MapCapture.for_gap("years", CFG.seed).survey_alt_m is not None
 
 
+@pytest.mark.slow
 def test_the_same_junction_correlates_less_across_the_gap(worlds):
     flight, maps = worlds
     inter = max(flight.intersections, key=lambda x: -math.hypot(x.north_m, x.east_m))

@@ -67,6 +67,7 @@ def _rate(ortho) -> tuple:
             [score_point(g, r, n, e, MAIN_ROAD_WIDTH_M) for n, e in MID_BLOCK])
 
 
+@pytest.mark.slow
 def test_a_t_junction_rates_well_and_mid_block_stretches_poorly(real_map):
     junction, mids = _rate(real_map)
     # Measured: junction 1.00 (kerbs found in all nine placements, the shorter 11.9 m; 14.8 m of kerb
@@ -85,6 +86,7 @@ def test_a_t_junction_rates_well_and_mid_block_stretches_poorly(real_map):
     assert junction.total - max(s.total for s in mids) >= 0.6
 
 
+@pytest.mark.slow
 def test_the_same_places_rate_the_same_on_the_flight_days_orthophoto():
     # Another capture (autumn, diffuse light, other cars): the rating does not rest on the map's shadows.
     junction, mids = _rate(_load(FLIGHT_DAY))

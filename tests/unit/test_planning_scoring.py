@@ -110,6 +110,7 @@ def test_a_look_alike_nearby_lowers_the_score(scene):
     assert after.total < GOOD_SCORE <= before.total
 
 
+@pytest.mark.slow
 def test_suggest_finds_the_intersection_near_a_bad_point(scene):
     img, raster = scene
     n, e = 12.0, -12.0  # on a roof corner, 17 m from the junction
@@ -156,6 +157,7 @@ def test_junction_map_peaks_at_the_crossing(scene):
     assert math.hypot(n, e) < 2.0, (n, e)
 
 
+@pytest.mark.slow
 def test_auto_from_imagery_picks_the_junction_on_the_route(scene):
     from streetnavd.planning.search import pick_along_path
 

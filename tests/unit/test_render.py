@@ -185,6 +185,7 @@ def test_lens_distortion_moves_points_as_the_model_says(marker_world):
     assert got is not None and np.linalg.norm(got - uv) < 1.0
 
 
+@pytest.mark.slow
 def test_same_seed_same_world_and_frames_other_seed_differs():
     cfg = WorldConfig(seed=11, half_extent_m=70.0, center_north_m=0.0, center_east_m=0.0)
     a, b = generate_world(cfg), generate_world(cfg)

@@ -16,13 +16,15 @@ import pytest
 from streetnavd.cli import main
 from streetnavd.recording import Recording
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
-def flyover(tmp_path_factory) -> Path:
-    """A sim flyover at 2 Hz: the recorded aircraft flies the mission and stops over its last waypoint."""
-    out = tmp_path_factory.mktemp("replay-exit") / "rec"
-    assert main(["sim", "--flyover", "--record", str(out), "--frame-rate-hz", "2"]) == 0
-    return out
+def flyover(flyover_2hz) -> Path:
+    """A sim flyover at 2 Hz: the recorded aircraft flies the mission and stops over its last waypoint
+    (``sim --flyover --record REC --frame-rate-hz 2``, shared with test_cli: tests/unit/conftest.py)."""
+    assert flyover_2hz.returncode == 0, flyover_2hz.stderr
+    return flyover_2hz.record
 
 
 def _replay(rec: Path, tmp: Path, capsys) -> tuple[int, dict | None, str, str]:

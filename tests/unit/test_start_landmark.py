@@ -19,6 +19,8 @@ from streetnavd.mission import load_mission, write_mission
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.scenarios import START_TEMPLATE_PX, build_scenario
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def seed1(tmp_path_factory):

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from streetnavd.sim.stress import CATEGORIES, StressCampaign, occluded
 
 
+@pytest.mark.slow
 def test_no_wrong_fix_in_a_stress_campaign(paper):
     rep = StressCampaign(paper).run(8, seed=5)
     print("\n" + "\n".join(rep.lines()))

@@ -58,6 +58,7 @@ def _monte_carlo(model: TiltDynamicsModel, axes: int = 8, duration_s: float = 80
 
 
 @pytest.mark.parametrize(("gust", "noise"), [(0.0, 0.05), (0.7, 0.05)])
+@pytest.mark.slow
 def test_bound_matches_monte_carlo(gust, noise):
     model = _model(gust, noise)
     bound = stationary_bias_error(model)
@@ -65,6 +66,7 @@ def test_bound_matches_monte_carlo(gust, noise):
     assert measured == pytest.approx(bound, rel=0.12)
 
 
+@pytest.mark.slow  # the two Monte Carlo runs of test_bound_matches_monte_carlo (cached if it ran first)
 def test_calm_air_measures_the_tilt_gusts_hide_it():
     prior = AhrsErrorConfig().roll_pitch_bias_std_rad
     calm = _monte_carlo(_model(0.0, 0.05))

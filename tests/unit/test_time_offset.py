@@ -74,6 +74,7 @@ def test_the_rotation_shift_is_where_a_far_ground_point_moves_in_the_image():
 
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.07, 0.12])
+@pytest.mark.slow
 def test_the_latency_is_measured_from_the_vibration(world0, latency_s):
     est, used = _fly(world0, latency_s)
     truth = latency_s + JITTER_S / 2.0
