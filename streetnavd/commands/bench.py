@@ -36,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=seed, default=0, help="world and scenario seed")
     parser.add_argument("--json", action="store_true", help="print one JSON object (FORMATS.md section 6)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
-                        help="also profile the timed loop (cProfile) and print its top N functions to stderr")
+                        help="also profile the frame's stages (cProfile: camera timing, VO, landmark; not the "
+                             "street heading) and print their top N functions to stderr")
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -126,14 +127,14 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
     vo_ms, lm_ms, frame_ms, street_ms, timing_ms = [], [], [], [], []
     vo_ok = lm_tried = lm_accepted = street_ok = 0
     t_offset = samples[0].t_s
-    if profiler is not None:
-        profiler.enable()
     for k, (s, img) in enumerate(zip(samples, images, strict=True)):
         p = s.pose
         roll, pitch = p.roll_rad + bias_rp, p.pitch_rad + bias_rp
         yaw, alt = p.yaw_rad + bias_yaw, p.alt_m + bias_alt
         t_s = k / RATE_HZ + t_offset  # monotonic even where the sample list wraps around
         history.add(t_s, roll, pitch, yaw)
+        if profiler is not None:
+            profiler.enable()
         tt = time.perf_counter()
         timing.observe(img, t_s, lambda t: history.at_many(t, timing.config.attitude_smoothing))
         t0 = time.perf_counter()
@@ -153,6 +154,8 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
             lm_tried += 1
             lm_accepted += fix.accepted
             total += t3 - t2
+        if profiler is not None:
+            profiler.disable()
         frame_ms.append(1e3 * total)
         if street is not None:
             e = rng.normal(0.0, 1.5, 2)
@@ -161,8 +164,6 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
                                 p.east_m + e[1], 1.5)
             street_ms.append(1e3 * (time.perf_counter() - t4))
             street_ok += sh.ok
-    if profiler is not None:
-        profiler.disable()
     return {
         "size": f"{width}x{height}",
         "frames": len(frame_ms),
