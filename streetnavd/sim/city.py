@@ -475,7 +475,13 @@ def generate_world(config: WorldConfig = WorldConfig(), capture: MapCapture | No
         _paint_tree(paint, rng, center, radius, top_m, cap, crng)
 
     # --- texture, shadows ---
-    _add_texture(rng, bgr, material)
+    if crng is None:
+        _add_texture(rng, bgr, material)
+    else:
+        # The map's texture is its own draw; the flight day's stream advances as it does there, so
+        # that the draws after it (the sun) are the flight day's.
+        _add_texture(rng, bgr.copy(), material)
+        _add_texture(crng, bgr, material)
     sun_el = config.sun_elevation_deg if config.sun_elevation_deg is not None else float(rng.uniform(35, 60))
     sun_az = config.sun_azimuth_deg if config.sun_azimuth_deg is not None else float(rng.uniform(0, 360))
     if cap is not None:

@@ -4,11 +4,14 @@ of the same city than the one the camera sees.
 A :class:`MapCapture` says how that other capture differs, drawn per seed within the ranges of a
 named gap:
 
+- every gap: the surfaces' fine texture (grain of asphalt and lawns, leaf clumps, stains) is the map's own
+  draw, not the flight day's (a surface is never imaged twice alike);
 - ``weeks``: parked cars moved, removed or added (40 % or more), moving cars elsewhere; the sun 30-90 deg
   round and 10-25 deg higher or lower (shadows move and change length); another tone curve and contrast
   (gamma 0.8-1.25); the map made at 0.25-0.3 m/px, resampled, JPEG quality 70-80;
-- ``season``: ``weeks``, plus tree canopies 20-30 % larger or smaller in another tone (leaf-off shows the
-  ground below), grass and parks in other tones, road markings worn or repainted;
+- ``season``: ``weeks``, plus most parked cars changed (75-95 %: on the OrthoLoC pair, a summer map and
+  an autumn flight, hardly a car is where it was), tree canopies 20-30 % larger or smaller in another
+  tone (leaf-off shows the ground below), grass and parks in other tones, road markings worn or repainted;
 - ``years``: ``season``, plus buildings added and removed, streets resurfaced (another tone, the markings
   moved), and a non-true orthophoto: roofs, trees and cars leaning away from the survey frames' nadirs
   by height x tan(view angle);
@@ -29,8 +32,9 @@ import numpy as np
 
 GAPS = ("none", "weeks", "season", "years")
 DEFAULT_MAP_GAP = "season"
-#: Part of the map cache key: bump when the capture's drawing changes.
-MAP_FORMAT_VERSION = 1
+#: Part of the map cache key: bump when the capture's drawing changes. 2: the map's own texture,
+#: season and years change 75-95 % of the parked cars.
+MAP_FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,7 @@ class MapCapture:
         if gap in ("season", "years"):
             leaf_off = bool(rng.random() < 0.5)
             kw.update(
+                cars_changed=float(rng.uniform(0.75, 0.95)),
                 canopy_scale=float(1.0 + (-1.0 if leaf_off else 1.0) * rng.uniform(0.2, 0.3)),
                 canopy_tone_bgr=((70, 95, 105) if leaf_off else (45, 110, 60)),
                 canopy_see_through=float(rng.uniform(0.35, 0.6)) if leaf_off else 0.0,
