@@ -448,6 +448,14 @@ class DaemonCore:
             self.ground_samples.append((now_s, att.roll_rad, att.pitch_rad, att.yaw_rad, st.alt_m))
             del self.ground_samples[:-400]  # the last 20 s at the start are enough
 
+    def _start_uncertainty(self, t_s: float, alt_m: float) -> None:
+        """The navigator starts as uncertain as the static estimate it takes over from: the climb's
+        drift before it (e.g. seed 3: 4.8 m by 34 m up, where a 0.5 m start sigma kept the take-off
+        template's search window at 2 m and no fix came)."""
+        start = getattr(self.navigator, "start_uncertainty", None)
+        if start is not None and self._liftoff_s is not None:
+            start(self._static_variance_m2(t_s, alt_m))
+
     def _calibrate_heading(self) -> None:
         """A mission that gives the start heading calibrates the AHRS heading offset (see Mission)."""
         calibrate = getattr(self.navigator, "calibrate_heading", None)
@@ -530,13 +538,18 @@ class DaemonCore:
                         and alt >= self.s.vo_start_alt_m)
             if not (flying_mission or climbing):
                 return None
-            if not self._camera_timing_ready(frame.t_s):
+            # In the climb the vehicle hardly moves or turns: a latency off by tens of ms costs
+            # centimetres, while every second the navigator waits is drift nothing measures (seed 3:
+            # 4.8 m by the time the latency was trusted, 14 m above vo_start_alt_m). The mission
+            # itself waits for it.
+            if not climbing and not self._camera_timing_ready(frame.t_s):
                 self.counters.frames_waiting_for_camera_timing += 1
                 return None
             if not self._heading_settled():
                 return None  # refused: never navigate on a heading that would run away
             self._nav_started = True
             self._calibrate_heading()
+            self._start_uncertainty(t_exp, alt)
         self._verdict = verdict
         if not verdict.usable:
             return None  # never navigate on a broken or repeated frame

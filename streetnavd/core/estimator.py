@@ -94,6 +94,14 @@ class PositionEstimator:
     def position_ne(self) -> np.ndarray:
         return np.array([self.north_m, self.east_m])
 
+    def widen(self, variance_m2: float) -> None:
+        """At least ``variance_m2`` (per axis) of position uncertainty: what nothing measured before."""
+        v = float(variance_m2)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"variance must be positive, got {variance_m2}")
+        grow = max(0.0, v - float(min(self.cov_m2[0, 0], self.cov_m2[1, 1])))
+        self.cov_m2 = self.cov_m2 + np.eye(2) * grow
+
     def predict_vo(self, delta_ne_m: np.ndarray, cov_ne_m2: np.ndarray, t_s: float) -> None:
         """Process step from a VO increment (already in NED with the corrected yaw)."""
         dt = self._dt(t_s)

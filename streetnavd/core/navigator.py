@@ -420,6 +420,13 @@ class Navigator:
         out["landmark_heading_only_frames"] = sum(s.heading_only for s in self.landmark_stats)
         return out
 
+    def start_uncertainty(self, variance_m2: float) -> None:
+        """The navigator starts in the climb: the drift before it (m^2 per axis) was never measured.
+
+        The estimate starts at the mission's start point; the take-off template's search window
+        (3 sigma) must cover where the wind has carried the vehicle since it left the ground."""
+        self.estimator.widen(variance_m2)
+
     def calibrate_heading(self, ground_ahrs_yaws_rad: list[float]) -> float | None:
         """AHRS headings read while the vehicle sat at the start -> the heading offset.
 
