@@ -111,12 +111,15 @@ class LandmarkConfig:
     scale_tol: float = 0.08  # |s_est / s_baro - 1|
     # Also correlate at the baro scale when Eq. 3 is this far from it and its own peak is weak.
     second_scale_above: float = 0.02
-    #: Calibrated across the map gap (tools/calibrate_gates.py --seeds 0 --trials 30 --map-gap
-    #: season: the stress campaign's frames against map-capture templates, every gate open): true
-    #: matches (within 1.5 m) score p5 0.66, p50 0.80; wrong ones (beyond 3 m: look-alike places,
-    #: far from any landmark) at most 0.41. With intensity the two overlapped (true p5 0.57, wrong
-    #: max 0.74). The bar sits between, 0.14 above the worst wrong match.
-    min_score: float = 0.55  # the appearance's peak (after refinement)
+    #: Calibrated on both a simulated and a real map gap, every gate open: tools/calibrate_gates.py
+    #: --seeds 0-2 --trials 30 --map-gap season (map format 2: the map's own texture) gives true
+    #: matches (within 1.5 m) p5 0.34, p50 0.58 and wrong ones (beyond 3 m: look-alike places, far
+    #: from any landmark) at most 0.44; tools/calibrate_real.py --trials 250 (the OrthoLoC pair:
+    #: frames rendered from the flight day's tile, templates from the survey map) true p5 0.23,
+    #: p50 0.40, look-alikes along the same road at most 0.38. The bar is 0.04 above the worst
+    #: wrong match of either (0.55 before, calibrated on the simulator's gentler map format 1,
+    #: accepted 4 % of the real true matches; 0.48 accepts 19 % of them, 47 % of the simulated).
+    min_score: float = 0.48  # the appearance's peak (after refinement)
     max_second_ratio: float = 0.9  # separate second peak / main peak
     #: ... unless, both refined, the main peak fits far better: 1 - NCC is the share of the
     #: template's energy a match leaves unexplained, so a second peak leaving this many times
