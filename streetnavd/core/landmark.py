@@ -120,7 +120,10 @@ class LandmarkConfig:
     #: wrong match of either (0.55 before, calibrated on the simulator's gentler map format 1,
     #: accepted 4 % of the real true matches; 0.48 accepts 19 % of them, 47 % of the simulated).
     min_score: float = 0.48  # the appearance's peak (after refinement)
-    max_second_ratio: float = 0.9  # separate second peak / main peak
+    #: With the bar that low a crisp map (``--map-gap none``: templates cut from the very image) lets
+    #: look-alike crossings through on uniqueness alone: seed 0's stress campaign, 0.49-0.54 at
+    #: second/main 0.86-0.88, 280-400 m off. At 0.8 none passes; true matches lose 1 % (both gaps).
+    max_second_ratio: float = 0.8  # separate second peak / main peak
     #: ... unless, both refined, the main peak fits far better: 1 - NCC is the share of the
     #: template's energy a match leaves unexplained, so a second peak leaving this many times
     #: more of it is no rival, however close the raw scores were as a ratio (seed 7's wp5, a

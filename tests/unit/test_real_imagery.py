@@ -103,9 +103,10 @@ def fly_along_main_road(real_map, flight_day, config: LandmarkConfig, seed: int 
     return accepted, outcomes
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17 (a): the true place scores 0.51 (median) on these frames, "
-                   "below min_score 0.55, which was calibrated on the simulated map gap only")
 def test_a_flight_over_the_flight_day_gets_fixes_from_map_templates(real_map, flight_day):
+    # Measured (seeds 0-3 of this flight): 52-57 fixes, every frame with the template in view,
+    # scores median 0.51 (at min_score 0.55, calibrated on the simulator alone: none), the worst
+    # error 0.57-0.94 m: the AHRS tilt bias (0.47 m) and the tiles' co-registration (0.15 m).
     accepted, outcomes = fly_along_main_road(real_map, flight_day, LandmarkConfig())
     errors = [math.hypot(f.north_m - p.north_m, f.east_m - p.east_m) for f, p in accepted]
     summary = {r: outcomes.count(r) for r in set(outcomes)}
