@@ -538,11 +538,11 @@ class DaemonCore:
                         and alt >= self.s.vo_start_alt_m)
             if not (flying_mission or climbing):
                 return None
-            # In the climb the vehicle hardly moves or turns: a latency off by tens of ms costs
-            # centimetres, while every second the navigator waits is drift nothing measures (seed 3:
-            # 4.8 m by the time the latency was trusted, 14 m above vo_start_alt_m). The mission
-            # itself waits for it.
-            if not climbing and not self._camera_timing_ready(frame.t_s):
+            # Also in the climb, although every second it waits is drift nothing measures (seed 3:
+            # 4.8 m by the time the latency was trusted, 14 m above vo_start_alt_m): started at once,
+            # VO at 20-35 m on attitudes a latency off under 7 deg of vibration ran away on seed 5
+            # (21 m by the end of the climb, rms 12.8 m; seeds 2-4 gained 2-3 m of max error).
+            if not self._camera_timing_ready(frame.t_s):
                 self.counters.frames_waiting_for_camera_timing += 1
                 return None
             if not self._heading_settled():

@@ -211,7 +211,7 @@ def test_b_the_frame_levelled_through_its_pose_lands_on_the_flight_days_orthopho
 @pytest.mark.xfail(strict=True, reason="issue 17 (b) not met: at the place the planner rates best in the real "
                    "frame's view (12.55, 30.0; 0.61) no fix is accepted and, with every gate open, the "
                    "correlation is 5-7 m off; where it does find the place (e.g. 12.7, -46.0) it scores "
-                   "0.26-0.35, below the 0.45 gate that keeps look-alike places out")
+                   "0.26-0.35, below the 0.48 gate that keeps look-alike places out")
 def test_b_the_real_frame_gives_an_accepted_fix_within_2_m(real_map, real_frame):
     place, _rating, fixes, pose = _locate_real_frame(real_map, real_frame, LandmarkConfig())
     errors = [math.hypot(f.north_m - pose.north_m, f.east_m - pose.east_m) for f in fixes if f.accepted]
