@@ -187,6 +187,8 @@ class DaemonCore:
         self._nav_started = False
         self._last_static_s: float | None = None
         self._liftoff_s: float | None = None  # when the climb left liftoff_alt_m (static estimates)
+        #: The navigator's position variance when it started in the climb (m^2 per axis), or None.
+        self.start_variance_m2: float | None = None
         #: (t, roll, pitch, yaw, alt) AHRS/baro samples while sitting at the start (heading calibration).
         self.ground_samples: list[tuple[float, float, float, float, float]] = []
         cam = getattr(navigator, "camera", None)
@@ -454,7 +456,8 @@ class DaemonCore:
         template's search window at 2 m and no fix came)."""
         start = getattr(self.navigator, "start_uncertainty", None)
         if start is not None and self._liftoff_s is not None:
-            start(self._static_variance_m2(t_s, alt_m))
+            self.start_variance_m2 = self._static_variance_m2(t_s, alt_m)
+            start(self.start_variance_m2)
 
     def _calibrate_heading(self) -> None:
         """A mission that gives the start heading calibrates the AHRS heading offset (see Mission)."""

@@ -15,6 +15,7 @@ GLOBAL_POSITION_INT.relative_alt (or ALTITUDE.altitude_relative) for altitude.
 from __future__ import annotations
 
 import csv
+import json
 import math
 import shutil
 from collections.abc import Iterator
@@ -33,6 +34,8 @@ from streetnavd.schema import Checker, load_yaml_file
 
 _log = get_logger("streetnavd.recording")
 
+#: Optional: the navigator's start (see RecordingWriter.set_start_variance).
+NAVIGATOR_FILE = "navigator.json"
 FRAMES_HEADER = ["t_s", "file"]
 TELEMETRY_HEADER = ["t_s", "roll_rad", "pitch_rad", "yaw_rad", "alt_m"]
 TRUTH_HEADER = ["t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "yaw_rad"]
@@ -119,6 +122,10 @@ class RecordingWriter:
             raise RuntimeError("recording was opened without truth")
         self._truth_w.writerow([_fmt(t_s), _fmt(pose.north_m), _fmt(pose.east_m), _fmt(pose.down_m),
                                 _fmt(pose.roll_rad), _fmt(pose.pitch_rad), _fmt(pose.yaw_rad)])
+
+    def set_start_variance(self, variance_m2: float) -> None:
+        """The navigator's position variance when it started (m^2 per axis; ``navigator.json``)."""
+        (self.dir / NAVIGATOR_FILE).write_text(json.dumps({"start_variance_m2": float(variance_m2)}) + "\n")
 
     def close(self) -> None:
         for fh in (self._frames, self._tel, self._truth):
@@ -326,6 +333,18 @@ class Recording:
         self.mission_path = Path(mission_path) if mission_path is not None else self.dir / "mission.yaml"
         truth = self.dir / "truth.csv"
         self.truth = _read_csv(truth, TRUTH_HEADER) if truth.is_file() else None
+        #: The navigator's position variance when it started (optional ``navigator.json``): what the
+        #: climb's drift before it made of the start point (streetnavd.daemon DaemonCore).
+        self.start_variance_m2: float | None = None
+        nav_file = self.dir / NAVIGATOR_FILE
+        if nav_file.is_file():
+            try:
+                v = float(json.loads(nav_file.read_text())["start_variance_m2"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise InputError(f"{nav_file}: expected {{\"start_variance_m2\": <m^2>}} ({exc})") from None
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{nav_file}: start_variance_m2 must be positive, got {v}")
+            self.start_variance_m2 = v
 
     def __len__(self) -> int:
         return len(self._frame_rows)

@@ -214,6 +214,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 if writer is not None and r is not None and writer.n_frames == 0:
                     for sample in core.ground_samples:  # the heading calibration's input, for replay
                         writer.add_telemetry(TelemetrySample(*sample))
+                    if core.start_variance_m2 is not None:  # the climb's drift before the first frame
+                        writer.set_start_variance(core.start_variance_m2)
                 t_exp = core.exposure_time_s(frame)
                 if writer is not None and r is not None:
                     # The recording keeps exactly what the navigator was given, so a replay of it

@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     offset = nav.calibrate_heading(rec.telemetry.ground_yaws_before(first_t))
     if offset is not None:
         print(f"heading calibrated on the ground: AHRS offset {math.degrees(offset):.2f} deg")
+    if rec.start_variance_m2 is not None:  # the navigator started in the climb, that uncertain
+        nav.start_uncertainty(rec.start_variance_m2)
     progress = Progress("replay")
     t_wall = time.perf_counter()
     passed = []
