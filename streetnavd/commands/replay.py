@@ -2,7 +2,9 @@
 
 The recorded aircraft flew its own path, so no guidance goes anywhere and a waypoint counts as
 passed at its closest approach. Writes track.csv (section 4) and, with ``--report``, the report
-(section 6; errors only when the recording has truth.csv).
+(section 6; errors only when the recording has truth.csv). An extension of section 3: an optional
+``navigator.json`` (``{"start_variance_m2": v}``, written by ``sim --record``) says how uncertain the
+navigator started (the climb's drift before it), and the replay starts so too.
 
 Exit status (FORMATS.md section 5): 0 once the whole recording is processed, whether or not every
 waypoint was passed (the report says: ``mission_complete``, ``waypoints_passed``,
