@@ -60,6 +60,8 @@ def test_telemetry_attitude_position_flight_mode(vehicle):
     wait_until(lambda: math.isfinite(tel.attitude_euler().roll_deg), 10, "MAVSDK attitude")
     att = tel.attitude_euler()
     assert abs(att.roll_deg) < 5 and abs(att.pitch_deg) < 5  # on the ground, small AHRS errors
+    # ... and NaN for the position until its first GLOBAL_POSITION_INT (seen once in a loaded CI run).
+    wait_until(lambda: math.isfinite(tel.position().latitude_deg), 10, "MAVSDK position")
     pos = tel.position()
     assert pos.latitude_deg == pytest.approx(56.4690, abs=1e-5)
     assert pos.longitude_deg == pytest.approx(84.9480, abs=1e-5)
