@@ -34,6 +34,7 @@ class EstimateDelayCheck:
     param: str | None = None
     param_ms: float | None = None
     recommended_ms: float | None = None
+    processing_ms: float | None = None  # the frame processing time in the recommendation (running mean)
     warned: bool = False
     _last_request_s: float | None = None
 
@@ -44,6 +45,7 @@ class EstimateDelayCheck:
         if name is None:
             return None, None
         self.param = name
+        self.processing_ms = round(float(processing_ms), 1)
         self.recommended_ms = round(latency_s * 1e3 + processing_ms)
         if name not in params:
             due = self._last_request_s is None or now_s - self._last_request_s >= self.retry_s
@@ -60,4 +62,4 @@ class EstimateDelayCheck:
 
     def report(self) -> dict:
         return {"param": self.param, "value_ms": self.param_ms, "recommended_ms": self.recommended_ms,
-                "mismatch": self.warned}
+                "processing_ms": self.processing_ms, "mismatch": self.warned}

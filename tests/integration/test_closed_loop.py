@@ -107,7 +107,11 @@ def test_the_camera_latency_is_measured_from_the_images(flight):
     # latency plus the processing.
     delay = rep["estimate_delay"]
     assert delay["param"] == "VISO_DELAY_MS" and delay["value_ms"] == 10.0 and delay["mismatch"] is True
-    assert rep["camera_latency_ms"] < delay["recommended_ms"] < rep["camera_latency_ms"] + 30.0
+    # Latency plus the frame's processing time, a running mean of the wall time per frame: a bound
+    # in ms on it fails on a loaded machine (144 ms = 113 + 31 in a CI run), so the processing
+    # figure is checked against the report's own frame timing instead.
+    assert rep["frame_ms_p50"] * 0.5 <= delay["processing_ms"] <= rep["frame_ms_p99"]
+    assert delay["recommended_ms"] == pytest.approx(rep["camera_latency_ms"] + delay["processing_ms"], abs=1.5)
 
 
 def test_track_csv_is_the_documented_format(flight):

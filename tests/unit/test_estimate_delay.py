@@ -18,7 +18,8 @@ def test_ardupilot_is_asked_for_viso_delay_ms_a_few_times_then_told_once():
     assert check.step(21.0, 3, {"VISO_DELAY_MS": 10.0}, 0.1, 8.0) == (
         None, {"param": "VISO_DELAY_MS", "value_ms": 10.0, "recommended_ms": 108})
     assert check.step(21.5, 3, {"VISO_DELAY_MS": 10.0}, 0.1, 8.0) == (None, None)  # once
-    assert check.report() == {"param": "VISO_DELAY_MS", "value_ms": 10.0, "recommended_ms": 108, "mismatch": True}
+    assert check.report() == {"param": "VISO_DELAY_MS", "value_ms": 10.0, "recommended_ms": 108,
+                              "processing_ms": 8.0, "mismatch": True}
 
 
 def test_a_delay_within_the_tolerance_is_fine_and_px4_has_its_own_name():
