@@ -35,6 +35,6 @@ USER 10001:10001
 WORKDIR /var/lib/streetnavd
 VOLUME ["/var/lib/streetnavd", "/var/log/streetnavd", "/var/cache/streetnavd"]
 HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
-    CMD ["python", "-m", "streetnavd.sdnotify", "health", "/tmp/streetnavd.health", "10"]
+    CMD ["python", "-m", "streetnavd.onboard.sdnotify", "health", "/tmp/streetnavd.health", "10"]
 ENTRYPOINT ["streetnavd"]
 CMD ["sim"]

@@ -50,8 +50,8 @@ from pathlib import Path
 from typing import Any
 
 from streetnavd.errors import ValidationError
+from streetnavd.onboard.yaw_source import YAW_SOURCE_CHOICES
 from streetnavd.schema import Checker, load_yaml_file
-from streetnavd.yaw_source import YAW_SOURCE_CHOICES
 
 ESTIMATE_KINDS = ("vision_position_estimate", "odometry")
 CAMERA_SOURCES = ("opencv", "folder", "sim")
@@ -74,7 +74,7 @@ class MavlinkConfig:
     estimate: str = "vision_position_estimate"
     setpoint_rate_hz: float = 15.0
     heartbeat_timeout_s: float = 3.0
-    #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto | compass | external.
+    #: Where the autopilot's heading comes from (streetnavd.onboard.yaw_source): auto | compass | external.
     yaw_source: str = "auto"
     #: The least position error (m) the autopilot's EKF is told (vehicle_link.pose_covariance).
     estimate_error_floor_m: float = 4.0

@@ -8,12 +8,10 @@ a missing or unreadable template is an error on the ground, not in flight.
 from __future__ import annotations
 
 import contextlib
-import itertools
 import json
 import math
 import os
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,111 +19,21 @@ import cv2
 import numpy as np
 import yaml
 
+from streetnavd.core.mission import Guidance, Landmark, Mission, Origin, Waypoint, landmark_slots
 from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import ValidationError
 from streetnavd.schema import Checker, load_yaml_file
+
+__all__ = [
+    "Guidance", "Landmark", "Mission", "Origin", "Waypoint", "geodetic_to_ned", "landmark_slots", "load_mission",
+    "mission_to_dict", "ned_to_geodetic", "parse_mission", "write_mission", "write_street_map",
+]
 
 #: Template sides below this many pixels cannot hold two borders of a street and a texture.
 MIN_TEMPLATE_PX = 16
 #: Waypoints farther than this from the origin are refused: the mission frame is a flat local
 #: NED plane (and no multicopter flies a 50 km mission on one battery).
 MAX_RANGE_M = 50_000.0
-
-
-@dataclass(frozen=True)
-class Origin:
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-
-@dataclass(frozen=True)
-class Guidance:
-    """Guidance parameters; defaults are the paper's (section 5.3)."""
-
-    cruise_speed_m_s: float = 10.0  # V_av
-    min_speed_m_s: float = 4.0  # lower bound of Eq. 4
-    thr1_m: float = 20.0  # start landmark search and slow down
-    thr2_m: float = 1.0  # waypoint reached: turn to the next one
-    on_complete: str = "hover"  # after the last waypoint: "hover" or "land"
-
-
-@dataclass(frozen=True, eq=False)
-class Landmark:
-    template_path: Path
-    gsd_m_px: float
-    street_width_m: float
-    template: np.ndarray = field(repr=False)  # grey uint8, north-up, centre = waypoint
-
-    @property
-    def size_m(self) -> tuple[float, float]:
-        h, w = self.template.shape[:2]
-        return w * self.gsd_m_px, h * self.gsd_m_px
-
-
-@dataclass(frozen=True)
-class Waypoint:
-    name: str
-    north_m: float
-    east_m: float
-    landmark: Landmark | None = None
-
-
-@dataclass(frozen=True)
-class Mission:
-    name: str
-    altitude_m: float
-    waypoints: tuple[Waypoint, ...]
-    guidance: Guidance = Guidance()
-    origin: Origin | None = None
-    start_north_m: float = 0.0
-    start_east_m: float = 0.0
-    start_yaw_rad: float = 0.0
-    #: True when the file gives start.yaw_deg: the vehicle is set down facing that heading, which
-    #: then calibrates the AHRS heading before take-off (a city's magnetic field bends compasses).
-    start_yaw_known: bool = False
-    #: A template of the take-off point (optional): matched while the vehicle climbs over it, it
-    #: fixes the position and, above all, measures the heading before the first leg.
-    start_landmark: Landmark | None = None
-    source: Path | None = None
-    #: A street map of the area (optional, mission ``streets``: a streets.json file): between
-    #: landmarks any mapped street's kerbs measure the heading (streetnavd.core.street_heading).
-    street_map: StreetMap | None = field(default=None, compare=False, repr=False)
-    streets_path: Path | None = None
-
-    @property
-    def path_length_m(self) -> float:
-        pts = [(self.start_north_m, self.start_east_m)] + [(w.north_m, w.east_m) for w in self.waypoints]
-        return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(pts)))
-
-    @property
-    def landmark_count(self) -> int:
-        return sum(1 for w in self.waypoints if w.landmark is not None)
-
-    def summary(self) -> str:
-        lines = [
-            f"mission {self.name!r}: {len(self.waypoints)} waypoints, path {self.path_length_m:.1f} m, "
-            f"{self.landmark_count} landmarks, altitude {self.altitude_m:g} m",
-            f"  start  N {self.start_north_m:8.1f}  E {self.start_east_m:8.1f}  "
-            f"yaw {math.degrees(self.start_yaw_rad):.0f} deg"
-            + (f"  landmark {self.start_landmark.template.shape[1]}x{self.start_landmark.template.shape[0]} px"
-               if self.start_landmark is not None else ""),
-        ]
-        for w in self.waypoints:
-            lm = w.landmark
-            extra = (
-                f"  landmark {lm.template.shape[1]}x{lm.template.shape[0]} px @ {lm.gsd_m_px:g} m/px, "
-                f"street {lm.street_width_m:g} m"
-                if lm
-                else "  (VO only)"
-            )
-            lines.append(f"  {w.name:<8} N {w.north_m:8.1f}  E {w.east_m:8.1f}{extra}")
-        g = self.guidance
-        lines.append(
-            f"  guidance: cruise {g.cruise_speed_m_s:g} m/s, min {g.min_speed_m_s:g} m/s, "
-            f"thr1 {g.thr1_m:g} m, thr2 {g.thr2_m:g} m, then {g.on_complete}"
-        )
-        return "\n".join(lines)
 
 
 def load_mission(path: str | os.PathLike) -> Mission:
@@ -391,10 +299,6 @@ def mission_to_dict(mission: Mission, relative_to: Path | None = None) -> dict:
     return out
 
 
-def landmark_slots(mission: Mission) -> list[tuple[str, Landmark]]:
-    """Every landmark of a mission in file order: ("start", ...) first if any, then per waypoint."""
-    out = [("start", mission.start_landmark)] if mission.start_landmark is not None else []
-    return out + [(w.name, w.landmark) for w in mission.waypoints if w.landmark is not None]
 
 
 def landmark_dicts(data: dict[str, Any]) -> list[dict[str, Any]]:

@@ -45,8 +45,8 @@ def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs
     from streetnavd.log import configure_logging
 
     configure_logging("warning", json=True)
+    from streetnavd.sim.closed_loop import SimOptions, run_simulation
     from streetnavd.sim.scenarios import build_scenario
-    from streetnavd.simulation import SimOptions, run_simulation
 
     scenario = build_scenario("paper", seed, **(world or {}))
     res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias,

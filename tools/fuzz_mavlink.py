@@ -5,7 +5,7 @@
 
 Three runs of ``--frames`` datagrams each (valid frames with random values, mutated frames --
 a third with the CRC fixed so the mutation reaches the decoder -- and random bytes; see
-streetnavd/mavlink/fuzz.py):
+streetnavd/sim/mavlink_fuzz.py):
 
 1. ``parser``: straight into a pymavlink parser and the daemon's message handling
    (VehicleLink._handle), datagram by datagram;
@@ -26,8 +26,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from streetnavd.mavlink.fuzz import daemon_handler, fuzz_link_over_udp, fuzz_parser
 from streetnavd.mavlink.signing import key_from_passphrase
+from streetnavd.sim.mavlink_fuzz import daemon_handler, fuzz_link_over_udp, fuzz_parser
 
 
 def main(argv: list[str] | None = None) -> int:

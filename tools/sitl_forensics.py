@@ -15,7 +15,7 @@ Clocks (all converted here):
   ``clock`` pair (checked against the VISION_POSITION_ESTIMATE send times);
 - **boot**: the autopilot's ``time_boot_ms`` (ATTITUDE, LOCAL_POSITION_NED) = the dataflash
   ``TimeUS``; boot -> unix by the least-delayed ATTITUDE (``unix - boot`` minimum, as
-  streetnavd.attitude_history.BootClockMap does), per 5 s window, interpolated.
+  streetnavd.onboard.attitude_history.BootClockMap does), per 5 s window, interpolated.
 
 Truth: the dataflash ``SIM2`` record (SITL's own state, 400 Hz, boot time: PN/PE/PD/VN/VE/VD)
 and ``SIM`` (attitude, 10 Hz); the SIM_STATE messages of the tlog and the observer carry the
@@ -525,7 +525,7 @@ def reconstruct_frames(f: Flight, val: dict) -> dict:
       valid at tau + (stamp - receive), i.e. ``latency`` = receive - tau before the stamp;
     - *used*: the attitude the navigator was given: ATTITUDE received before the stamp, time_boot_ms
       mapped by the minimum (receive - boot) over the last 250 samples, interpolated or extrapolated
-      with the rates (at most 100 ms), as streetnavd.attitude_history does; yaw = track.csv yaw_rad
+      with the rates (at most 100 ms), as streetnavd.onboard.attitude_history does; yaw = track.csv yaw_rad
       (the navigator's corrected heading);
     - *truth at the stamp*: SIM_STATE (mission frame) interpolated at the stamp's boot time.
     """
@@ -1174,11 +1174,11 @@ def sysid_ekf_reference(data: Path) -> list[dict]:
 
 
 def project_truth_delay_estimate(f: Flight) -> dict | None:
-    """What streetnavd.camera.truth_delay (added after these flights; SIM_STATE vs ATTITUDE at
+    """What streetnavd.onboard.camera.truth_delay (added after these flights; SIM_STATE vs ATTITUDE at
     candidate delays) reports on this flight's messages, if the module is there."""
     try:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-        from streetnavd.camera.truth_delay import TruthDelayEstimator
+        from streetnavd.onboard.camera.truth_delay import TruthDelayEstimator
     except Exception:
         return None
     att, ss = f.t("ATTITUDE"), f.t("SIM_STATE")
@@ -1248,7 +1248,7 @@ def report(o: dict) -> str:
              f"{_fmt(-ob['observer_minus_tlog_recv_ms_identical'][50], 1)} ms before the daemon (median)")
     if q1.get("project_truth_delay"):
         r = q1["project_truth_delay"]
-        L.append(f"- streetnavd.camera.truth_delay on these messages: {_fmt(r['delay_ms'], 1)} ms, trusted "
+        L.append(f"- streetnavd.onboard.camera.truth_delay on these messages: {_fmt(r['delay_ms'], 1)} ms, trusted "
                  f"{r['trusted']}")
     if "f3_delay_ms" in q1:
         L.append(f"- f3: delay median {_fmt(q1['f3_delay_ms'][50], 1)} ms, p95 {_fmt(q1['f3_delay_ms'][95], 1)}")

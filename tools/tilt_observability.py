@@ -29,9 +29,9 @@ def main() -> int:
     if not args.altitude_m > 0.0 or args.velocity_noise < 0.0:
         ap.error("--altitude-m must be > 0 and --velocity-noise >= 0")
 
+    from streetnavd.sim.closed_loop import SimOptions
     from streetnavd.sim.fake_autopilot import FakeAutopilotConfig
     from streetnavd.sim.tilt_observability import TiltDynamicsModel, stationary_bias_error
-    from streetnavd.simulation import SimOptions
 
     cfg, opts = FakeAutopilotConfig(), SimOptions()
     ahrs, wind = cfg.ahrs, cfg.wind

@@ -84,12 +84,12 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
     import cv2
     import numpy as np
 
-    from streetnavd.attitude_history import AttitudeHistory
     from streetnavd.core.geometry import CameraModel
     from streetnavd.core.landmark import LandmarkMatcher
     from streetnavd.core.street_heading import StreetHeadingMeter
     from streetnavd.core.time_offset import TimeOffsetEstimator
     from streetnavd.core.vo import VisualOdometry
+    from streetnavd.onboard.attitude_history import AttitudeHistory
     from streetnavd.sim.render import Renderer
     from streetnavd.sim.trajectory import fly_waypoints
 

@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from streetnavd.commands.replay import measure_latency
-    from streetnavd.recording import Recording
+    from streetnavd.logs.recording import Recording
 
     if args.recording is not None:
         rec = Recording(args.recording)
@@ -69,9 +69,9 @@ def record_live(config_path: Path, out: Path, duration_s: float) -> int:
     from streetnavd.commands.run import _make_source, camera_model_of, signing_key_of
     from streetnavd.config import load_config
     from streetnavd.errors import InputError
+    from streetnavd.logs.recording import RecordingWriter, TelemetrySample
     from streetnavd.mission import load_mission
-    from streetnavd.recording import RecordingWriter, TelemetrySample
-    from streetnavd.vehicle_link import VehicleLink
+    from streetnavd.onboard.vehicle_link import VehicleLink
 
     cfg = load_config(config_path)
     camera = camera_model_of(cfg)

@@ -62,7 +62,7 @@ def check(path: Path, strict: bool = False) -> int:
 
             loaders.append(("mission", load_mission, cfg.mission))
         if cfg.camera.calibration is not None and cfg.camera.calibration.exists():
-            from streetnavd.recording import read_camera_yaml
+            from streetnavd.logs.recording import read_camera_yaml
 
             loaders.append(("camera.calibration", read_camera_yaml, cfg.camera.calibration))
         for field_path, load, ref in loaders:

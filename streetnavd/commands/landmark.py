@@ -30,7 +30,7 @@ def _path(text: str) -> list[tuple[float, float]]:
 
 
 def _origin(text: str):
-    from streetnavd.mission import Origin
+    from streetnavd.core.mission import Origin
 
     try:
         vals = [float(v) for v in text.split(",")]

@@ -22,8 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from streetnavd.control.client import ControlUnavailable, request
-    from streetnavd.control.paths import client_socket_path
+    from streetnavd.onboard.control.client import ControlUnavailable, request
+    from streetnavd.onboard.control.paths import client_socket_path
 
     try:
         answer = request(client_socket_path(args.socket), {"cmd": "mission.show"}, timeout_s=args.timeout)

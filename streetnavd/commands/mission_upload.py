@@ -33,9 +33,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from streetnavd.control.bundle import path_request, upload_request
-    from streetnavd.control.client import ControlUnavailable, request
-    from streetnavd.control.paths import client_socket_path
+    from streetnavd.onboard.control.bundle import path_request, upload_request
+    from streetnavd.onboard.control.client import ControlUnavailable, request
+    from streetnavd.onboard.control.paths import client_socket_path
 
     make = path_request if args.by_path else upload_request
     mission, req = make(args.file, force=args.force, push=args.push)  # field-path errors: exit 2

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def resolve_flight_dir(logdir: Path) -> Path:
     from streetnavd.errors import InputError
-    from streetnavd.logdir import flight_dirs, track_segments
+    from streetnavd.logs.logdir import flight_dirs, track_segments
 
     if not logdir.is_dir():
         raise InputError(f"{logdir}: not a directory")
@@ -49,8 +49,9 @@ def _tlog_truth(flight_dir: Path, info: dict) -> tuple[list[float], list[float],
     """(t_s on the CSV's clock, north_m, east_m) of the simulator's truth in the run's tlogs."""
     if not info.get("origin") or not info.get("clock"):
         return None
-    from streetnavd.mission import Origin, geodetic_to_ned
-    from streetnavd.tlog import read_tlog
+    from streetnavd.core.mission import Origin
+    from streetnavd.logs.tlog import read_tlog
+    from streetnavd.mission import geodetic_to_ned
 
     origin = Origin(**info["origin"])
     offset = info["clock"]["unix_s"] - info["clock"]["monotonic_s"]  # unix = monotonic + offset
@@ -79,9 +80,9 @@ def _tlog_truth(flight_dir: Path, info: dict) -> tuple[list[float], list[float],
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from streetnavd.analysis.plots import Series, figures
     from streetnavd.errors import InputError
-    from streetnavd.logdir import read_flight_rows
-    from streetnavd.plots import Series, figures
+    from streetnavd.logs.logdir import read_flight_rows
 
     flight_dir = resolve_flight_dir(args.logdir)
     rows = read_flight_rows(flight_dir)

@@ -52,13 +52,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from streetnavd.analysis.evaluation import Evaluator, FrameRecord, fix_ne_of
     from streetnavd.core.navigator import NavConfig, Navigator
-    from streetnavd.daemon import CoreSettings
     from streetnavd.errors import InputError
-    from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of
-    from streetnavd.flightlog import FlightLog
+    from streetnavd.logs.flightlog import FlightLog
+    from streetnavd.logs.recording import Recording
+    from streetnavd.onboard.daemon import CoreSettings
     from streetnavd.progress import Progress
-    from streetnavd.recording import Recording
 
     cv2.setNumThreads(1)
     latency_arg = str(args.camera_latency_ms).strip().lower()
@@ -196,8 +196,8 @@ def measure_latency(rec):
     """The camera latency of a recording, measured over all its frames as the daemon does in flight:
     the telemetry reaches the attitude history up to each frame's time, the frame goes to the
     estimator (core/time_offset.py)."""
-    from streetnavd.attitude_history import AttitudeHistory
     from streetnavd.core.time_offset import TimeOffsetEstimator
+    from streetnavd.onboard.attitude_history import AttitudeHistory
 
     tel = rec.telemetry
     history = AttitudeHistory(maxlen=512)

@@ -1,16 +1,16 @@
 """``streetnavd run --config FILE``: the daemon (camera + navigator + MAVLink) until SIGTERM/SIGINT.
 
-Around the core (:mod:`streetnavd.daemon`) it sets up what operations need (:class:`DaemonServices`):
+Around the core (:mod:`streetnavd.onboard.daemon`) it sets up what operations need (:class:`DaemonServices`):
 
-- a folder per run in ``logging.dir`` (:mod:`streetnavd.logdir`): the ``.tlog`` of both directions
-  (:mod:`streetnavd.tlog`, hooked on the link's ``tap``), the per-frame ``track.csv`` + diagnostics,
+- a folder per run in ``logging.dir`` (:mod:`streetnavd.logs.logdir`): the ``.tlog`` of both directions
+  (:mod:`streetnavd.logs.tlog`, hooked on the link's ``tap``), the per-frame ``track.csv`` + diagnostics,
   both size-rotated, and ``flight.json``; older runs are pruned;
-- systemd notifications (:mod:`streetnavd.sdnotify`) from the main loop's ``on_tick``: ``READY=1``
+- systemd notifications (:mod:`streetnavd.onboard.sdnotify`) from the main loop's ``on_tick``: ``READY=1``
   once the autopilot's heartbeat is in and the camera delivered a frame (the simulated camera:
   once it has truth to render from; on the ground it renders nothing), ``WATCHDOG=1``,
   ``STATUS=`` with phase, mode, waypoint, navigator mode and fix state; ``STOPPING=1`` at the end;
 - a health file for containers (``STREETNAVD_HEALTH_FILE``), written from the same loop;
-- the control socket (:mod:`streetnavd.control`, docs/control.md): ``status``, ``mission.show``,
+- the control socket (:mod:`streetnavd.onboard.control`, docs/control.md): ``status``, ``mission.show``,
   ``mission.upload`` served from the same event loop; an accepted mission replaces the core's
   mission and navigator here (:func:`_prepare`), between two ticks.
 """
@@ -68,9 +68,9 @@ class DaemonServices:
     def __init__(self, link: Any, source: Any, mission: Any, logs_dir: Path | None = None, notifier: Any = None,
                  health_file: Path | None = None, tlog_max_bytes: int | None = None,
                  csv_max_bytes: int | None = None):
-        from streetnavd.logdir import RotatingFlightLog, new_flight_dir, write_flight_info
-        from streetnavd.sdnotify import Notifier, ServiceNotifier
-        from streetnavd.tlog import TlogWriter
+        from streetnavd.logs.logdir import RotatingFlightLog, new_flight_dir, write_flight_info
+        from streetnavd.logs.tlog import TlogWriter
+        from streetnavd.onboard.sdnotify import Notifier, ServiceNotifier
 
         self.link = link
         self.source = source if isinstance(source, WatchedSource) else WatchedSource(source)
@@ -115,7 +115,7 @@ class DaemonServices:
 
 def run(args: argparse.Namespace) -> int:
     from streetnavd.errors import InputError
-    from streetnavd.sdnotify import Notifier
+    from streetnavd.onboard.sdnotify import Notifier
 
     notifier = Notifier()
     health = os.environ.get(HEALTH_FILE_ENV)
@@ -163,11 +163,11 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
 
     from streetnavd.config import load_config
     from streetnavd.core.navigator import Navigator
-    from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon, safety_settings
     from streetnavd.errors import InputError
     from streetnavd.log import configure_logging, get_logger
     from streetnavd.mission import load_mission
-    from streetnavd.vehicle_link import VehicleLink
+    from streetnavd.onboard.daemon import CoreSettings, DaemonCore, run_daemon, safety_settings
+    from streetnavd.onboard.vehicle_link import VehicleLink
 
     cfg = load_config(args.config)
     if args.mavlink:
@@ -220,11 +220,11 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
 
 def _control_plane(cfg, core, camera, started_with: Path | None):
     """The control socket's server and service, or ``None`` when there is nowhere to put the socket."""
-    from streetnavd.control.paths import daemon_socket_path
-    from streetnavd.control.server import ControlServer
-    from streetnavd.control.service import ControlService
-    from streetnavd.control.store import MissionStore
     from streetnavd.log import get_logger
+    from streetnavd.onboard.control.paths import daemon_socket_path
+    from streetnavd.onboard.control.server import ControlServer
+    from streetnavd.onboard.control.service import ControlService
+    from streetnavd.onboard.control.store import MissionStore
 
     path = daemon_socket_path(cfg.control.socket, cfg.state_dir)
     if path is None:
@@ -293,7 +293,7 @@ def camera_model_of(cfg):
     """The calibrated camera model the config names (the default one for the simulated camera)."""
     from streetnavd.core.geometry import CameraModel
     from streetnavd.errors import InputError
-    from streetnavd.recording import read_camera_yaml
+    from streetnavd.logs.recording import read_camera_yaml
 
     if cfg.camera.calibration is not None:
         return read_camera_yaml(cfg.camera.calibration)
@@ -311,8 +311,8 @@ def signing_key_of(cfg) -> bytes | None:
 
 
 def _make_source(cfg, camera, mission, link):
-    from streetnavd.camera.sources import FolderSource, OpenCvSource, SimStateCameraSource
     from streetnavd.errors import InputError
+    from streetnavd.onboard.camera.sources import FolderSource, OpenCvSource, SimStateCameraSource
 
     c = cfg.camera
     if c.source == "opencv":

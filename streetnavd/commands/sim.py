@@ -133,7 +133,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
     if args.legacy:
         core["climb_drift_m_s"] = 0.0
         floor = 0.0 if floor is None else floor
-    from streetnavd.simulation import LEGACY_GUIDANCE
+    from streetnavd.sim.closed_loop import LEGACY_GUIDANCE
 
     return {"dynamics": args.dynamics, "guidance_overrides": dict(LEGACY_GUIDANCE) if args.legacy else {},
             "vibration_deg": vib, "wind": not args.no_wind and preset.get("wind", True),
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         args.signing_key_bytes = load_signing_key(args.signing_key)
 
     if getattr(args, "plots", None) is not None:
-        from streetnavd.plots import require_matplotlib
+        from streetnavd.analysis.plots import require_matplotlib
 
         require_matplotlib()
     if args.mission is not None:
@@ -206,7 +206,7 @@ def _mission_scenario(args: argparse.Namespace):
 
 def _closed_loop(args: argparse.Namespace, scenario) -> int:
     from streetnavd.progress import Progress
-    from streetnavd.simulation import SimOptions, run_simulation
+    from streetnavd.sim.closed_loop import SimOptions, run_simulation
 
     opts = SimOptions(seed=args.seed, camera_size=args.camera, frame_rate_hz=args.frame_rate_hz,
                       use_landmarks=not args.no_landmarks, max_time_s=args.max_time_s, realtime=args.realtime,
@@ -238,8 +238,8 @@ def _plots(args, scenario, res, opts) -> None:
 
     import numpy as np
 
-    from streetnavd.plots import Series, figures, run_errors, waypoints_without_fix
-    from streetnavd.simulation import run_simulation
+    from streetnavd.analysis.plots import Series, figures, run_errors, waypoints_without_fix
+    from streetnavd.sim.closed_loop import run_simulation
 
     def believed(result, label):
         recs = [r for r in result.evaluator.records if r.truth_ne is not None]

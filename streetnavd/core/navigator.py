@@ -32,7 +32,7 @@ from streetnavd.core.guidance import (
 from streetnavd.core.tracking_trim import TrackingTrim, TrimParams
 
 if TYPE_CHECKING:  # the mission types only; core never reads files
-    from streetnavd.mission import Mission
+    from streetnavd.core.mission import Mission
 
 MODE_VO = "vo"
 MODE_LANDMARK = "landmark"
@@ -207,7 +207,7 @@ class Navigator:
         self._holding = False  # VO lost: the vehicle was told to stop
         self._last_fix_t_s: float | None = None
         self.trim = TrackingTrim(self.config.hold_trim)
-        #: The autopilot takes its heading from our estimates (streetnavd.yaw_source external): the
+        #: The autopilot takes its heading from our estimates (streetnavd.onboard.yaw_source external): the
         #: yaw given to :meth:`step` is then the gyro heading, and setpoint yaws are in our frame.
         self.autopilot_heading_is_ours = False
 
@@ -366,7 +366,7 @@ class Navigator:
                                       wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
             # Velocities are in the estimate's NED frame (the one the autopilot's position comes
             # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
-            # when the autopilot takes its heading from us (streetnavd.yaw_source), ours.
+            # when the autopilot takes its heading from us (streetnavd.onboard.yaw_source), ours.
             yaw_sp = sp.yaw_rad if self.autopilot_heading_is_ours else sp.yaw_rad - est.yaw_offset_rad
             setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp))
             self._last_yaw = setpoint.yaw_rad
@@ -469,7 +469,7 @@ class Navigator:
 
     def _start_matcher(self) -> Any:
         if self._start_matcher_obj is None:
-            from streetnavd.mission import Waypoint
+            from streetnavd.core.mission import Waypoint
 
             m = self.mission
             start = Waypoint("start", m.start_north_m, m.start_east_m, m.start_landmark)

@@ -60,7 +60,7 @@ class TimeOffsetConfig:
     downscale: int = 2  # phase correlation on a pyrDown of the frame
     fit_half_width: int = 4  # grid steps either side of the least point in the parabola fit
     #: How the caller's attitude lookup should smooth the AHRS samples
-    #: (:meth:`streetnavd.attitude_history.AttitudeHistory.at_many`'s ``smooth``).
+    #: (:meth:`streetnavd.onboard.attitude_history.AttitudeHistory.at_many`'s ``smooth``).
     attitude_smoothing: int = 1
     #: The curvature's standard deviation assumes independent terms; consecutive terms share a
     #: frame pair and the pure-rotation model leaves some structure (parallax, yaw, the

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import cv2
 
+from streetnavd.core.mission import Guidance, Landmark, Mission, Origin, Waypoint
 from streetnavd.errors import InputError
-from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, load_mission, write_mission
+from streetnavd.mission import load_mission, write_mission
 from streetnavd.planning.orthophoto import Orthophoto, load_orthophoto
 from streetnavd.planning.preview import PreviewItem, planning_preview
 from streetnavd.planning.scoring import GOOD_SCORE, LandmarkScore, ScoreConfig, score_point

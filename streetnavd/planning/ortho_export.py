@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from streetnavd.core.mission import Origin
 from streetnavd.core.raster import GeoRaster
-from streetnavd.mission import Origin
 
 
 @dataclass(frozen=True)

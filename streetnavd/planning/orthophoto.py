@@ -18,9 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from streetnavd.core.mission import Origin
 from streetnavd.core.raster import GeoRaster
 from streetnavd.errors import InputError
-from streetnavd.mission import Origin, geodetic_to_ned
+from streetnavd.mission import geodetic_to_ned
 from streetnavd.planning.georef import NedAffine, fit_ned_affine, north_up_grid, resample_north_up
 
 GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtif")

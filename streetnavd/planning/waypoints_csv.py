@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from streetnavd.core.mission import Origin
 from streetnavd.errors import InputError
-from streetnavd.mission import Origin, geodetic_to_ned
+from streetnavd.mission import geodetic_to_ned
 
 NED_COLUMNS = ("name", "north_m", "east_m")
 GEO_COLUMNS = ("name", "lat_deg", "lon_deg")

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from streetnavd.core.geometry import CameraModel
-from streetnavd.recording import RecordingWriter, TelemetrySample
+from streetnavd.logs.recording import RecordingWriter, TelemetrySample
 from streetnavd.sim.preview import contact_sheet, world_preview
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.scenarios import Scenario

@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 
-from streetnavd.mission import Mission
+from streetnavd.core.mission import Mission
 from streetnavd.sim.city import World
 
 

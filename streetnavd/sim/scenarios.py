@@ -14,10 +14,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from streetnavd.core.mission import Guidance, Landmark, Mission, Origin, Waypoint
 from streetnavd.core.raster import crop_north_up
 from streetnavd.core.street_map import StreetMap
 from streetnavd.errors import InputError
-from streetnavd.mission import Guidance, Landmark, Mission, Origin, Waypoint, write_mission, write_street_map
+from streetnavd.mission import write_mission, write_street_map
 from streetnavd.sim.city import World, WorldConfig, load_or_generate
 from streetnavd.sim.map_gap import MapCapture
 from streetnavd.sim.streets import Intersection, border_visibility_m

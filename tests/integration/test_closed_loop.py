@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from streetnavd.cli import main
-from streetnavd.simulation import SimOptions, run_simulation
+from streetnavd.sim.closed_loop import SimOptions, run_simulation
 
 pytestmark = pytest.mark.slow
 

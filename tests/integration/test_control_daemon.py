@@ -17,11 +17,11 @@ import time
 import pytest
 import yaml
 
-from streetnavd.control.client import ControlUnavailable, request
-from streetnavd.control.push import mission_items
-from streetnavd.control.store import MissionStore
 from streetnavd.mavlink.connection import open_link
 from streetnavd.mission import load_mission
+from streetnavd.onboard.control.client import ControlUnavailable, request
+from streetnavd.onboard.control.push import mission_items
+from streetnavd.onboard.control.store import MissionStore
 from tests.integration.conftest import fake_process
 from tests.unit.test_control_store import fingerprint, write_mission_dir
 

@@ -23,13 +23,13 @@ import pytest
 from streetnavd.cli import main
 from streetnavd.commands.run import _control_plane
 from streetnavd.config import ControlConfig, DaemonConfig
-from streetnavd.control.bundle import upload_request
-from streetnavd.control.client import request
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import Navigator
-from streetnavd.daemon import CoreSettings, DaemonCore
 from streetnavd.mission import load_mission
-from streetnavd.vehicle_link import VehicleLink
+from streetnavd.onboard.control.bundle import upload_request
+from streetnavd.onboard.control.client import request
+from streetnavd.onboard.daemon import CoreSettings, DaemonCore
+from streetnavd.onboard.vehicle_link import VehicleLink
 from tests.integration.conftest import free_udp_port
 from tests.unit.test_control_store import fingerprint, snapshot, template_files, write_mission_dir
 
@@ -108,7 +108,7 @@ def world(tmp_path):
     state = tmp_path / "state"
     sock = tmp_path / "run" / "control.sock"
     assert main(["mission", "validate", str(a)]) == 0
-    from streetnavd.control.store import MissionStore
+    from streetnavd.onboard.control.store import MissionStore
 
     stored = MissionStore(state).store_path(a)
     d = Daemon(state, sock, stored.path)
@@ -259,8 +259,8 @@ def test_the_socket_is_0660_and_admits_only_its_owner_and_group():
 
 
 def test_a_second_daemon_does_not_steal_a_live_socket_and_a_stale_one_is_replaced(world, tmp_path):
-    from streetnavd.control.server import ControlServer
     from streetnavd.errors import InputError
+    from streetnavd.onboard.control.server import ControlServer
 
     sock = world["sock"]
 

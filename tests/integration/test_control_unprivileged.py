@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from streetnavd.control.bundle import upload_request
-from streetnavd.control.client import ControlUnavailable, request
-from streetnavd.control.store import MissionStore
 from streetnavd.mission import load_mission
+from streetnavd.onboard.control.bundle import upload_request
+from streetnavd.onboard.control.client import ControlUnavailable, request
+from streetnavd.onboard.control.store import MissionStore
 from tests.integration.test_control_socket import CHILD, SYSTEM_PYTHON
 from tests.unit.test_control_store import fingerprint, write_mission_dir
 
@@ -43,11 +43,12 @@ from streetnavd.commands.run import _control_plane
 from streetnavd.config import ControlConfig, DaemonConfig
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import Navigator
-from streetnavd.daemon import CoreSettings, DaemonCore
+from streetnavd.onboard.daemon import CoreSettings, DaemonCore
 from streetnavd.log import configure_logging
 from streetnavd.mission import load_mission
-from streetnavd.vehicle_link import VehicleLink
-import streetnavd.control.server, streetnavd.control.service, streetnavd.control.store, streetnavd.control.push
+from streetnavd.onboard.vehicle_link import VehicleLink
+import streetnavd.onboard.control.server, streetnavd.onboard.control.service
+import streetnavd.onboard.control.store, streetnavd.onboard.control.push
 
 state, sock, group, port = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 configure_logging("info", json=True)

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from streetnavd.camera.sources import Frame, LatestSlot
 from streetnavd.commands.run import DaemonServices
-from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon
-from streetnavd.mission import Mission, Origin, Waypoint
-from streetnavd.sdnotify import Notifier
-from streetnavd.vehicle_link import AttitudeSample, AutopilotState
+from streetnavd.core.mission import Mission, Origin, Waypoint
+from streetnavd.onboard.camera.sources import Frame, LatestSlot
+from streetnavd.onboard.daemon import CoreSettings, DaemonCore, run_daemon
+from streetnavd.onboard.sdnotify import Notifier
+from streetnavd.onboard.vehicle_link import AttitudeSample, AutopilotState
 
 from .conftest import free_udp_port, wait_until
 

@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 import yaml
 
-from streetnavd.camera.sources import FolderSource
 from streetnavd.config import load_config
 from streetnavd.errors import InputError
 from streetnavd.mission import load_mission
+from streetnavd.onboard.camera.sources import FolderSource
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "config").glob("*.yaml"))

@@ -15,11 +15,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from streetnavd.logs.tlog import read_tlog
 from streetnavd.mavlink.connection import dialect_module, local_port
-from streetnavd.mavlink.fuzz import FrameFuzzer, daemon_handler, fuzz_link_over_udp, fuzz_parser
 from streetnavd.mavlink.signing import key_from_passphrase
 from streetnavd.mission import write_mission
-from streetnavd.tlog import read_tlog
+from streetnavd.sim.mavlink_fuzz import FrameFuzzer, daemon_handler, fuzz_link_over_udp, fuzz_parser
 from tests.integration.test_safety import MISSION, fly, make_bench, received
 
 MAV = dialect_module()
@@ -59,7 +59,7 @@ def test_a_signing_link_under_a_udp_storm_rejects_the_forgeries_and_still_hears_
 def test_one_truncated_datagram_does_not_swallow_the_next_ones():
     """A 3-byte header announcing a 280-byte frame: pymavlink's stream parser would wait for it and
     eat the following heartbeats; the link parses each datagram on its own."""
-    from streetnavd.vehicle_link import VehicleLink
+    from streetnavd.onboard.vehicle_link import VehicleLink
 
     link = VehicleLink("udpin:127.0.0.1:0")
     port = local_port(link.conn)
@@ -119,7 +119,7 @@ def test_a_flying_daemon_under_a_storm_keeps_flying_and_its_logs_and_mission_sur
     autopilot, CRC fixed, arbitrary values) on a signed link: unsigned, such frames *are* the
     autopilot to anyone, which is what signing is for."""
     from streetnavd.commands.run import DaemonServices
-    from streetnavd.sdnotify import Notifier
+    from streetnavd.onboard.sdnotify import Notifier
 
     mission_path = tmp_path / "mission.yaml"
     write_mission(mission_path, MISSION)

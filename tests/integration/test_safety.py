@@ -1,7 +1,7 @@
 """Failure behaviour of the daemon (issue 8 items 1-3), measured on the fake autopilot's side of the socket.
 
 The daemon's core and the in-process fake autopilot run in lockstep on one simulated clock over
-loopback UDP or TCP (:class:`~streetnavd.simulation.DaemonBench`), 10 ms ticks. What reaches the
+loopback UDP or TCP (:class:`~streetnavd.sim.closed_loop.DaemonBench`), 10 ms ticks. What reaches the
 autopilot (``ap.setpoint_log``: every SET_POSITION_TARGET_LOCAL_NED with its arrival time and the
 mode it arrived in; ``ap.counters()``; ``ap.mode_log``) is what the assertions read. A scripted
 navigator stands in for the real one (the real one is tested elsewhere): it always asks for
@@ -16,15 +16,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from streetnavd.camera.faulty import CameraFault, FaultyCameraSource
 from streetnavd.core.guidance import Setpoint
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.core.navigator import NavResult
-from streetnavd.daemon import PHASE_MISSION, CoreSettings
 from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
+from streetnavd.onboard.daemon import PHASE_MISSION, CoreSettings
+from streetnavd.onboard.vehicle_link import STREAMS_HZ
+from streetnavd.sim.camera_faults import CameraFault, FaultyCameraSource
+from streetnavd.sim.closed_loop import DaemonBench, TextureCamera
 from streetnavd.sim.fake_autopilot import FakeAutopilot
-from streetnavd.simulation import DaemonBench, TextureCamera
-from streetnavd.vehicle_link import STREAMS_HZ
 
 SETPOINT = Setpoint(2.0, 0.0, 0.0, 0.5)
 CAMERA_SIZE = (160, 120)

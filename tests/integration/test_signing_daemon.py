@@ -15,10 +15,10 @@ from dataclasses import replace
 import pytest
 
 from streetnavd.cli import main
-from streetnavd.daemon import PHASE_MISSION
 from streetnavd.mavlink.connection import dialect_module, local_port, open_link
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.mavlink.signing import key_from_passphrase, setup_link_signing, signing_timestamp
+from streetnavd.onboard.daemon import PHASE_MISSION
 from tests.integration.test_safety import fly, make_bench, received
 
 KEY = key_from_passphrase("daemon and autopilot share this")
@@ -57,13 +57,13 @@ def signed_bench():
     def make(**kwargs):
         b = make_bench()
         b.close()
-        from streetnavd.daemon import CoreSettings
-        from streetnavd.simulation import DaemonBench
+        from streetnavd.onboard.daemon import CoreSettings
+        from streetnavd.sim.closed_loop import DaemonBench
         from tests.integration.test_safety import CAMERA_SIZE, MISSION, ScriptedNav
 
         def camera(bench):
-            from streetnavd.camera.faulty import FaultyCameraSource
-            from streetnavd.simulation import TextureCamera
+            from streetnavd.sim.camera_faults import FaultyCameraSource
+            from streetnavd.sim.closed_loop import TextureCamera
 
             return FaultyCameraSource(TextureCamera(bench, size=CAMERA_SIZE))
 
@@ -164,7 +164,7 @@ def test_the_daemon_keeps_its_signing_timestamp_near_the_wall_clock(signed_bench
 
 @pytest.mark.slow
 def test_a_signed_closed_loop_completes_a_short_mission(paper):
-    from streetnavd.simulation import SimOptions, run_simulation
+    from streetnavd.sim.closed_loop import SimOptions, run_simulation
 
     wp = paper.mission.waypoints[0]
     mission = replace(paper.mission, name="short", altitude_m=35.0, waypoints=(wp,),
@@ -187,9 +187,9 @@ def test_sim_command_takes_a_signing_key_and_refuses_one_others_can_read(tmp_pat
     assert "chmod 600" in capsys.readouterr().err  # refused before anything is built or flown
     key.chmod(0o600)
     # The key reaches the closed loop (which the test above flies signed); skip the slow parts here.
+    import streetnavd.sim.closed_loop
     import streetnavd.sim.scenarios
-    import streetnavd.simulation
-    from streetnavd.simulation import SimResult
+    from streetnavd.sim.closed_loop import SimResult
 
     seen = {}
 
@@ -198,7 +198,7 @@ def test_sim_command_takes_a_signing_key_and_refuses_one_others_can_read(tmp_pat
         return SimResult(report={"mission_complete": True, "signing": {"daemon_bad": 0}}, evaluator=None)
 
     monkeypatch.setattr(streetnavd.sim.scenarios, "build_scenario", lambda *a, **k: paper)
-    monkeypatch.setattr(streetnavd.simulation, "run_simulation", fake_run)
+    monkeypatch.setattr(streetnavd.sim.closed_loop, "run_simulation", fake_run)
     assert main(["sim", "--signing-key", str(key)]) == 0
     assert seen["key"] == key_from_passphrase("sim passphrase")
     assert "signing: daemon_bad=0" in capsys.readouterr().out

@@ -22,16 +22,16 @@ import time
 import numpy as np
 import pytest
 
-from streetnavd.camera.sources import Frame, LatestSlot
 from streetnavd.commands.run import DaemonServices
 from streetnavd.core.guidance import Setpoint
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.core.navigator import NavResult
-from streetnavd.daemon import CoreSettings, DaemonCore, run_daemon
-from streetnavd.logdir import read_flight_rows
-from streetnavd.mission import Mission, Origin, Waypoint
-from streetnavd.sdnotify import Notifier
-from streetnavd.tlog import read_tlog
-from streetnavd.vehicle_link import VehicleLink
+from streetnavd.logs.logdir import read_flight_rows
+from streetnavd.logs.tlog import read_tlog
+from streetnavd.onboard.camera.sources import Frame, LatestSlot
+from streetnavd.onboard.daemon import CoreSettings, DaemonCore, run_daemon
+from streetnavd.onboard.sdnotify import Notifier
+from streetnavd.onboard.vehicle_link import VehicleLink
 
 from .conftest import free_udp_port, wait_heartbeat
 

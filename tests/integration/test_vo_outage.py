@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from streetnavd.camera.faulty import CameraFault
-from streetnavd.simulation import SimOptions, run_simulation
+from streetnavd.sim.camera_faults import CameraFault
+from streetnavd.sim.closed_loop import SimOptions, run_simulation
 
 pytestmark = pytest.mark.slow
 

@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
+from streetnavd.analysis.evaluation import tilt_offset_ne
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.core.landmark import LandmarkMatcher
-from streetnavd.evaluation import tilt_offset_ne
 from streetnavd.sim.render import Renderer
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from streetnavd.attitude_history import AttitudeHistory, BootClockMap, euler_rates
+from streetnavd.onboard.attitude_history import AttitudeHistory, BootClockMap, euler_rates
 
 
 def _wobble(t: float) -> tuple[float, float, float]:

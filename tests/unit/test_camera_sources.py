@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from streetnavd.camera.sources import FolderSource, Frame, LatestSlot, OpenCvSource
 from streetnavd.errors import InputError
+from streetnavd.onboard.camera.sources import FolderSource, Frame, LatestSlot, OpenCvSource
 
 
 def _frames(n: int, w: int = 96, h: int = 64) -> list[np.ndarray]:

@@ -7,8 +7,8 @@ import itertools
 
 import numpy as np
 
-from streetnavd.camera.sources import Frame
 from streetnavd.core.geometry import CameraModel
+from streetnavd.onboard.camera.sources import Frame
 from tests.unit.test_safety_core import H, Nav, RecordingLink, W, _flying
 
 

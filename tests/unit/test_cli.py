@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from streetnavd.recording import Recording
+from streetnavd.logs.recording import Recording
 
 
 def _run(*args: str, cwd: Path | None = None, timeout: float = 240.0) -> subprocess.CompletedProcess:

@@ -10,11 +10,11 @@ import pytest
 import yaml
 
 from streetnavd.config import ControlConfig, load_config, parse_config
-from streetnavd.control.paths import SYSTEMD_SOCKET, client_socket_path, daemon_socket_path
-from streetnavd.control.peercred import AccessPolicy, PeerCredentials, peer_credentials
-from streetnavd.control.protocol import MAX_LINE_BYTES, ProtocolError, command_of, decode, encode
-from streetnavd.control.store import safe_relative_path
 from streetnavd.errors import ValidationError
+from streetnavd.onboard.control.paths import SYSTEMD_SOCKET, client_socket_path, daemon_socket_path
+from streetnavd.onboard.control.peercred import AccessPolicy, PeerCredentials, peer_credentials
+from streetnavd.onboard.control.protocol import MAX_LINE_BYTES, ProtocolError, command_of, decode, encode
+from streetnavd.onboard.control.store import safe_relative_path
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from streetnavd.control.push import MissionPush, PushError, mission_items
 from streetnavd.mavlink.constants import MavFrame, MissionResult
 from streetnavd.mission import geodetic_to_ned, load_mission
+from streetnavd.onboard.control.push import MissionPush, PushError, mission_items
 from streetnavd.sim.autopilot_control import MissionItem
 from streetnavd.sim.autopilot_mission import MissionServer
 from tests.unit.test_control_store import write_mission_dir

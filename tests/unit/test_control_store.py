@@ -1,4 +1,4 @@
-"""The stored mission (streetnavd.control.store): atomic, validated from the stored bytes, never a mix.
+"""The stored mission (streetnavd.onboard.control.store): atomic, validated from the stored bytes, never a mix.
 
 Real files in a temporary state directory; missions with real PNG templates.
 """
@@ -14,10 +14,11 @@ import cv2
 import numpy as np
 import pytest
 
-from streetnavd.control.bundle import upload_request
-from streetnavd.control.protocol import MAX_TEMPLATE_BYTES, ProtocolError
-from streetnavd.control.store import MissionStore
-from streetnavd.mission import Mission, load_mission, mission_to_dict
+from streetnavd.core.mission import Mission
+from streetnavd.mission import load_mission, mission_to_dict
+from streetnavd.onboard.control.bundle import upload_request
+from streetnavd.onboard.control.protocol import MAX_TEMPLATE_BYTES, ProtocolError
+from streetnavd.onboard.control.store import MissionStore
 
 ORIGIN = "origin: {lat_deg: 56.469, lon_deg: 84.948, alt_m: 120.0}\n"
 

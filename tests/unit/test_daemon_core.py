@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 from streetnavd.core.guidance import Setpoint
-from streetnavd.daemon import PHASE_COMPLETE, PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, CoreSettings, DaemonCore
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
-from streetnavd.vehicle_link import AttitudeSample, AutopilotState
+from streetnavd.onboard.daemon import (
+    PHASE_COMPLETE,
+    PHASE_MISSION,
+    PHASE_READY,
+    PHASE_TAKEOFF,
+    CoreSettings,
+    DaemonCore,
+)
+from streetnavd.onboard.vehicle_link import AttitudeSample, AutopilotState
 
 
 class ScriptedLink:

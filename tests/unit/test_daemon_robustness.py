@@ -6,8 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from streetnavd.camera.sources import Frame
-from streetnavd.daemon import (
+from streetnavd.core.mission import Mission, Origin, Waypoint
+from streetnavd.mavlink.constants import CopterMode
+from streetnavd.onboard.camera.sources import Frame
+from streetnavd.onboard.daemon import (
     PHASE_AIRBORNE_START,
     PHASE_MISSION,
     PHASE_READY,
@@ -15,8 +17,6 @@ from streetnavd.daemon import (
     CoreSettings,
     DaemonCore,
 )
-from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
 from tests.unit.test_safety_core import Nav, RecordingLink, _flying, _frame, _run, _sent
 
 
@@ -165,7 +165,7 @@ def test_static_estimates_carry_the_missions_start_heading():
     import math
     from dataclasses import replace
 
-    from streetnavd.vehicle_link import AttitudeSample
+    from streetnavd.onboard.vehicle_link import AttitudeSample
 
     class YawLink(TimedLink):
         def __init__(self):

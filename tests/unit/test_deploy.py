@@ -126,7 +126,7 @@ def test_runtime_image_is_non_root_with_a_healthcheck_and_the_units_console_scri
     from streetnavd.commands.run import HEALTH_FILE_ENV
 
     assert f"{HEALTH_FILE_ENV}=/tmp/streetnavd.health" in text
-    assert '"streetnavd.sdnotify", "health", "/tmp/streetnavd.health"' in text
+    assert '"streetnavd.onboard.sdnotify", "health", "/tmp/streetnavd.health"' in text
 
 
 # ------------------------------------------------------------------------------- docker compose

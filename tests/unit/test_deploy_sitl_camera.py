@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from streetnavd.camera.sources import SimStateCameraSource
+from streetnavd.core.mission import Origin
 from streetnavd.mavlink.connection import dialect_module
-from streetnavd.mission import Origin, ned_to_geodetic
+from streetnavd.mission import ned_to_geodetic
+from streetnavd.onboard.camera.sources import SimStateCameraSource
 
 MAV = dialect_module()
 ORIGIN = Origin(56.4690, 84.9480, 120.0)

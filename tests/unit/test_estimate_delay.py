@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from streetnavd.estimate_delay import EstimateDelayCheck
+from streetnavd.onboard.estimate_delay import EstimateDelayCheck
 
 
 def test_an_unknown_autopilot_is_not_asked():

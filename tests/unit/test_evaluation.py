@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from streetnavd.evaluation import Evaluator, FrameRecord
+from streetnavd.analysis.evaluation import Evaluator, FrameRecord
 
 
 def _ev() -> Evaluator:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from streetnavd.camera.faulty import CameraFault, FaultyCameraSource, parse_camera_fault
-from streetnavd.camera.health import FrameHealth, FrameHealthConfig
-from streetnavd.camera.sources import Frame
 from streetnavd.errors import InputError
+from streetnavd.onboard.camera.health import FrameHealth, FrameHealthConfig
+from streetnavd.onboard.camera.sources import Frame
+from streetnavd.sim.camera_faults import CameraFault, FaultyCameraSource, parse_camera_fault
 
 W, H = 120, 90
 

@@ -11,8 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
+from streetnavd.core.mission import Guidance
 from streetnavd.errors import InputError, ValidationError
-from streetnavd.mission import Guidance, load_mission, ned_to_geodetic, write_mission
+from streetnavd.mission import load_mission, ned_to_geodetic, write_mission
 
 GOOD = """
 name: demo

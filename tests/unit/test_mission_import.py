@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from streetnavd.cli import main
-from streetnavd.mission import Origin, load_mission, ned_to_geodetic
+from streetnavd.core.mission import Origin
+from streetnavd.mission import load_mission, ned_to_geodetic
 from streetnavd.planning.waypoints_csv import read_waypoints_csv
 
 HOME = Origin(56.4690, 84.9480, 120.0)

@@ -16,8 +16,8 @@ import pytest
 
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.guidance import GuidanceParams
+from streetnavd.core.mission import Guidance, Landmark, Mission, Waypoint
 from streetnavd.core.navigator import MODE_LANDMARK, MODE_VO, NavConfig, Navigator
-from streetnavd.mission import Guidance, Landmark, Mission, Waypoint
 
 
 @dataclass

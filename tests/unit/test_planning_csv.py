@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from streetnavd.core.mission import Origin
 from streetnavd.errors import InputError
-from streetnavd.mission import Origin, geodetic_to_ned, ned_to_geodetic
+from streetnavd.mission import geodetic_to_ned, ned_to_geodetic
 from streetnavd.planning.waypoints_csv import PlannedPoint, parse_waypoints_csv, read_waypoints_csv, write_waypoints_csv
 
 ORIGIN = Origin(56.4690, 84.9480, 120.0)

@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
+from streetnavd.core.mission import Origin
 from streetnavd.errors import InputError
-from streetnavd.mission import Origin, geodetic_to_ned, ned_to_geodetic
+from streetnavd.mission import geodetic_to_ned, ned_to_geodetic
 from streetnavd.planning.orthophoto import load_orthophoto
 
 rasterio = pytest.importorskip("rasterio")

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from streetnavd.plots import Series, position_error, run_errors, waypoints_without_fix
+from streetnavd.analysis.plots import Series, position_error, run_errors, waypoints_without_fix
 
 
 def _runs():
@@ -62,7 +62,7 @@ def test_the_figures_draw_both_truths_the_fixes_and_the_missed_waypoints(tmp_pat
     pytest.importorskip("matplotlib", reason="the figures need matplotlib (pip install 'streetnavd[plots]')")
     import matplotlib.pyplot as plt
 
-    from streetnavd import plots
+    from streetnavd.analysis import plots
 
     truth, est, vo, vo_truth = _runs()
     fixes = Series("accepted fixes", np.array([10.0, 30.0]), np.array([50.2, 150.1]), np.array([0.3, -0.2]))

@@ -11,7 +11,7 @@ import pytest
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.errors import InputError
-from streetnavd.recording import Recording, RecordingWriter, Telemetry, TelemetrySample
+from streetnavd.logs.recording import Recording, RecordingWriter, Telemetry, TelemetrySample
 
 
 def _write_small(tmp_path: Path, camera: CameraModel, mission=None) -> Path:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from streetnavd.cli import main
-from streetnavd.recording import Recording
+from streetnavd.logs.recording import Recording
 
 pytestmark = pytest.mark.slow
 

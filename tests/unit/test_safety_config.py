@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from streetnavd.camera.health import FrameHealthConfig
 from streetnavd.config import SafetyConfig, parse_config
-from streetnavd.daemon import CoreSettings, safety_settings
 from streetnavd.errors import ValidationError
+from streetnavd.onboard.camera.health import FrameHealthConfig
+from streetnavd.onboard.daemon import CoreSettings, safety_settings
 
 SRC = Path("/etc/streetnavd/streetnavd.yaml")
 

@@ -6,12 +6,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from streetnavd.camera.sources import Frame
 from streetnavd.core.guidance import Setpoint
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.core.navigator import NavResult
-from streetnavd.daemon import PHASE_MISSION, CoreSettings, DaemonCore
 from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
+from streetnavd.onboard.camera.sources import Frame
+from streetnavd.onboard.daemon import PHASE_MISSION, CoreSettings, DaemonCore
 from tests.unit.test_daemon_core import ScriptedLink
 
 W, H = 80, 60

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from streetnavd.sdnotify import Notifier, ServiceNotifier, health_status, watchdog_period_s
+from streetnavd.onboard.sdnotify import Notifier, ServiceNotifier, health_status, watchdog_period_s
 
 
 @pytest.fixture
@@ -169,11 +169,11 @@ def test_health_status_missing_fresh_stale(tmp_path):
     assert health_status(f, 10, now + 5) == 0
     assert health_status(f, 10, now + 11) == 1
     os.utime(f, (now - 60, now - 60))
-    r = subprocess.run([sys.executable, "-m", "streetnavd.sdnotify", "health", str(f), "10"], check=False,
+    r = subprocess.run([sys.executable, "-m", "streetnavd.onboard.sdnotify", "health", str(f), "10"], check=False,
                        capture_output=True, timeout=60)
     assert r.returncode == 1
-    r = subprocess.run([sys.executable, "-m", "streetnavd.sdnotify", "health", str(Path(tmp_path / "none")), "10"],
-                       check=False, capture_output=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "streetnavd.onboard.sdnotify", "health", str(Path(tmp_path / "none")),
+                        "10"], check=False, capture_output=True, timeout=60)
     assert r.returncode == 0
 
 

@@ -12,7 +12,7 @@ import pytest
 from streetnavd.core.estimator import PositionEstimator
 from streetnavd.core.geometry import CameraModel
 from streetnavd.errors import InputError
-from streetnavd.recording import NAVIGATOR_FILE, Recording, RecordingWriter, TelemetrySample
+from streetnavd.logs.recording import NAVIGATOR_FILE, Recording, RecordingWriter, TelemetrySample
 
 
 def test_widen_raises_the_variance_to_at_least_the_given_one_and_never_lowers_it():

@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 import pytest
 
+from streetnavd.analysis.evaluation import tilt_offset_ne
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.core.time_offset import image_shift_px
-from streetnavd.evaluation import tilt_offset_ne
 from streetnavd.sim.render import Renderer
 
 TILT_ERROR_RAD = math.radians(0.3)  # the simulator's AHRS roll/pitch bias, one standard deviation

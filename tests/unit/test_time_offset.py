@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 import pytest
 
-from streetnavd.attitude_history import AttitudeHistory
 from streetnavd.core.geometry import CameraModel, Pose, project_ned
 from streetnavd.core.time_offset import TimeOffsetEstimator, image_shift_px, rotation_shift_px
+from streetnavd.onboard.attitude_history import AttitudeHistory
 from streetnavd.sim.render import Renderer
 from streetnavd.sim.trajectory import straight_segment
 

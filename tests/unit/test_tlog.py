@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from streetnavd.logs.tlog import TlogWriter, read_tlog, segment_path, strip_signature
 from streetnavd.mavlink.connection import dialect_module
-from streetnavd.tlog import TlogWriter, read_tlog, segment_path, strip_signature
 
 MAV = dialect_module()
 T0 = 1_767_000_000.0  # a UNIX time (s)

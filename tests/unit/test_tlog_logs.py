@@ -12,9 +12,10 @@ import pytest
 
 from streetnavd.cli import main
 from streetnavd.core.guidance import Setpoint
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.core.navigator import NavResult
-from streetnavd.flightlog import TRACK_HEADER
-from streetnavd.logdir import (
+from streetnavd.logs.flightlog import TRACK_HEADER
+from streetnavd.logs.logdir import (
     RotatingFlightLog,
     flight_dirs,
     new_flight_dir,
@@ -23,9 +24,9 @@ from streetnavd.logdir import (
     track_segments,
     write_flight_info,
 )
+from streetnavd.logs.tlog import TlogWriter
 from streetnavd.mavlink.connection import dialect_module
-from streetnavd.mission import Mission, Origin, Waypoint, ned_to_geodetic
-from streetnavd.tlog import TlogWriter
+from streetnavd.mission import ned_to_geodetic
 
 ORIGIN = Origin(56.4690, 84.9480, 120.0)
 

@@ -1,11 +1,11 @@
-"""The SIM_STATE camera stamps its truth with the instant it describes (streetnavd.camera.truth_delay)."""
+"""The SIM_STATE camera stamps its truth with the instant it describes (streetnavd.onboard.camera.truth_delay)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from streetnavd.camera.truth_delay import TruthClock
+from streetnavd.onboard.camera.truth_delay import TruthClock
 
 
 def test_truth_is_stamped_with_its_batchs_attitude_time_not_its_arrival():

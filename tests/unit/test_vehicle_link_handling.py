@@ -8,7 +8,7 @@ import math
 import pytest
 
 from streetnavd.mavlink.connection import dialect_module
-from streetnavd.vehicle_link import VehicleLink
+from streetnavd.onboard.vehicle_link import VehicleLink
 
 
 @pytest.fixture
@@ -123,7 +123,7 @@ def test_the_pose_covariance_tells_the_ekf_at_least_the_error_floor():
     alone above it."""
     import numpy as np
 
-    from streetnavd.vehicle_link import pose_covariance
+    from streetnavd.onboard.vehicle_link import pose_covariance
 
     def pos_err(c):
         return math.cbrt(c[0] ** 2 + c[6] ** 2 + c[11] ** 2)

@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from streetnavd.attitude_history import AttitudeHistory
-from streetnavd.daemon import PHASE_MISSION, PHASE_READY, CoreSettings, DaemonCore
+from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.mavlink.constants import MAV_AUTOPILOT_ARDUPILOTMEGA, CopterMode
-from streetnavd.mission import Mission, Origin, Waypoint
-from streetnavd.yaw_source import YAW_COMPASS, YAW_EXTERNAL, YawSourceCheck, mode_from_param
+from streetnavd.onboard.attitude_history import AttitudeHistory
+from streetnavd.onboard.daemon import PHASE_MISSION, PHASE_READY, CoreSettings, DaemonCore
+from streetnavd.onboard.yaw_source import YAW_COMPASS, YAW_EXTERNAL, YawSourceCheck, mode_from_param
 from tests.unit.test_safety_core import Nav, RecordingLink, _frame
 
 START_YAW = math.radians(35.0)

@@ -2,7 +2,7 @@
 
 Everything runs in lockstep on one simulated clock, faster than real time and deterministic per
 seed: the fake autopilot (the same code as ``streetnavd fake-autopilot``) listens on loopback UDP,
-the daemon's :class:`~streetnavd.daemon.DaemonCore` talks to it over that socket exactly as it
+the daemon's :class:`~streetnavd.onboard.daemon.DaemonCore` talks to it over that socket exactly as it
 would to ArduPilot, and the camera renders the city from the autopilot's *truth*. The daemon
 never sees the truth; only the renderer and the evaluator do.
 """
@@ -19,15 +19,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from streetnavd.camera.sources import SimCameraSource
+from streetnavd.analysis.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import NavConfig, Navigator
 from streetnavd.core.tracking_trim import TrimParams
-from streetnavd.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
-from streetnavd.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
-from streetnavd.flightlog import FlightLog
 from streetnavd.log import get_logger
-from streetnavd.recording import RecordingWriter, TelemetrySample
+from streetnavd.logs.flightlog import FlightLog
+from streetnavd.logs.recording import RecordingWriter, TelemetrySample
+from streetnavd.onboard.camera.sources import SimCameraSource
+from streetnavd.onboard.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
+from streetnavd.onboard.vehicle_link import VehicleLink
 from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
 from streetnavd.sim.fake_clock import ManualClock
 from streetnavd.sim.lens import CalibrationErrorConfig, calibration_error_report, true_camera
@@ -35,7 +36,6 @@ from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import terrain_for
 from streetnavd.sim.vehicle_wind import WindConfig
-from streetnavd.vehicle_link import VehicleLink
 
 log = get_logger("streetnavd.sim")
 
@@ -86,7 +86,7 @@ class SimOptions:
     ahrs_tilt_bias: bool = True
     #: A compass error (deg) that appears in flight, after the ground alignment (AhrsErrorConfig.flight_bias_rad).
     compass_bias_deg: float = 0.0
-    #: Camera faults (streetnavd.camera.faulty) applied to the rendered frames.
+    #: Camera faults (streetnavd.sim.camera_faults) applied to the rendered frames.
     camera_faults: tuple = ()
     #: CoreSettings fields to override (e.g. the safety settings).
     core_overrides: dict = field(default_factory=dict)
@@ -174,7 +174,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     sim_cam = cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz, latency_s=latency_s,
                                     jitter_s=opts.camera_latency_jitter_s if latency_s > 0 else 0.0, seed=opts.seed)
     if opts.camera_faults:
-        from streetnavd.camera.faulty import FaultyCameraSource
+        from streetnavd.sim.camera_faults import FaultyCameraSource
 
         cam = FaultyCameraSource(cam, opts.camera_faults, seed=opts.seed)
     flight_log = FlightLog(opts.log_dir / "track.csv") if opts.log_dir is not None else None
@@ -375,7 +375,7 @@ class TextureCamera:
         self._index = 0
 
     def latest(self):
-        from streetnavd.camera.sources import Frame
+        from streetnavd.onboard.camera.sources import Frame
 
         t = self.bench.t_s
         if -self.bench.ap.truth().pose.down_m < self.MIN_ALT_M:

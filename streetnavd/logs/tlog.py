@@ -10,7 +10,7 @@ log holds no material about the link's key, and SETUP_SIGNING (which carries the
 logged. Timestamps strictly increase even if the wall clock steps back (a companion without GPS
 often has no good clock): a step back is logged once and the log goes on 1 us after the last record.
 
-:class:`TlogWriter` is the :attr:`streetnavd.vehicle_link.VehicleLink.tap` callable. A full disk
+:class:`TlogWriter` is the :attr:`streetnavd.onboard.vehicle_link.VehicleLink.tap` callable. A full disk
 or another write error disables the writer (logged once); it never takes the daemon down.
 """
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 from streetnavd.log import get_logger
 
-log = get_logger("streetnavd.tlog")
+log = get_logger("streetnavd.logs.tlog")
 
 MAVLINK2_MAGIC = 0xFD
 MAVLINK1_MAGIC = 0xFE

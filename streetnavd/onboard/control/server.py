@@ -23,8 +23,10 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-from streetnavd.control.peercred import AccessPolicy, PeerCredentials, peer_credentials
-from streetnavd.control.protocol import (
+from streetnavd.errors import InputError
+from streetnavd.log import get_logger
+from streetnavd.onboard.control.peercred import AccessPolicy, PeerCredentials, peer_credentials
+from streetnavd.onboard.control.protocol import (
     BAD_REQUEST,
     FORBIDDEN,
     INTERNAL,
@@ -35,10 +37,8 @@ from streetnavd.control.protocol import (
     encode,
     refusal,
 )
-from streetnavd.errors import InputError
-from streetnavd.log import get_logger
 
-log = get_logger("streetnavd.control")
+log = get_logger("streetnavd.onboard.control")
 
 SOCKET_MODE = 0o660
 #: sockaddr_un.sun_path holds 108 bytes with the terminating NUL.

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from streetnavd.attitude_history import AttitudeHistory, AttitudeSample
 from streetnavd.core.geometry import rotation_ned_from_body
 from streetnavd.core.guidance import Setpoint
 from streetnavd.errors import InputError
@@ -41,8 +40,9 @@ from streetnavd.mavlink.constants import (
     MavCmd,
 )
 from streetnavd.mavlink.signing import TIMESTAMP_BUMP_PERIOD_S, keep_timestamp_current
+from streetnavd.onboard.attitude_history import AttitudeHistory, AttitudeSample
 
-_log = get_logger("streetnavd.vehicle_link")
+_log = get_logger("streetnavd.onboard.vehicle_link")
 
 #: The least position error the autopilot is told (m, as ArduPilot's posErr; see pose_covariance):
 #: on the fake autopilot's EKF3 stand-in, seed 0, 0.2 m (VISO_POS_M_NSE) gave 3.0 m rms and orbits
@@ -357,7 +357,7 @@ class VehicleLink:
 
     def use_gyro_heading(self, anchor_yaw_rad: float) -> None:
         """From now on the attitude's yaw is ours: ``anchor_yaw_rad`` carried forward by the gyros
-        (ATTITUDE body rates), never the autopilot's reported yaw (streetnavd.yaw_source)."""
+        (ATTITUDE body rates), never the autopilot's reported yaw (streetnavd.onboard.yaw_source)."""
         self._attitude.use_gyro_heading(anchor_yaw_rad)
 
     def attitude_samples(self):

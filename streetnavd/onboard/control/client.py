@@ -7,7 +7,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from streetnavd.control.protocol import MAX_LINE_BYTES, ProtocolError, decode, encode
+from streetnavd.onboard.control.protocol import MAX_LINE_BYTES, ProtocolError, decode, encode
 
 
 class ControlUnavailable(Exception):

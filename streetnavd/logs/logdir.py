@@ -3,7 +3,7 @@
 ```
 LOGS/flight-YYYYmmdd-HHMMSS/        one per `streetnavd run` (a -N suffix if two start in a second)
     flight.json                     mission name, origin, start, waypoints; the run's clocks
-    mavlink.tlog  mavlink-001.tlog  both directions, signatures stripped (streetnavd.tlog)
+    mavlink.tlog  mavlink-001.tlog  both directions, signatures stripped (streetnavd.logs.tlog)
     track.csv     track-001.csv     FORMATS.md section 4; every segment starts with the header
     track.diagnostics.csv  track-001.diagnostics.csv
 ```
@@ -28,10 +28,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from streetnavd.flightlog import DIAG_HEADER, TRACK_HEADER, FlightLog
 from streetnavd.log import get_logger
+from streetnavd.logs.flightlog import DIAG_HEADER, TRACK_HEADER, FlightLog
 
-log = get_logger("streetnavd.logdir")
+log = get_logger("streetnavd.logs.logdir")
 
 FLIGHT_DIR_RE = re.compile(r"^flight-\d{8}-\d{6}(-\d+)?$")
 KEEP_FLIGHTS = 50
@@ -117,7 +117,7 @@ def track_segment_path(first: Path, index: int) -> Path:
 
 
 class RotatingFlightLog:
-    """:class:`~streetnavd.flightlog.FlightLog` in segments of at most about ``max_bytes`` each.
+    """:class:`~streetnavd.logs.flightlog.FlightLog` in segments of at most about ``max_bytes`` each.
 
     Same ``write``/``close`` as FlightLog, so the daemon core takes it as its flight log. A write
     error (a full card) disables it, logged once, and the daemon flies on.

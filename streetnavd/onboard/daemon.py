@@ -5,7 +5,7 @@ to take off; what to do at the end) on a clock given by its caller. Two runners 
 
 - :func:`run_daemon` (``streetnavd run``): asyncio on the wall clock; frames are processed in a
   worker thread (the latest frame wins), the link is polled and setpoints resent on the loop;
-- ``streetnavd.simulation`` (``streetnavd sim``): lockstep with the in-process fake autopilot on a
+- ``streetnavd.sim.closed_loop`` (``streetnavd sim``): lockstep with the in-process fake autopilot on a
   simulated clock, faster than real time and deterministic.
 
 Failure behaviour (README "Failure behaviour"; keys in the config's ``safety`` section):
@@ -17,10 +17,10 @@ Failure behaviour (README "Failure behaviour"; keys in the config's ``safety`` s
   switches an armed vehicle back to GUIDED.
 - *link loss* (no autopilot heartbeat for ``heartbeat_timeout_s``): no setpoints; the navigator
   keeps estimating and the estimate keeps going out (a link that fails one way only still
-  carries it); the link reconnects by itself (TCP: :class:`~streetnavd.vehicle_link.VehicleLink`).
+  carries it); the link reconnects by itself (TCP: :class:`~streetnavd.onboard.vehicle_link.VehicleLink`).
   A *reboot* (time_boot_ms goes back) sends the origin and the stream requests again.
 - *camera failure* (no frame for ``camera_timeout_s``; a black, saturated, wrong-sized or frozen
-  frame, see :mod:`streetnavd.camera.health`): the frame never reaches the navigator and no
+  frame, see :mod:`streetnavd.onboard.camera.health`): the frame never reaches the navigator and no
   estimate goes out for it; setpoints become a hold (zero velocity, the last yaw); after
   ``camera_fail_timeout_s`` the daemon asks the autopilot for ``camera_fail_action`` (LOITER, LAND
   or RTL). When ``camera_recover_frames`` good frames in a row arrive it navigates again (a mode
@@ -45,19 +45,19 @@ from typing import Any
 
 import numpy as np
 
-from streetnavd.camera.health import FrameHealth, FrameHealthConfig, FrameVerdict
-from streetnavd.camera.sources import Frame
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.guidance import Setpoint
+from streetnavd.core.mission import Mission
 from streetnavd.core.navigator import NavResult, start_heading_offset_rad
 from streetnavd.core.time_offset import TimeOffsetEstimator
-from streetnavd.estimate_delay import EstimateDelayCheck
 from streetnavd.log import get_logger
 from streetnavd.mavlink.constants import CopterMode
-from streetnavd.mission import Mission
-from streetnavd.yaw_source import YAW_EXTERNAL, YawSourceCheck
+from streetnavd.onboard.camera.health import FrameHealth, FrameHealthConfig, FrameVerdict
+from streetnavd.onboard.camera.sources import Frame
+from streetnavd.onboard.estimate_delay import EstimateDelayCheck
+from streetnavd.onboard.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
-log = get_logger("streetnavd.daemon")
+log = get_logger("streetnavd.onboard.daemon")
 
 #: A fixed camera latency this far (ms) from the one the images show is worth a warning.
 LATENCY_MISMATCH_MS = 15.0
@@ -116,7 +116,7 @@ class CoreSettings:
     #: ``climb_drift_m_s`` per second (the drift nothing measures before VO starts).
     liftoff_alt_m: float = 0.5
     climb_drift_m_s: float = 0.5
-    #: Where the autopilot's heading comes from (streetnavd.yaw_source): auto (read EK3_SRC1_YAW /
+    #: Where the autopilot's heading comes from (streetnavd.onboard.yaw_source): auto (read EK3_SRC1_YAW /
     #: EKF2_EV_CTRL), compass, or external (it is ours: our heading never reads its yaw).
     yaw_source: str = "auto"
 
@@ -731,7 +731,7 @@ class DaemonCore:
         return 0.25 + (self.s.climb_drift_m_s * (now_s - self._liftoff_s)) ** 2
 
     def _ground_heading_rad(self, att_yaw_rad: float) -> float:
-        """The heading sent while the vehicle sits at the start (streetnavd.yaw_source).
+        """The heading sent while the vehicle sits at the start (streetnavd.onboard.yaw_source).
 
         External (the autopilot's heading is ours): the attitude's yaw is already the gyro heading
         anchored at the start heading. Not decided yet: the start heading itself when the mission

@@ -19,7 +19,7 @@ Pure: the caller passes receive times and message fields.
 
 from __future__ import annotations
 
-from streetnavd.attitude_history import BootClockMap
+from streetnavd.onboard.attitude_history import BootClockMap
 
 #: A truth message this long after the last ATTITUDE is of the same batch (s); later ones are
 #: stamped with their arrival (a stream without ATTITUDE).

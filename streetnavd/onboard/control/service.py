@@ -6,7 +6,7 @@ between two ticks of the core, so the core never sees half a switch.
 
 Upload rules (issue 6.3): refused while a mission is being flown (phase ``takeoff`` or
 ``mission``) unless ``force``; validated from the stored bytes (the daemon does not trust the
-client); stored atomically (:mod:`streetnavd.control.store`); the previous mission kept when the
+client); stored atomically (:mod:`streetnavd.onboard.control.store`); the previous mission kept when the
 new one is bad. A stored mission becomes active at once when the navigator has not started
 (phases ``wait_link``, ``ready``) and its origin is the active one's (the autopilot's EKF origin
 cannot move once set). Otherwise it is *pending*: active at the next start of the daemon (or
@@ -25,8 +25,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from streetnavd.control.peercred import PeerCredentials
-from streetnavd.control.protocol import (
+from streetnavd.core.mission import Mission
+from streetnavd.log import get_logger
+from streetnavd.mission import mission_to_dict
+from streetnavd.onboard.control.peercred import PeerCredentials
+from streetnavd.onboard.control.protocol import (
     BAD_REQUEST,
     FLYING,
     FORBIDDEN,
@@ -35,13 +38,11 @@ from streetnavd.control.protocol import (
     command_of,
     ok,
 )
-from streetnavd.control.push import MissionPush, PushError, mission_items
-from streetnavd.control.store import MissionStore, StoredMission
-from streetnavd.daemon import PHASE_AIRBORNE_START, PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, PHASE_WAIT_LINK
-from streetnavd.log import get_logger
-from streetnavd.mission import Mission, mission_to_dict
+from streetnavd.onboard.control.push import MissionPush, PushError, mission_items
+from streetnavd.onboard.control.store import MissionStore, StoredMission
+from streetnavd.onboard.daemon import PHASE_AIRBORNE_START, PHASE_MISSION, PHASE_READY, PHASE_TAKEOFF, PHASE_WAIT_LINK
 
-log = get_logger("streetnavd.control")
+log = get_logger("streetnavd.onboard.control")
 
 FLYING_PHASES = (PHASE_TAKEOFF, PHASE_MISSION, PHASE_AIRBORNE_START)
 #: Phases in which the navigator has not run yet: a new mission can replace the active one.
@@ -50,7 +51,7 @@ PUSH_TIMEOUT_S = 15.0
 
 
 class ControlService:
-    """Serves control requests for ``core`` (a :class:`streetnavd.daemon.DaemonCore`).
+    """Serves control requests for ``core`` (a :class:`streetnavd.onboard.daemon.DaemonCore`).
 
     ``prepare(mission)`` builds what a mission needs (the run command's wiring: the navigator) and
     returns the function that makes it the core's; ``prepare`` runs in a worker thread, that

@@ -30,7 +30,7 @@ from typing import Any
 
 from streetnavd.log import get_logger
 
-log = get_logger("streetnavd.sdnotify")
+log = get_logger("streetnavd.onboard.sdnotify")
 
 
 def _address(value: str | None) -> str | bytes | None:
@@ -247,12 +247,12 @@ def health_status(path: Path, max_age_s: float, now_unix_s: float | None = None)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m streetnavd.sdnotify health FILE MAX_AGE_S`` (the Dockerfile's HEALTHCHECK)."""
+    """``python -m streetnavd.onboard.sdnotify health FILE MAX_AGE_S`` (the Dockerfile's HEALTHCHECK)."""
     import sys
 
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 3 or args[0] != "health":
-        print("usage: python -m streetnavd.sdnotify health FILE MAX_AGE_S", file=sys.stderr)
+        print("usage: python -m streetnavd.onboard.sdnotify health FILE MAX_AGE_S", file=sys.stderr)
         return 2
     return health_status(Path(args[1]), float(args[2]))
 

@@ -90,7 +90,7 @@ class AttitudeHistory:
         """From now on a sample's yaw is ``anchor_yaw_rad`` carried forward by the body rates.
 
         For an autopilot whose heading *is* the one we send (ArduPilot EK3_SRC1_YAW=6): its
-        reported yaw must not be read at all (streetnavd.yaw_source). Only the newest sample is
+        reported yaw must not be read at all (streetnavd.onboard.yaw_source). Only the newest sample is
         kept, re-headed to the anchor; the yaw of every later one is the trapezoid integral of the
         Euler yaw rate (from ATTITUDE's rollspeed/pitchspeed/yawspeed, the gyros) between samples.
         """

@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from streetnavd.camera.sources import Frame
 from streetnavd.errors import InputError
+from streetnavd.onboard.camera.sources import Frame
 
 KINDS = ("freeze", "jitter", "black", "saturate", "resize", "stop", "fog")
 

@@ -19,11 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from streetnavd.attitude_history import euler_rates
 from streetnavd.errors import InputError
 from streetnavd.log import get_logger
+from streetnavd.onboard.attitude_history import euler_rates
 
-_log = get_logger("streetnavd.camera")
+_log = get_logger("streetnavd.onboard.camera")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
 
@@ -308,12 +308,12 @@ class SimStateCameraSource(_RenderedCamera):
 
     SIM_STATE is older than its arrival (a median 15 ms on real SITL, up to 40): it is of the
     instant of the ATTITUDE sent in the same batch, whose ``time_boot_ms`` stamps it
-    (streetnavd.camera.truth_delay), and the frame is rendered for its own instant from there.
+    (streetnavd.onboard.camera.truth_delay), and the frame is rendered for its own instant from there.
     """
 
     def __init__(self, renderer, origin, clock: Callable[[], float] = time.monotonic, fps: float = 20.0):
         super().__init__(renderer)
-        from streetnavd.camera.truth_delay import TruthClock
+        from streetnavd.onboard.camera.truth_delay import TruthClock
 
         self.truth_clock = TruthClock()
         self.origin = origin

@@ -21,8 +21,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from streetnavd.core.mission import Mission
 from streetnavd.mavlink.constants import MavCmd, MavFrame, MissionResult, MissionType
-from streetnavd.mission import Mission, ned_to_geodetic
+from streetnavd.mission import ned_to_geodetic
 
 #: ArduPilot's limit of stored items on most boards (AP_Mission on 2 MB flash is higher).
 MAX_ITEMS = 724

@@ -27,12 +27,13 @@ import numpy as np
 import yaml
 
 from streetnavd.core.geometry import CameraModel, Pose
+from streetnavd.core.mission import Mission
 from streetnavd.errors import InputError
 from streetnavd.log import get_logger
-from streetnavd.mission import Mission, write_mission, write_street_map
+from streetnavd.mission import write_mission, write_street_map
 from streetnavd.schema import Checker, load_yaml_file
 
-_log = get_logger("streetnavd.recording")
+_log = get_logger("streetnavd.logs.recording")
 
 #: Optional: the navigator's start (see RecordingWriter.set_start_variance).
 NAVIGATOR_FILE = "navigator.json"
@@ -334,7 +335,7 @@ class Recording:
         truth = self.dir / "truth.csv"
         self.truth = _read_csv(truth, TRUTH_HEADER) if truth.is_file() else None
         #: The navigator's position variance when it started (optional ``navigator.json``): what the
-        #: climb's drift before it made of the start point (streetnavd.daemon DaemonCore).
+        #: climb's drift before it made of the start point (streetnavd.onboard.daemon DaemonCore).
         self.start_variance_m2: float | None = None
         nav_file = self.dir / NAVIGATOR_FILE
         if nav_file.is_file():

@@ -13,7 +13,7 @@
 
 :func:`fuzz_parser` feeds datagrams straight to a pymavlink parser plus the daemon's message
 handling; :func:`fuzz_link_over_udp` sends them over a real UDP socket to a
-:class:`~streetnavd.vehicle_link.VehicleLink` and checks that a valid heartbeat is still heard
+:class:`~streetnavd.onboard.vehicle_link.VehicleLink` and checks that a valid heartbeat is still heard
 after the storm. ``tools/fuzz_mavlink.py`` runs both at scale.
 """
 
@@ -253,7 +253,7 @@ def fuzz_link_over_udp(n: int, seed: int = 0, batch: int = 100, signing_key: byt
     between batches; then one valid HEARTBEAT (GUIDED, armed) from the autopilot's ids, which
     must be heard. With ``signing_key`` the link requires signatures and the heartbeat is signed."""
     from streetnavd.mavlink.connection import local_port
-    from streetnavd.vehicle_link import VehicleLink
+    from streetnavd.onboard.vehicle_link import VehicleLink
 
     link = VehicleLink("udpin:127.0.0.1:0", signing_key=signing_key, require_signing=signing_key is not None)
     port = local_port(link.conn)
@@ -313,7 +313,7 @@ def daemon_handler():
     """The daemon's per-message handling (:meth:`VehicleLink._handle`, as :meth:`~VehicleLink.poll`
     calls it) on a link whose socket is never read; returns ``(handle, link)``. ``handle`` also
     checks that no non-finite attitude got into the link's state. Close the link when done."""
-    from streetnavd.vehicle_link import VehicleLink
+    from streetnavd.onboard.vehicle_link import VehicleLink
 
     link = VehicleLink("udpin:127.0.0.1:0")
     clock = {"t": 0.0}

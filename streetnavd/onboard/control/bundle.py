@@ -15,7 +15,8 @@ from typing import Any
 
 import yaml
 
-from streetnavd.mission import Mission, landmark_dicts, landmark_slots, load_mission, mission_to_dict
+from streetnavd.core.mission import Mission, landmark_slots
+from streetnavd.mission import landmark_dicts, load_mission, mission_to_dict
 
 #: The name of a mission's street map (mission ``streets``) inside an upload and a stored version.
 STREETS_FILE = "streets.json"

@@ -36,8 +36,11 @@ from typing import Any
 
 import yaml
 
-from streetnavd.control.bundle import STREETS_FILE
-from streetnavd.control.protocol import (
+from streetnavd.core.mission import Mission, landmark_slots
+from streetnavd.errors import InputError
+from streetnavd.mission import landmark_dicts, load_mission, mission_to_dict
+from streetnavd.onboard.control.bundle import STREETS_FILE
+from streetnavd.onboard.control.protocol import (
     BAD_REQUEST,
     INVALID_MISSION,
     MAX_MISSION_YAML_BYTES,
@@ -46,8 +49,6 @@ from streetnavd.control.protocol import (
     TOO_LARGE,
     ProtocolError,
 )
-from streetnavd.errors import InputError
-from streetnavd.mission import Mission, landmark_dicts, landmark_slots, load_mission, mission_to_dict
 
 MISSION_FILE = "mission.yaml"
 VERSIONS_DIR = "missions"

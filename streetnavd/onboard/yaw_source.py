@@ -10,7 +10,7 @@ the mission: ../shared/data/sitl/f3-yaw6). So the decision is explicit:
 
 - ``compass``: our heading = the AHRS yaw + the offset the navigator learns (as before);
 - ``external``: our heading = the mission's start heading carried forward by the gyro (the
-  ATTITUDE body rates, integrated: :class:`~streetnavd.attitude_history.AttitudeHistory`
+  ATTITUDE body rates, integrated: :class:`~streetnavd.onboard.attitude_history.AttitudeHistory`
   ``use_gyro_heading``), + what fixes, kerbs and VO measure. The autopilot's reported yaw is
   never read. It needs ``start.yaw_deg`` in the mission: nothing else says where the nose points;
 - anything else (a GPS yaw source on a vehicle without GPS, a start heading missing under
