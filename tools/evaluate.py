@@ -102,7 +102,8 @@ def main() -> int:
                      "camera_latency_true_ms": lm.get("camera_latency_true_ms"),
                      "camera_latency_ms": lm.get("camera_latency_ms"),
                      **{k: lm.get("attitude_error_budget", {}).get(k) for k in ("tilt_rms_m", "rest_rms_m",
-                                                                                 "rest_max_m")}})
+                                                                                 "rest_max_m")},
+                     **_consistency_columns(lm)})
 
     def col(key):
         return [r[key] for r in rows if r[key] is not None]
@@ -115,13 +116,14 @@ def main() -> int:
         "median": {k: round(statistics.median(col(k)), 4)
                    for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m", "vo_only_max_error_m",
                              "frame_ms_p50", "sim_wall_s", "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
-                             "rest_max_m", "path_ratio", "hover_max_m") if col(k)},
+                             "rest_max_m", "path_ratio", "hover_max_m", *CONSISTENCY_KEYS) if col(k)},
         "worst": {"rms_error_m": max(col("rms_error_m")), "max_error_m": max(col("max_error_m")),
                   "rms_error_near_landmarks_m": max(col("rms_error_near_landmarks_m")),
                   "vo_only_max_error_m_min": min(col("vo_only_max_error_m")) if col("vo_only_max_error_m") else None,
                   "frame_ms_p99": max(col("frame_ms_p99")),
                   "path_ratio": max(col("path_ratio")) if col("path_ratio") else None,
-                  "hover_max_m": max(col("hover_max_m")) if col("hover_max_m") else None},
+                  "hover_max_m": max(col("hover_max_m")) if col("hover_max_m") else None,
+                  **{k: max(col(k)) for k in CONSISTENCY_KEYS if col(k)}},
         # The paper (section 6): 1.4 m rms near landmarks, 2.8 m max.
         "seeds_beating_paper": sum(1 for r in rows if r["rms_error_near_landmarks_m"] is not None
                                    and r["rms_error_near_landmarks_m"] < 1.4 and r["max_error_m"] < 2.8),
@@ -139,29 +141,44 @@ def main() -> int:
              f"AHRS tilt bias {not args.no_ahrs_tilt_bias}.\n",
              "| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
              "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms "
-             "| path / route | hover max m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| path / route | hover max m | NEES/dof nav / sent | outside 99 % nav / sent |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['mission_complete']} | {r['rms_error_m']} | {r['max_error_m']} | "
                      f"{r['rms_error_near_landmarks_m']} | {r['final_error_m']} | {r['fixes_accepted']}/"
                      f"{r['fixes_rejected']} | {r['fix_error_p50_m']} | {r['tilt_rms_m']} | "
                      f"{r['rest_rms_m']} / {r['rest_max_m']} | {r['vo_only_max_error_m']} | "
                      f"{r['camera_latency_true_ms']} / {r['camera_latency_ms']} | {r['path_ratio']} | "
-                     f"{r['hover_max_m']} |")
+                     f"{r['hover_max_m']} | {r['nees_nav']} / {r['nees_sent']} | "
+                     f"{r['out99_nav']} / {r['out99_sent']} |")
     med = summary["median"]
     lines.append(f"| **median** | | {med['rms_error_m']} | {med['max_error_m']} | "
                  f"{med['rms_error_near_landmarks_m']} | | | {med.get('fix_error_p50_m')} | {med.get('tilt_rms_m')} | "
                  f"{med.get('rest_rms_m')} / {med.get('rest_max_m')} | {med.get('vo_only_max_error_m')} | | "
-                 f"{med.get('path_ratio')} | {med.get('hover_max_m')} |")
+                 f"{med.get('path_ratio')} | {med.get('hover_max_m')} | {med.get('nees_nav')} / "
+                 f"{med.get('nees_sent')} | {med.get('out99_nav')} / {med.get('out99_sent')} |")
     lines.append(f"| **worst** | {summary['all_complete']} | {worst['rms_error_m']} | {worst['max_error_m']} | "
                  f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) | | "
-                 f"{worst['path_ratio']} | {worst['hover_max_m']} |")
+                 f"{worst['path_ratio']} | {worst['hover_max_m']} | {worst.get('nees_nav')} / "
+                 f"{worst.get('nees_sent')} | {worst.get('out99_nav')} / {worst.get('out99_sent')} |")
     lines.append(f"\nSeeds beating the paper (near-landmark rms < 1.4 m and max < 2.8 m): "
                  f"{summary['seeds_beating_paper']}/{len(rows)}.")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"targets met: {ok}  (wall {summary['wall_s']} s)")
     return 0 if ok else 1
+
+
+#: Per-seed covariance consistency (report key ``consistency``): NEES per degree of freedom and the
+#: share of frames outside the 2-D 99 % ellipse, of the navigator's covariance and of the one sent.
+CONSISTENCY_KEYS = ("nees_nav", "nees_sent", "out99_nav", "out99_sent")
+
+
+def _consistency_columns(report: dict) -> dict:
+    c = report.get("consistency") or {}
+    nav, sent = c.get("navigator") or {}, c.get("sent") or {}
+    return {"nees_nav": nav.get("nees_per_dof"), "nees_sent": sent.get("nees_per_dof"),
+            "out99_nav": nav.get("outside_99_share"), "out99_sent": sent.get("outside_99_share")}
 
 
 if __name__ == "__main__":

@@ -29,6 +29,11 @@ class FrameRecord:
     fix_ne: tuple[float, float] | None = None  # the accepted landmark fix (measurement) of this frame
     #: Simulator only: the position error that the AHRS roll/pitch error alone makes (NED m).
     tilt_ne: tuple[float, float] | None = None
+    #: The navigator's horizontal covariance of ``est_ne`` (m^2): (nn, ne, ee).
+    cov_ne_m2: tuple[float, float, float] | None = None
+    #: The estimate the autopilot was sent for this frame: (north_m, east_m, (nn, ne, ee) m^2 with
+    #: the error floor applied), or None.
+    sent: tuple[float, float, tuple[float, float, float]] | None = None
 
 
 @dataclass
@@ -87,6 +92,9 @@ class Evaluator:
                         "rms_error_m": _r(float(np.sqrt(np.mean(climb**2)))) if climb.size else None,
                         "max_error_m": _r(float(climb.max())) if climb.size else None}
         out["fix_error_m"] = self.fix_errors()
+        consistency = self.consistency()
+        if consistency is not None:
+            out["consistency"] = consistency
         budget = self.attitude_budget()
         if budget is not None:
             out["attitude_error_budget"] = budget
@@ -110,6 +118,28 @@ class Evaluator:
         return {"tilt_rms_m": _r(float(np.sqrt(np.mean(t**2)))), "tilt_max_m": _r(float(t.max())),
                 "rest_rms_m": _r(float(np.sqrt(np.mean(rest**2)))), "rest_max_m": _r(float(rest.max()))}
 
+    def consistency(self) -> dict | None:
+        """Is the covariance honest? The mission's normalised estimation error squared against truth.
+
+        NEES = e^T P^-1 e for the horizontal error e and covariance P of each frame; its mean per
+        degree of freedom is 1 for an honest filter (above: overconfident), and an honest one has
+        1 % of frames outside the 2-D 99 % ellipse (NEES > 9.21, chi-square with 2 dof). Given for
+        the navigator's own covariance and, where known, for the one sent to the autopilot (with
+        the error floor that the EKF's weighting depends on).
+        """
+        mission = [r for r in self._mission() if r.truth_ne is not None]
+        pairs = {"navigator": [(r.est_ne, r.truth_ne, r.cov_ne_m2) for r in mission if r.cov_ne_m2 is not None],
+                 "sent": [((r.sent[0], r.sent[1]), r.truth_ne, r.sent[2]) for r in mission if r.sent is not None]}
+        out: dict = {}
+        for key, rows in pairs.items():
+            if not rows:
+                continue
+            nees = np.array([_nees(*row) for row in rows])
+            out[key] = {"frames": len(nees), "nees_per_dof": _r(float(np.mean(nees)) / 2.0),
+                        "nees_per_dof_p50": _r(float(np.median(nees)) / 2.0),
+                        "outside_99_share": _r(float(np.mean(nees > CHI2_2DOF_99)))}
+        return out or None
+
     def fix_errors(self) -> dict:
         """Accepted landmark fixes (the measurements, climb included) against truth at their frame.
 
@@ -124,6 +154,20 @@ class Evaluator:
         return {"count": len(e), "p50": _r(float(np.median(e))), "p95": _r(float(np.percentile(e, 95))),
                 "max": _r(float(e.max())), "mean_north": _r(float(d[:, 0].mean())),
                 "mean_east": _r(float(d[:, 1].mean()))}
+
+
+#: The 99 % point of the chi-square distribution with 2 degrees of freedom: -2 ln(0.01).
+CHI2_2DOF_99 = -2.0 * math.log(0.01)
+
+
+def _nees(est_ne, truth_ne, cov: tuple[float, float, float]) -> float:
+    """e^T P^-1 e of a horizontal error against a 2x2 covariance given as (nn, ne, ee)."""
+    en, ee = est_ne[0] - truth_ne[0], est_ne[1] - truth_ne[1]
+    pnn, pne, pee = cov
+    det = pnn * pee - pne * pne
+    if det <= 0.0:
+        return math.inf
+    return (pee * en * en - 2.0 * pne * en * ee + pnn * ee * ee) / det
 
 
 def fix_ne_of(result) -> tuple[float, float] | None:

@@ -124,6 +124,9 @@ class VehicleLink:
         self.url = url
         #: The least error (m) the autopilot's EKF is told our position has (see pose_covariance).
         self.estimate_error_floor_m = estimate_error_floor_m
+        #: The last estimate sent: (north_m, east_m, (nn, ne, ee) m^2 as sent, the floor applied),
+        #: or None while none was sent or the last was sent as invalid.
+        self.last_estimate_sent: tuple[float, float, tuple[float, float, float]] | None = None
         self.system_id = system_id
         self.component_id = component_id
         self.estimate_kind = estimate
@@ -444,6 +447,7 @@ class VehicleLink:
                 vb = tuple(float(x) for x in rotation_ned_from_body(roll_rad, pitch_rad, yaw_rad).T
                            @ np.asarray(velocity_ned_m_s, dtype=float))
             pose_cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, self.estimate_error_floor_m)
+            self._remember_sent(north_m, east_m, pose_cov if valid else None)
             self.mav.odometry_send(usec, 20, 12, north_m, east_m, down_m, q, *vb, nan, nan, nan,
                                    pose_cov if valid else [nan] * 21, [nan] * 21, self.reset_counter, 0, quality)
             self._count("ODOMETRY")
@@ -453,9 +457,14 @@ class VehicleLink:
         else:
             cov = [0.0] * 21
             cov[0] = float("nan")  # "unknown" per the MAVLink definition
+        self._remember_sent(north_m, east_m, cov if valid else None)
         self.mav.vision_position_estimate_send(usec, north_m, east_m, down_m, roll_rad, pitch_rad, yaw_rad, cov,
                                                self.reset_counter)
         self._count("VISION_POSITION_ESTIMATE")
+
+    def _remember_sent(self, north_m: float, east_m: float, pose_cov: list[float] | None) -> None:
+        self.last_estimate_sent = (None if pose_cov is None else
+                                   (float(north_m), float(east_m), (pose_cov[0], pose_cov[1], pose_cov[6])))
 
     def send_setpoint(self, sp: Setpoint, time_boot_ms: int) -> None:
         self.mav.set_position_target_local_ned_send(

@@ -204,6 +204,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
             frame = cam.latest()
             if frame is not None:
                 t0 = time.perf_counter()
+                link.last_estimate_sent = None  # so that a withheld estimate is not counted as this frame's
                 r = core.process_frame(frame)
                 ms = (time.perf_counter() - t0) * 1e3
                 tr = ap.truth()
@@ -232,7 +233,10 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                                                    * math.cos(pose_exp.pitch_rad)))))
                     ev.add(FrameRecord(t_exp, (r.north_m, r.east_m), (pose_exp.north_m, pose_exp.east_m), r.mode,
                                        r.fix_applied, ms, climb=not r.flying,
-                                       fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp)))
+                                       fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp),
+                                       cov_ne_m2=(float(r.cov_ne_m2[0, 0]), float(r.cov_ne_m2[0, 1]),
+                                                  float(r.cov_ne_m2[1, 1])),
+                                       sent=link.last_estimate_sent))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)
