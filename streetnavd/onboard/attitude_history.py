@@ -17,6 +17,7 @@ Pure computation: no sockets, no clocks of its own.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -157,8 +158,7 @@ class AttitudeHistory:
                                   last.roll_rate_rad_s, last.pitch_rate_rad_s, last.yaw_rate_rad_s)
         if t_s <= samples[0].t_s:
             return samples[0]
-        ts = np.fromiter((s.t_s for s in samples), float, len(samples))
-        i = int(np.searchsorted(ts, t_s))
+        i = bisect.bisect_left(samples, t_s, key=_sample_time)  # samples[0].t_s < t_s < last.t_s
         a, b = samples[i - 1], samples[i]
         w = 0.0 if b.t_s == a.t_s else (t_s - a.t_s) / (b.t_s - a.t_s)
         dyaw = math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
@@ -202,3 +202,7 @@ class AttitudeHistory:
         ahead = (t > last.t_s)[..., None]
         rates = np.array([last.roll_rate_rad_s, last.pitch_rate_rad_s, last.yaw_rate_rad_s])
         return np.where(ahead, rpy[-1] + dt * rates, out)
+
+
+def _sample_time(sample: AttitudeSample) -> float:
+    return sample.t_s

@@ -223,7 +223,8 @@ def border_visibility_m(
         offset = side * (street.width_m / 2.0 + 0.15)
         pts = base + along[:, None] * street.direction + offset * street.normal
         inside = (np.abs(pts[:, 0] - center_ne[0]) <= box_half_m) & (np.abs(pts[:, 1] - center_ne[1]) <= box_half_m)
-        visible = inside & ~index.on_other(pts, street, margin_m=0.2)
+        visible = inside.copy()  # the carriageway test only where it matters (the box holds a part)
+        visible[inside] = ~index.on_other(pts[inside], street, margin_m=0.2)
         runs.append(_longest_run(visible) * step)
     return runs[0], runs[1]
 
