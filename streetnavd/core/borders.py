@@ -547,8 +547,7 @@ def refine_pair(gray_f32: np.ndarray, a: Line, b: Line, half_width_px: float = 3
 
 def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.035,
                         angles_rad: np.ndarray | None = None, bin_px: float = 0.25,
-                        blur_sigma_px: float = 0.7, polarity: int = 1,
-                        combine: str = "sum") -> tuple[float, float, float, float, float]:
+                        blur_sigma_px: float = 0.7, polarity: int = 1) -> tuple[float, float, float, float, float]:
     """Global search for the direction and offsets of a street of known width (a pair Radon transform).
 
     For each direction the normal component of the grey-level gradient is summed along lines
@@ -593,8 +592,8 @@ def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.
             # Both borders must be there with opposite signs (a darker or a brighter carriageway):
             # the pair is as strong as its weaker border.
             p1, p2 = prof[:-k], prof[k:]
-            dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0) if combine == "sum" else np.minimum(p2, -p1)
-            bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0) if combine == "sum" else np.minimum(p1, -p2)
+            dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0)
+            bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0)
             pair = dark if polarity > 0 else (bright if polarity < 0 else np.maximum(dark, bright))
             j = int(np.argmax(pair))
             if pair[j] > top:
@@ -676,9 +675,6 @@ class BorderConfig:
 
     # The product runs Algorithm 1 with its one extension on (see Algorithm1Config.retry_when_no_pair).
     algorithm1: Algorithm1Config = field(default_factory=lambda: Algorithm1Config(retry_when_no_pair=True))
-    # 0: Canny and Hough on the image itself; 1: on its half-resolution pyramid level (4x fewer
-    # pixels; pyrDown smooths like a Gaussian of about 1 px, blur_sigma_px above 2 adds to it).
-    edge_level: int = 0
     blur_sigma_px: float = 1.0
     # Canny thresholds scale with the image contrast (grey-level standard deviation) so a darker or
     # flatter exposure finds the same kerbs: thresholds = ratio * std, within [floor, cap].
@@ -727,7 +723,7 @@ class BorderResult:
 
 
 def canny_edges(gray: np.ndarray, config: BorderConfig = BorderConfig(), mask: np.ndarray | None = None,
-                direction_rad: float | None = None, blurred: np.ndarray | None = None) -> np.ndarray:
+                direction_rad: float | None = None) -> np.ndarray:
     """Canny edges of a grey image with contrast-relative thresholds.
 
     With ``direction_rad`` only edge pixels whose gradient is within ``config.edge_direction_tol_rad``
@@ -735,8 +731,7 @@ def canny_edges(gray: np.ndarray, config: BorderConfig = BorderConfig(), mask: n
     border of that direction (fewer pixels, fewer accidental lines through crossings and cars).
     """
     img = gray if gray.dtype == np.uint8 else np.clip(gray, 0, 255).astype(np.uint8)
-    if blurred is None:
-        blurred = cv2.GaussianBlur(img, (0, 0), config.blur_sigma_px) if config.blur_sigma_px > 0 else img
+    blurred = cv2.GaussianBlur(img, (0, 0), config.blur_sigma_px) if config.blur_sigma_px > 0 else img
     _, std = cv2.meanStdDev(blurred, mask=mask)
     sd = float(std[0, 0])
     low = max(config.canny_low_floor, config.canny_low_ratio * sd)
@@ -791,26 +786,11 @@ def extract_borders(
     ``mask`` (uint8, nonzero = usable): edges outside it are ignored (e.g. outside the valid part of
     a warped frame).
     """
-    if config.edge_level == 1:
-        # Edges and Hough at half resolution (pyrDown: small pixel i is full pixel 2i); lengths and
-        # positions are reported in full-resolution pixels and refined there.
-        small = cv2.pyrDown(gray if gray.dtype == np.uint8 else np.clip(gray, 0, 255).astype(np.uint8))
-        small_mask = None
-        if mask is not None:
-            small_mask = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
-        blurred = cv2.GaussianBlur(small, (0, 0), config.blur_sigma_px / 2) if config.blur_sigma_px > 2.0 else small
-        edges = canny_edges(small, config, small_mask, direction_hint_rad, blurred=blurred)
-        scale = 2.0
-    else:
-        edges = canny_edges(gray, config, mask, direction_hint_rad)
-        scale = 1.0
-    if cv2.countNonZero(edges) * scale < config.algorithm1.retry_length_px:
+    edges = canny_edges(gray, config, mask, direction_hint_rad)
+    if cv2.countNonZero(edges) < config.algorithm1.retry_length_px:
         return BorderResult(False, NOT_ENOUGH_EDGES, length_threshold_px=config.algorithm1.retry_length_px)
-    segments = hough_lines(edges, config.algorithm1.retry_length_px * 0.5 / scale, config.hough_max_gap_px / scale,
-                           max(4, round(config.hough_votes / scale)), config.hough_theta_step_rad)
-    if scale != 1.0:
-        segments = [Line.from_points(ln.x1_px * scale, ln.y1_px * scale, ln.x2_px * scale, ln.y2_px * scale)
-                    for ln in segments]
+    segments = hough_lines(edges, config.algorithm1.retry_length_px * 0.5, config.hough_max_gap_px,
+                           config.hough_votes, config.hough_theta_step_rad)
     return borders_from_segments(segments, gray, config, direction_hint_rad=direction_hint_rad,
                                  width_hint_px=width_hint_px, street_polarity=street_polarity,
                                  expected_offsets_px=expected_offsets_px, offset_tol_px=offset_tol_px)
@@ -1059,10 +1039,6 @@ class Alignment:
     scale_m_px: float
     width_px: float
     template_scale: float
-
-    @property
-    def yaw_rad(self) -> float:
-        return self.psi_rad
 
 
 def align_to_template(

@@ -157,7 +157,6 @@ class LandmarkConfig:
     #: the true heading at 0.97-0.98.
     heading_from_ambiguous_peak: bool = True
     heading_only_min_score: float = 0.70
-    refine_fine_scale: bool = False  # a third, finer scale step (measured: no gain in fix error)
     refine_max_gain: float = 0.25  # below min_score by more than this before refining: weak at once
     # After an accepted fix, align the next frames with the AHRS yaw and baro scale corrected by it
     # (see LandmarkMatcher.match); Algorithm 1 still runs on every borders_every-th frame.
@@ -398,24 +397,6 @@ class LandmarkMatcher:
                 cv2.CV_16SC2)
 
     # ------------------------------------------------------------------------------------------
-
-    def align(
-        self,
-        image: np.ndarray,
-        roll_rad: float,
-        pitch_rad: float,
-        yaw_rad_predicted: float,
-        alt_m: float,
-        predicted_north_m: float,
-        predicted_east_m: float,
-        predicted_cov_ne_m2: np.ndarray,
-    ) -> FrameAlignment:
-        """Steps 1 and 2: level the frame, find the landmark street's borders, Eq. 3."""
-        fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
-                           predicted_east_m, predicted_cov_ne_m2)
-        if fa.reason is None:
-            self._find_borders(fa, yaw_rad_predicted)
-        return fa
 
     def _prepare(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
                  predicted_cov_ne_m2) -> FrameAlignment:
@@ -893,8 +874,6 @@ class LandmarkMatcher:
         stages = [("scale", cfg.refine_scale_step * 2.0)]
         if cfg.refine_rotation or rotate:
             stages.append(("rot", cfg.refine_rotation_step_rad))
-        if cfg.refine_fine_scale:
-            stages.append(("scale", cfg.refine_scale_step * 0.6))
         for kind, step in stages:
             cur = self._refine_stage(smooth, win, cur, kind, step)
         cur_psi, cur_s = cur[0], cur[1]

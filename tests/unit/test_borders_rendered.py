@@ -66,9 +66,12 @@ def rendered_alignments(paper):
                         tilt * math.cos(ta), tilt * math.sin(ta), math.radians(yaw_deg))
             img = rend.render(pose, t_s=0.1 * k)
             err = rng.normal(0.0, 2.0, 2)
-            fa = m.align(img, pose.roll_rad + math.radians(0.3), pose.pitch_rad + math.radians(0.3),
-                         pose.yaw_rad + math.radians(2.0), ALT_M + 1.0, pose.north_m + err[0],
-                         pose.east_m + err[1], np.eye(2) * 4.0)
+            yaw_pred = pose.yaw_rad + math.radians(2.0)
+            # Steps 1 and 2 of the matcher: level the frame, then the borders and Eq. 3.
+            fa = m._prepare(img, pose.roll_rad + math.radians(0.3), pose.pitch_rad + math.radians(0.3),
+                            yaw_pred, ALT_M + 1.0, pose.north_m + err[0], pose.east_m + err[1], np.eye(2) * 4.0)
+            if fa.reason is None:
+                m._find_borders(fa, yaw_pred)
             out.append((i, pose, fa))
     return cam, out
 
