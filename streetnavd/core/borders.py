@@ -56,6 +56,8 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from streetnavd.core.geometry import nearest_branch_rad
+
 # Reasons (named failures of Algorithm 1 and of the alignment).
 NO_LONG_LINES = "no_long_lines"  # Algorithm 1 step 2: still no line after the retry at 25 px
 NO_PARALLEL_PAIR = "no_parallel_pair"  # Algorithm 1 step 5: no candidate set with a partner
@@ -126,10 +128,11 @@ def _median(x: np.ndarray) -> float:
     return float(v[n // 2]) if n % 2 else 0.5 * float(v[n // 2 - 1] + v[n // 2])
 
 
-def angle_diff_rad(a_rad: float, b_rad: float) -> float:
-    """Smallest difference of two undirected line angles, in [0, pi/2]."""
+def angle_diff_rad(a_rad, b_rad):
+    """Smallest difference of two undirected line angles, in [0, pi/2]: floats give a float,
+    arrays the element-wise (broadcast) differences. The one place angles are folded by pi."""
     d = abs(a_rad - b_rad) % math.pi
-    return min(d, math.pi - d)
+    return np.minimum(d, math.pi - d) if isinstance(d, np.ndarray) else min(d, math.pi - d)
 
 
 def line_separation_px(a: Line, b: Line) -> float:
@@ -150,6 +153,22 @@ def mean_angle_rad(lines: Sequence[Line]) -> float:
     c = sum(ln.length_px * math.cos(2 * ln.angle_rad) for ln in lines)
     s = sum(ln.length_px * math.sin(2 * ln.angle_rad) for ln in lines)
     return (0.5 * math.atan2(s, c)) % math.pi
+
+
+def order_along(a: Line, b: Line, normal: np.ndarray) -> tuple[Line, Line]:
+    """The two lines by their offset along ``normal`` (of their midpoints), the smaller first."""
+    if normal @ np.array(a.midpoint_px) > normal @ np.array(b.midpoint_px):
+        return b, a
+    return a, b
+
+
+def ordered_pair(a: Line, b: Line) -> tuple[Line, Line, float, np.ndarray]:
+    """A border pair in the order used everywhere (border1 = the smaller offset along the normal of
+    their length-weighted mean direction), that direction and its unit normal."""
+    ang = mean_angle_rad([a, b])
+    normal = np.array([-math.sin(ang), math.cos(ang)])
+    lo, hi = order_along(a, b, normal)
+    return lo, hi, ang, normal
 
 
 # ---------------------------------------------------------------------------------------------
@@ -226,8 +245,7 @@ def _algorithm1_once(lines: Sequence[Line], config: Algorithm1Config, pair_ok: P
     n = len(long_lines)
     ang = np.array([ln.angle_rad for ln in long_lines])
     length = np.array([ln.length_px for ln in long_lines])
-    d = np.abs(ang[:, None] - ang[None, :]) % math.pi
-    d = np.minimum(d, math.pi - d)
+    d = angle_diff_rad(ang[:, None], ang[None, :])
     parallel = np.tan(d) < config.alpha
 
     def admissible(i: int, k: int) -> bool:
@@ -307,8 +325,7 @@ def merge_collinear(lines: Sequence[Line], angle_tol_rad: float = math.radians(1
     offs = np.array([ln.offset_px for ln in lines])
     normals = np.stack([-np.sin(ang), np.cos(ang)], axis=1)
     # joinable[i, k]: segment k lies on segment i's line (all pairs at once).
-    dang = np.abs(ang[:, None] - ang[None, :]) % math.pi
-    dang = np.minimum(dang, math.pi - dang)
+    dang = angle_diff_rad(ang[:, None], ang[None, :])
     e1 = np.abs(normals @ p1.T - offs[:, None])
     e2 = np.abs(normals @ p2.T - offs[:, None])
     joinable = (dang <= angle_tol_rad) & (np.maximum(e1, e2) <= offset_tol_px)
@@ -817,11 +834,10 @@ def line_contrasts(gray_f32: np.ndarray, lines: Sequence[Line], offset_px: float
 def band_polarity(a: Line, b: Line, contrast_a: float, contrast_b: float, min_contrast_dn: float = 0.0) -> int:
     """+1 when the band between two parallel lines is darker than outside (a dark street), -1 when it
     is brighter, 0 when the two edges do not bound a band (same sign, or too faint)."""
-    ang = mean_angle_rad([a, b])
-    nbar = np.array([-math.sin(ang), math.cos(ang)])
+    lower, _upper, _ang, nbar = ordered_pair(a, b)
     ca = contrast_a * (1.0 if a.normal @ nbar > 0 else -1.0)
     cb = contrast_b * (1.0 if b.normal @ nbar > 0 else -1.0)
-    if nbar @ np.array(a.midpoint_px) > nbar @ np.array(b.midpoint_px):
+    if lower is not a:
         ca, cb = cb, ca
     if min(abs(ca), abs(cb)) < min_contrast_dn:
         return 0
@@ -886,7 +902,7 @@ def borders_from_segments(
         if width_hint_px is not None and abs(sep / width_hint_px - 1.0) > config.width_tol:
             return False
         if n_hint is not None:
-            lo_l, hi_l = sorted((a, b), key=lambda ln: float(n_hint @ np.array(ln.midpoint_px)))
+            lo_l, hi_l = order_along(a, b, n_hint)
             if not (near(lo_l, lo_off) and near(hi_l, hi_off)):
                 return False
         if contrast:
@@ -903,11 +919,7 @@ def borders_from_segments(
     if config.refine and g is not None:
         b1, b2, _ = refine_pair(g, b1, b2, half_width_px=config.refine_half_width_px,
                                 step_along_px=config.refine_step_px, extend_to_image=config.refine_full_chord)
-    # Order the borders by their offset along the common normal (border1 = smaller offset).
-    ang = mean_angle_rad([b1, b2])
-    nvec = np.array([-math.sin(ang), math.cos(ang)])
-    if nvec @ np.array(b1.midpoint_px) > nvec @ np.array(b2.midpoint_px):
-        b1, b2 = b2, b1
+    b1, b2, ang, _ = ordered_pair(b1, b2)  # border1 = the smaller offset along the common normal
     polarity = 0
     if g is not None:
         ca, cb = line_contrasts(g, [b1, b2])
@@ -1005,10 +1017,7 @@ class TemplateModel:
                                          extend_to_image=True, fix_angle=True)
         if n_used == 0:
             ra, rb = a_full, b_full
-        ang = mean_angle_rad([ra, rb])
-        nvec = np.array([-math.sin(ang), math.cos(ang)])
-        if nvec @ np.array(ra.midpoint_px) > nvec @ np.array(rb.midpoint_px):
-            ra, rb = rb, ra
+        ra, rb, ang, _ = ordered_pair(ra, rb)
         sep = line_separation_px(ra, rb)
         ca, cb = line_contrasts(g_ref, [ra, rb])
         polarity = band_polarity(ra, rb, float(ca), float(cb))
@@ -1065,9 +1074,7 @@ def align_to_template(
     if not template_borders.ok:
         return Alignment(False, "template_has_no_borders", float("nan"), float("nan"), float("nan"), float("nan"))
     # psi = atan(m2) - atan(m1), template minus frame, modulo pi; pick the branch nearest the prediction.
-    psi0 = template_borders.angle_rad - frame_borders.angle_rad
-    k = round((predicted_yaw_rad - psi0) / math.pi)
-    psi = math.remainder(psi0 + k * math.pi, 2 * math.pi)
+    psi = nearest_branch_rad(template_borders.angle_rad - frame_borders.angle_rad, predicted_yaw_rad)
     l_p = frame_borders.width_px
     s_est = street_width_m / l_p
     return Alignment(True, None, psi, s_est, l_p, s_est / template_gsd_m_px)

@@ -31,30 +31,39 @@ R_BODY_FROM_CAM = np.array(
 )
 
 
+def _zyx_rotation(cr, sr, cp, sp, cy, sy) -> np.ndarray:
+    """The ZYX (yaw, pitch, roll) rotation body -> NED from the angles' cosines and sines: floats
+    give (3, 3), arrays of one shape (n,) give (n, 3, 3). The one place the matrix is written."""
+    r = np.empty((*np.shape(cr), 3, 3))
+    r[..., 0, 0], r[..., 0, 1], r[..., 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r[..., 1, 0], r[..., 1, 1], r[..., 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r[..., 2, 0], r[..., 2, 1], r[..., 2, 2] = -sp, cp * sr, cp * cr
+    return r
+
+
 def rotation_ned_from_body(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """ZYX Euler angles -> rotation matrix taking body (FRD) vectors to NED vectors."""
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return _zyx_rotation(math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad),
+                         math.cos(yaw_rad), math.sin(yaw_rad))
 
 
 def rotations_ned_from_body(rpy_rad: np.ndarray) -> np.ndarray:
     """Many :func:`rotation_ned_from_body` at once: ``rpy_rad`` (n, 3) -> (n, 3, 3)."""
     rpy = np.asarray(rpy_rad, dtype=np.float64).reshape(-1, 3)
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    r = np.empty((len(rpy), 3, 3))
-    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = -sp, cp * sr, cp * cr
+    return _zyx_rotation(np.cos(rpy[:, 0]), np.sin(rpy[:, 0]), np.cos(rpy[:, 1]), np.sin(rpy[:, 1]),
+                         np.cos(rpy[:, 2]), np.sin(rpy[:, 2]))
+
+
+def rotation_2d(angle_rad: float) -> np.ndarray:
+    """Image-plane rotation by ``angle_rad`` in the (x right, y down) sense: clockwise on screen."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def rotation_about_down(yaw_rad: float) -> np.ndarray:
+    """Rotation about the NED down axis (a heading change): :func:`rotation_2d` on north and east."""
+    r = np.eye(3)
+    r[:2, :2] = rotation_2d(yaw_rad)
     return r
 
 
@@ -71,6 +80,13 @@ def wrap_angle_rad(angle_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     wrapped = math.remainder(angle_rad, 2.0 * math.pi)
     return math.pi if wrapped == -math.pi else wrapped
+
+
+def nearest_branch_rad(angle_rad: float, reference_rad: float) -> float:
+    """``angle_rad + k pi`` nearest to ``reference_rad``, wrapped to (-pi, pi]: an undirected
+    direction (a street border's, known modulo pi) given the sense a prediction implies."""
+    k = round((reference_rad - angle_rad) / math.pi)
+    return wrap_angle_rad(angle_rad + k * math.pi)
 
 
 @dataclass(frozen=True)

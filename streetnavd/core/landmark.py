@@ -56,6 +56,7 @@ from streetnavd.core.borders import (
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.vision_geometry import (
     body_level_offset,
+    frame_footprint_mask,
     frame_polygon,
     levelling_homography,
     points_in_convex_polygon,
@@ -500,10 +501,7 @@ class LandmarkMatcher:
                      y0: int) -> np.ndarray:
         """The pixels of the border search window to look at: inside the frame, off its outline
         (``frame_edge_mask_px``), inside the kerb band."""
-        mask = np.zeros(shape, np.uint8)
-        poly_roi = np.round((valid_poly - [x0, y0]) * 16).astype(np.int32)
-        cv2.fillConvexPoly(mask, poly_roi, 255, cv2.LINE_8, 4)
-        cv2.polylines(mask, [poly_roi], True, 0, self.config.frame_edge_mask_px, cv2.LINE_8, 4)
+        mask = frame_footprint_mask(shape, valid_poly, self.config.frame_edge_mask_px, (x0, y0))
         band_mask = np.zeros(shape, np.uint8)
         cv2.fillConvexPoly(band_mask, np.round((band - [x0, y0]) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
         cv2.bitwise_and(mask, band_mask, dst=mask)

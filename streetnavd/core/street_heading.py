@@ -24,9 +24,14 @@ import cv2
 import numpy as np
 
 from streetnavd.core.borders import BorderConfig, extract_borders
-from streetnavd.core.geometry import CameraModel, wrap_angle_rad
+from streetnavd.core.geometry import CameraModel, nearest_branch_rad, wrap_angle_rad
 from streetnavd.core.street_map import StreetMap, StreetSegment
-from streetnavd.core.vision_geometry import body_level_offset, frame_polygon, levelling_homography
+from streetnavd.core.vision_geometry import (
+    body_level_offset,
+    frame_footprint_mask,
+    frame_polygon,
+    levelling_homography,
+)
 
 NO_STREET = "no_street"  # no mapped street in view
 NO_BORDERS = "no_borders"  # Algorithm 1 found no kerb pair of a mapped street
@@ -45,6 +50,15 @@ class StreetHeadingConfig:
     max_candidates: int = 2
     #: A frame tries this often (every n-th frame handed in).
     every_n_frames: int = 2
+    #: Lower than this (m, baro) the footprint holds too little street: no measurement.
+    min_alt_m: float = 5.0
+    #: The levelled frame's outline, taken this far inside its edge pixels, is masked with a
+    #: line this wide (px): the warp's border is itself an edge (as LandmarkConfig's).
+    frame_inset_px: float = 1.0
+    frame_edge_mask_px: int = 7
+    #: Two mapped segments closer than this in direction and in relative width are one candidate.
+    same_direction_rad: float = math.radians(1.0)
+    same_width_ratio: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -75,7 +89,7 @@ class StreetHeadingMeter:
     def measure(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad_predicted: float,
                 alt_m: float, north_m: float, east_m: float, sigma_m: float) -> StreetHeading:
         cam, cfg = self.camera, self.config
-        if not (alt_m > 5.0 and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
+        if not (alt_m > cfg.min_alt_m and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
                 and math.isfinite(east_m)):
             return StreetHeading(False, NO_STREET)
         reach_m = alt_m * self._reach_factor
@@ -86,10 +100,8 @@ class StreetHeadingMeter:
         h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
         level = cv2.warpPerspective(image, h_lvl, (cam.width_px, cam.height_px), flags=cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_REPLICATE)
-        mask = np.zeros(level.shape, np.uint8)
-        poly = np.round(frame_polygon(cam, h_lvl, inset_px=1.0) * 16).astype(np.int32)
-        cv2.fillConvexPoly(mask, poly, 255, cv2.LINE_8, 4)
-        cv2.polylines(mask, [poly], True, 0, 7, cv2.LINE_8, 4)
+        mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),
+                                    cfg.frame_edge_mask_px)
         reason = NO_BORDERS
         for seg in cands[: cfg.max_candidates]:
             # Eq. 3 read backwards: a street of azimuth a runs at image angle a - yaw - 90 deg.
@@ -109,9 +121,8 @@ class StreetHeadingMeter:
             if abs(borders.width_px * gsd / seg.width_m - 1.0) > cfg.borders.width_tol:
                 reason = WIDTH_MISMATCH
                 continue
-            yaw0 = seg.azimuth_rad - math.pi / 2 - borders.angle_rad
-            k = round((yaw_rad_predicted - yaw0) / math.pi)
-            yaw = wrap_angle_rad(yaw0 + k * math.pi)
+            # Eq. 3: the border slope against the street's azimuth is the heading, modulo pi.
+            yaw = nearest_branch_rad(seg.azimuth_rad - math.pi / 2 - borders.angle_rad, yaw_rad_predicted)
             residual = wrap_angle_rad(yaw - yaw_rad_predicted)
             if abs(residual) > cfg.gate_rad:
                 reason = OUTSIDE_GATE
@@ -119,13 +130,13 @@ class StreetHeadingMeter:
             return StreetHeading(True, None, yaw, seg.name, residual)
         return StreetHeading(False, reason)
 
-    @staticmethod
-    def _candidates(segs: list[StreetSegment]) -> list[StreetSegment]:
+    def _candidates(self, segs: list[StreetSegment]) -> list[StreetSegment]:
         """One segment per (direction, width): the nearest of each, nearest first (``segs`` are)."""
+        cfg = self.config
         out: list[StreetSegment] = []
         for s in segs:
-            same = any(abs(math.remainder(s.azimuth_rad - o.azimuth_rad, math.pi)) < math.radians(1.0)
-                       and abs(s.width_m / o.width_m - 1.0) < 0.1 for o in out)
+            same = any(abs(math.remainder(s.azimuth_rad - o.azimuth_rad, math.pi)) < cfg.same_direction_rad
+                       and abs(s.width_m / o.width_m - 1.0) < cfg.same_width_ratio for o in out)
             if not same:
                 out.append(s)
         return out

@@ -15,9 +15,16 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
-from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_ned_from_body
+from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_2d, rotation_ned_from_body
+
+__all__ = ["body_level_offset", "frame_footprint_mask", "frame_polygon", "level_from_cam", "levelling_homography",
+           "ned_offset", "points_in_convex_polygon", "rotation_2d"]
+
+#: Sub-pixel bits of the polygon vertices given to OpenCV's fill and line drawing (1/16 px).
+_DRAW_SHIFT_BITS = 4
 
 
 def level_from_cam(roll_rad: float, pitch_rad: float) -> np.ndarray:
@@ -47,12 +54,6 @@ def ned_offset(forward_m: float, right_m: float, yaw_rad: float) -> tuple[float,
     return c * forward_m - s * right_m, s * forward_m + c * right_m
 
 
-def rotation_2d(angle_rad: float) -> np.ndarray:
-    """Image-plane rotation by ``angle_rad`` in the (x right, y down) sense: clockwise on screen."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[c, -s], [s, c]])
-
-
 def frame_polygon(camera: CameraModel, h: np.ndarray, inset_px: float = 0.0) -> np.ndarray:
     """The frame's outline (4 corners, optionally inset) mapped by homography ``h``; (4, 2)."""
     w, hh = camera.width_px, camera.height_px
@@ -60,6 +61,20 @@ def frame_polygon(camera: CameraModel, h: np.ndarray, inset_px: float = 0.0) -> 
     corners = np.array([[i, i, 1.0], [w - 1 - i, i, 1.0], [w - 1 - i, hh - 1 - i, 1.0], [i, hh - 1 - i, 1.0]])
     m = corners @ h.T
     return m[:, :2] / m[:, 2:3]
+
+
+def frame_footprint_mask(shape: tuple[int, int], polygon: np.ndarray, edge_px: int,
+                         origin_px: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """uint8 mask (255 = usable) of an image of ``shape`` whose pixel (0, 0) is ``origin_px`` of the
+    level view: inside the frame's outline ``polygon`` (level-view px, from :func:`frame_polygon`),
+    less a line ``edge_px`` wide along it (a warped frame's border is itself an edge, and Canny and
+    Hough would take it for a kerb)."""
+    mask = np.zeros(shape, np.uint8)
+    scale = float(1 << _DRAW_SHIFT_BITS)
+    poly = np.round((polygon - [origin_px[0], origin_px[1]]) * scale).astype(np.int32)
+    cv2.fillConvexPoly(mask, poly, 255, cv2.LINE_8, _DRAW_SHIFT_BITS)
+    cv2.polylines(mask, [poly], True, 0, edge_px, cv2.LINE_8, _DRAW_SHIFT_BITS)
+    return mask
 
 
 def points_in_convex_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:

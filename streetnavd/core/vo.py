@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_ned_from_body
+from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_about_down, rotation_ned_from_body
 
 FIRST_FRAME = "first_frame"
 TOO_LITTLE_TEXTURE = "too_little_texture"
@@ -441,7 +441,7 @@ class VisualOdometry:
 
         # Predict where the keyframe's ground points appear now, track from there.
         c_pred = self._c_prev + (self._vel * dt if self._vel_ok else 0.0)
-        guess = self._project(self._ground, c_pred, _rz(self._yaw_corr) @ r_k).astype(np.float32)
+        guess = self._project(self._ground, c_pred, rotation_about_down(self._yaw_corr) @ r_k).astype(np.float32)
         bad_guess = ~np.isfinite(guess).all(axis=1)
         guess[bad_guess] = self._pts[bad_guess]
         nxt, status, err = cv2.calcOpticalFlowPyrLK(
@@ -483,7 +483,7 @@ class VisualOdometry:
             if cfg.solve_yaw and cfg.track_heading:
                 # The new keyframe in this frame's solved heading; the caller gives it from now on.
                 heading_corr = yaw_corr
-                self._start_keyframe(image, self._pts, _rz(yaw_corr) @ r_k, alt_m)
+                self._start_keyframe(image, self._pts, rotation_about_down(yaw_corr) @ r_k, alt_m)
             else:
                 self._start_keyframe(image, self._pts, r_k, alt_m)
         self._remember(image, t_s, True)
@@ -496,7 +496,7 @@ class VisualOdometry:
         camera, so that this keyframe stays consistent with the headings given from now on."""
         if d_rad == 0.0 or len(self._ground) == 0:
             return
-        r = _rz(d_rad)
+        r = rotation_about_down(d_rad)
         pivot = self._c_prev.copy()
         pivot[2] = 0.0
         self._ground = (self._ground - pivot) @ r.T + pivot
@@ -531,12 +531,6 @@ class VisualOdometry:
         started = self._start_keyframe(image, keep_pts, r_k, alt_m)
         self._remember(image, t_s, started)
         return _not_ok(reason, tracked, inliers, self._keyframe, started, dt)
-
-
-def _rz(yaw_rad: float) -> np.ndarray:
-    """Rotation about the NED down axis (a heading change)."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def r3_of(r_cam_from_ned: np.ndarray) -> np.ndarray:
