@@ -242,37 +242,69 @@ def _algorithm1_once(lines: Sequence[Line], config: Algorithm1Config, pair_ok: P
         long_lines = [ln for ln in lines if ln.length_px >= length_l]
         if not long_lines:
             return Algorithm1Result(False, NO_LONG_LINES, None, length_l, retried=True)
-    n = len(long_lines)
-    ang = np.array([ln.angle_rad for ln in long_lines])
-    length = np.array([ln.length_px for ln in long_lines])
-    d = angle_diff_rad(ang[:, None], ang[None, :])
-    parallel = np.tan(d) < config.alpha
-
-    def admissible(i: int, k: int) -> bool:
-        return pair_ok is None or pair_ok(long_lines[i], long_lines[k])
-
-    # Step 3: candidate sets. Set i holds i itself and the lines parallel to it, except those whose
-    # own set already holds i (footnote 1: "if A is a candidate to B, the opposite is true too").
-    member = np.zeros((n, n), dtype=bool)
-    for i in range(n):
-        for k in range(n):
-            if parallel[i, k] and not member[k, i] and (k == i or admissible(i, k)):
-                member[i, k] = True
-    candidate_sets = tuple(tuple(int(k) for k in np.flatnonzero(member[i])) for i in range(n))
-
+    ll = _LongLines.of(long_lines, config.alpha, pair_ok)
+    # Step 3: candidate sets.
+    candidate_sets = ll.candidate_sets()
     # Step 4: drop the sets with a single line (no partner).
-    kept = [(i, s) for i, s in enumerate(candidate_sets) if len(s) >= 2]
+    kept = [(i, s) for i, s in enumerate(candidate_sets) if len(s) > 1]
     # Step 5: nothing left -> no parallel lines.
     if not kept:
         return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
+    # Step 6: the two longest lines of each set.
+    pairs: list[tuple[int, int]] = []
+    kept_sets: list[tuple[int, ...]] = []
+    for root, members in kept:
+        p = ll.best_pair(root, members)
+        if p is not None:
+            pairs.append(p)
+            kept_sets.append(members)
+    if not pairs:
+        return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
+    # Step 7: keep the set with the longest lines.
+    a, b = min(pairs, key=ll.set_key)
+    # Step 8: the remaining pair is the street borders.
+    return Algorithm1Result(True, None, (long_lines[a], long_lines[b]), length_l, retried, tuple(long_lines),
+                            candidate_sets, tuple(kept_sets), tuple(pairs))
 
-    # Step 6: the two longest lines of each set; equal lengths are broken by the smallest slope
-    # difference. With a pair predicate "the two longest" means the longest admissible pair.
-    def best_pair(root: int, members: tuple[int, ...]) -> tuple[int, int] | None:
+
+@dataclass(frozen=True)
+class _LongLines:
+    """Step 1's lines and what steps 3 to 7 compare of them, pair by pair."""
+
+    lines: Sequence[Line]
+    length: np.ndarray  # (n,) px
+    d: np.ndarray  # (n, n) angle between lines i and k, [0, pi/2]
+    parallel: np.ndarray  # (n, n) |tan d| < alpha: the paper's |m_i - m_n| < alpha
+    pair_ok: PairPredicate | None
+
+    @classmethod
+    def of(cls, lines: Sequence[Line], alpha: float, pair_ok: PairPredicate | None) -> _LongLines:
+        ang = np.array([ln.angle_rad for ln in lines])
+        d = angle_diff_rad(ang[:, None], ang[None, :])
+        return cls(lines, np.array([ln.length_px for ln in lines]), d, np.tan(d) < alpha, pair_ok)
+
+    def admissible(self, i: int, k: int) -> bool:
+        return self.pair_ok is None or self.pair_ok(self.lines[i], self.lines[k])
+
+    def candidate_sets(self) -> tuple[tuple[int, ...], ...]:
+        """Step 3. Set i holds i itself and the lines parallel to it, except those whose own set
+        already holds i (footnote 1: "if A is a candidate to B, the opposite is true too")."""
+        n = len(self.lines)
+        member = np.zeros((n, n), dtype=bool)
+        for i in range(n):
+            for k in range(n):
+                if self.parallel[i, k] and not member[k, i] and (k == i or self.admissible(i, k)):
+                    member[i, k] = True
+        return tuple(tuple(int(k) for k in np.flatnonzero(member[i])) for i in range(n))
+
+    def best_pair(self, root: int, members: tuple[int, ...]) -> tuple[int, int] | None:
+        """Step 6: the two longest lines of a set; equal lengths are broken by the smallest slope
+        difference. With a pair predicate "the two longest" means the longest admissible pair."""
+        length, d = self.length, self.d
         best_key, best = None, None
         for ai, a in enumerate(members):
             for b in members[ai + 1 :]:
-                if not parallel[a, b] or not admissible(a, b):
+                if not self.parallel[a, b] or not self.admissible(a, b):
                     continue
                 hi, lo = (a, b) if length[a] >= length[b] else (b, a)
                 # Longest first, then the longer second line; ties: the most parallel to the root
@@ -282,25 +314,10 @@ def _algorithm1_once(lines: Sequence[Line], config: Algorithm1Config, pair_ok: P
                     best_key, best = key, (hi, lo)
         return best
 
-    pairs: list[tuple[int, int]] = []
-    kept_sets: list[tuple[int, ...]] = []
-    for root, members in kept:
-        p = best_pair(root, members)
-        if p is not None:
-            pairs.append(p)
-            kept_sets.append(members)
-    if not pairs:
-        return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
-
-    # Step 7: keep the set with the longest lines (total length of its pair; ties: most parallel).
-    def set_key(p: tuple[int, int]) -> tuple[float, float, int, int]:
+    def set_key(self, p: tuple[int, int]) -> tuple[float, float, int, int]:
+        """Step 7's order: total length of the pair (longest first); ties: the most parallel."""
         a, b = p
-        return (-(length[a] + length[b]), float(d[a, b]), a, b)
-
-    a, b = min(pairs, key=set_key)
-    # Step 8: the remaining pair is the street borders.
-    return Algorithm1Result(True, None, (long_lines[a], long_lines[b]), length_l, retried, tuple(long_lines),
-                            candidate_sets, tuple(kept_sets), tuple(pairs))
+        return (-(self.length[a] + self.length[b]), float(self.d[a, b]), a, b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -437,20 +454,53 @@ def _fit_parallel(tt: np.ndarray, vv: np.ndarray, is_b: np.ndarray, fix_angle: b
     return np.linalg.solve(m, r)
 
 
+# Sub-pixel refinement of a border pair (refine_pair): its thresholds, each with its reason.
+#: A RANSAC hypothesis needs its two samples this far apart along the border (px): closer, the
+#: slope through them is noise.
+RANSAC_MIN_BASELINE_PX = 3.0
+#: A border hypothesis steeper than this against the coarse direction is not the border (Hough's
+#: direction is good to a degree or two).
+RANSAC_MAX_SLOPE = math.tan(math.radians(4.0))
+#: Fewer samples than this: RANSAC has nothing to choose from, all are inliers.
+RANSAC_MIN_SAMPLES = 4
+#: A cross-section whose gradient peak is below this share of the border's median is too weak
+#: to locate the edge (a car, a shadow, a gap in the kerb).
+REFINE_MIN_STRENGTH_RATIO = 0.35
+#: Samples on one straight border agree to this (px): the sub-pixel peaks' noise, ~0.15 px rms.
+REFINE_INLIER_TOL_PX = 0.4
+#: Each border needs this many samples for a fit (and the reference one for its slope).
+REFINE_MIN_SAMPLES = 5
+#: Rounds of the least-squares fit with outlier rejection (it settles in two).
+REFINE_ROUNDS = 3
+#: Median absolute deviation -> standard deviation of a normal distribution.
+MAD_TO_SIGMA = 1.4826
+#: Residuals within this (px) are never outliers, however tight the fit (a floor on 3 sigma).
+REFINE_MIN_RESID_TOL_PX = 0.3
+REFINE_RESID_SIGMAS = 3.0
+#: A refined offset may move further than ``max_shift_px`` by this much per unit of slope (a
+#: tilted fit moves the offset far from the pivot): 200 px, about the frame's half diagonal.
+REFINE_SHIFT_PER_SLOPE_PX = 200.0
+#: A refinement that turns the pair by more than this is not a refinement: the inputs stand.
+REFINE_MAX_SLOPE = math.tan(math.radians(3.0))
+#: Along a border's own extent the first and last samples are this far inside its endpoints (px):
+#: Hough endpoints overshoot into the crossing street by a pixel or two.
+REFINE_END_INSET_PX = 2.0
+
+
 def _ransac_line_inliers(t: np.ndarray, v: np.ndarray, tol_px: float, hypotheses: int = 64) -> np.ndarray:
     """Inlier mask of the best straight line v = a + b t through the samples (deterministic RANSAC)."""
     n = t.size
-    if n < 4:
+    if n < RANSAC_MIN_SAMPLES:
         return np.ones(n, dtype=bool)
     rng = np.random.default_rng(12345)
     i = rng.integers(0, n, hypotheses)
     k = rng.integers(0, n, hypotheses)
-    good = np.abs(t[k] - t[i]) > 3.0
+    good = np.abs(t[k] - t[i]) > RANSAC_MIN_BASELINE_PX
     i, k = i[good], k[good]
     if i.size == 0:
         return np.ones(n, dtype=bool)
     slope = (v[k] - v[i]) / (t[k] - t[i])
-    flat = np.abs(slope) < math.tan(math.radians(4.0))
+    flat = np.abs(slope) < RANSAC_MAX_SLOPE
     i, k, slope = i[flat], k[flat], slope[flat]
     if i.size == 0:
         return np.ones(n, dtype=bool)
@@ -474,6 +524,94 @@ def _consensus_offset_inliers(offsets: np.ndarray, tol_px: float) -> np.ndarray:
     return np.abs(offsets - centre) <= tol_px
 
 
+@dataclass(frozen=True)
+class _PairFrame:
+    """The coarse pair's frame: direction ``d`` of their mean angle ``theta0`` and its normal ``nv``."""
+
+    theta0: float
+    d: np.ndarray
+    nv: np.ndarray
+
+    @classmethod
+    def of(cls, a: Line, b: Line) -> _PairFrame:
+        theta0 = mean_angle_rad([a, b])
+        return cls(theta0, np.array([math.cos(theta0), math.sin(theta0)]),
+                   np.array([-math.sin(theta0), math.cos(theta0)]))
+
+    def offset(self, ln: Line) -> float:
+        return float(self.nv @ np.array(ln.midpoint_px))
+
+
+def _pair_samples(gray_f32: np.ndarray, a: Line, b: Line, fr: _PairFrame, half_width_px: float,
+                  step_along_px: float, extend_to_image: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each border's strong sub-pixel edge samples as (t along ``fr.d``, offset along ``fr.nv``)."""
+    h, w = gray_f32.shape
+    specs, rhos = [], []
+    for ln in (a, b):
+        rho = fr.offset(ln)
+        if extend_to_image:
+            tc = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64) @ fr.d
+            t0, t1 = float(tc.min()), float(tc.max())
+        else:
+            t_ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]]) @ fr.d
+            t0, t1 = float(t_ends.min()) + REFINE_END_INSET_PX, float(t_ends.max()) - REFINE_END_INSET_PX
+        specs.append((rho * fr.nv, fr.d, t0, t1))
+        rhos.append(rho)
+    samples = []
+    for (t, s_, g), rho in zip(_edge_samples_multi(gray_f32, specs, half_width_px, step_along_px), rhos, strict=True):
+        strong = g > REFINE_MIN_STRENGTH_RATIO * _median(g) if t.size else np.zeros(0, dtype=bool)
+        samples.append((t[strong], s_[strong] + rho))
+    return samples
+
+
+def _pair_inliers(samples: list[tuple[np.ndarray, np.ndarray]], fix_angle: bool) -> list[np.ndarray]:
+    """The samples of each border that lie on it.
+
+    Each border on its own first: the largest set of samples on one straight line (RANSAC), so a
+    kerb seen over a third of the chord is not dragged by crossing stripes or cars elsewhere. The
+    border with more support sets the direction; the other one only has to agree with it (a 1-D
+    consensus on its offset), so a short kerb next to crossing stripes cannot tilt the pair.
+    """
+    inliers = [_ransac_line_inliers(t, v, REFINE_INLIER_TOL_PX) for t, v in samples]
+    ref = 0 if inliers[0].sum() >= inliers[1].sum() else 1
+    t_r, v_r = samples[ref][0][inliers[ref]], samples[ref][1][inliers[ref]]
+    if fix_angle:
+        inliers = [_consensus_offset_inliers(v, REFINE_INLIER_TOL_PX) for _t, v in samples]
+    elif t_r.size >= REFINE_MIN_SAMPLES:
+        tm_ = t_r - t_r.mean()
+        slope_ref = float((tm_ * (v_r - v_r.mean())).sum() / max((tm_ * tm_).sum(), 1e-9))
+        other = 1 - ref
+        t_o, v_o = samples[other]
+        inliers[other] = _consensus_offset_inliers(v_o - slope_ref * t_o, REFINE_INLIER_TOL_PX)
+    return inliers
+
+
+def _fit_pair(kept: list[tuple[np.ndarray, np.ndarray]], fix_angle: bool) -> tuple[np.ndarray, float, int] | None:
+    """Two parallel lines through both borders' samples by least squares, outliers rejected over
+    ``REFINE_ROUNDS``: (rho_a, rho_b, slope) at t_mid, t_mid and the samples kept; None if too few."""
+    n_a, n_b = kept[0][0].size, kept[1][0].size
+    if n_a < REFINE_MIN_SAMPLES or n_b < REFINE_MIN_SAMPLES:
+        return None
+    tt = np.concatenate([kept[0][0], kept[1][0]])
+    vv = np.concatenate([kept[0][1], kept[1][1]])
+    is_b = np.concatenate([np.zeros(n_a), np.ones(n_b)])
+    t_mid = _median(tt)
+    tt = tt - t_mid
+    keep = np.ones(tt.size, dtype=bool)
+    coef = np.zeros(3)
+    for _ in range(REFINE_ROUNDS):
+        if (is_b[keep] == 0).sum() < REFINE_MIN_SAMPLES or (is_b[keep] == 1).sum() < REFINE_MIN_SAMPLES:
+            return None
+        coef = _fit_parallel(tt[keep], vv[keep], is_b[keep], fix_angle)
+        resid = vv - (coef[0] * (1.0 - is_b) + coef[1] * is_b + coef[2] * tt)
+        sigma = MAD_TO_SIGMA * _median(np.abs(resid[keep]))
+        new_keep = np.abs(resid) < max(REFINE_MIN_RESID_TOL_PX, REFINE_RESID_SIGMAS * sigma)
+        if (new_keep == keep).all():
+            break
+        keep = new_keep
+    return coef, t_mid, int(keep.sum())
+
+
 def refine_pair(gray_f32: np.ndarray, a: Line, b: Line, half_width_px: float = 3.0, step_along_px: float = 2.0,
                 extend_to_image: bool = False, max_shift_px: float = 2.0,
                 fix_angle: bool = False) -> tuple[Line, Line, int]:
@@ -486,80 +624,31 @@ def refine_pair(gray_f32: np.ndarray, a: Line, b: Line, half_width_px: float = 3
     is kept). Returns the refined lines and the number of samples used; the
     inputs are returned unchanged (with 0) when the samples do not support a fit.
     """
-    h, w = gray_f32.shape
-    theta0 = mean_angle_rad([a, b])
-    d = np.array([math.cos(theta0), math.sin(theta0)])
-    nv = np.array([-math.sin(theta0), math.cos(theta0)])
-    specs, rhos = [], []
-    for ln in (a, b):
-        rho = float(nv @ np.array(ln.midpoint_px))
-        if extend_to_image:
-            tc = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64) @ d
-            t0, t1 = float(tc.min()), float(tc.max())
-        else:
-            t_ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]]) @ d
-            t0, t1 = float(t_ends.min()) + 2.0, float(t_ends.max()) - 2.0
-        specs.append((rho * nv, d, t0, t1))
-        rhos.append(rho)
-    samples = []
-    for (t, s_, g), rho in zip(_edge_samples_multi(gray_f32, specs, half_width_px, step_along_px), rhos, strict=True):
-        strong = g > 0.35 * _median(g) if t.size else np.zeros(0, dtype=bool)
-        samples.append((t[strong], s_[strong] + rho))
-    # Each border on its own first: the largest set of samples on one straight line (RANSAC), so a
-    # kerb seen over a third of the chord is not dragged by crossing stripes or cars elsewhere.
-    inliers = [_ransac_line_inliers(t, v, 0.4) for t, v in samples]
-    # The border with more support sets the direction; the other one only has to agree with it
-    # (a 1-D consensus on its offset), so a short kerb next to crossing stripes cannot tilt the pair.
-    ref = 0 if inliers[0].sum() >= inliers[1].sum() else 1
-    t_r, v_r = samples[ref][0][inliers[ref]], samples[ref][1][inliers[ref]]
-    if fix_angle:
-        inliers = [_consensus_offset_inliers(v, 0.4) for _t, v in samples]
-    elif t_r.size >= 5:
-        tm_ = t_r - t_r.mean()
-        slope_ref = float((tm_ * (v_r - v_r.mean())).sum() / max((tm_ * tm_).sum(), 1e-9))
-        other = 1 - ref
-        t_o, v_o = samples[other]
-        inliers[other] = _consensus_offset_inliers(v_o - slope_ref * t_o, 0.4)
-    kept = [(samples[j][0][inliers[j]], samples[j][1][inliers[j]]) for j in (0, 1)]
-    n_a, n_b = kept[0][0].size, kept[1][0].size
-    if n_a < 5 or n_b < 5:
+    fr = _PairFrame.of(a, b)
+    samples = _pair_samples(gray_f32, a, b, fr, half_width_px, step_along_px, extend_to_image)
+    inliers = _pair_inliers(samples, fix_angle)
+    fit = _fit_pair([(samples[j][0][inliers[j]], samples[j][1][inliers[j]]) for j in (0, 1)], fix_angle)
+    if fit is None:
         return a, b, 0
-    tt = np.concatenate([kept[0][0], kept[1][0]])
-    vv = np.concatenate([kept[0][1], kept[1][1]])
-    is_b = np.concatenate([np.zeros(n_a), np.ones(n_b)])
-    t_mid = _median(tt)
-    tt = tt - t_mid
-    keep = np.ones(tt.size, dtype=bool)
-    coef = np.zeros(3)
-    for _ in range(3):
-        if (is_b[keep] == 0).sum() < 5 or (is_b[keep] == 1).sum() < 5:
-            return a, b, 0
-        coef = _fit_parallel(tt[keep], vv[keep], is_b[keep], fix_angle)
-        resid = vv - (coef[0] * (1.0 - is_b) + coef[1] * is_b + coef[2] * tt)
-        sigma = 1.4826 * _median(np.abs(resid[keep]))
-        new_keep = np.abs(resid) < max(0.3, 3.0 * sigma)
-        if (new_keep == keep).all():
-            break
-        keep = new_keep
+    coef, t_mid, n_used = fit
     rho_a, rho_b, slope = (float(c) for c in coef)
     # Offsets at t_mid; angle theta0 + atan(slope). Reject wild corrections.
-    rho_a0 = float(nv @ np.array(a.midpoint_px))
-    rho_b0 = float(nv @ np.array(b.midpoint_px))
-    if abs(rho_a - rho_a0) > max_shift_px + abs(slope) * 200 or abs(rho_b - rho_b0) > max_shift_px + abs(slope) * 200:
+    shift_tol = max_shift_px + abs(slope) * REFINE_SHIFT_PER_SLOPE_PX
+    if abs(rho_a - fr.offset(a)) > shift_tol or abs(rho_b - fr.offset(b)) > shift_tol:
         return a, b, 0
-    if abs(slope) > math.tan(math.radians(3.0)):
+    if abs(slope) > REFINE_MAX_SLOPE:
         return a, b, 0
-    theta = theta0 + math.atan(slope)
+    theta = fr.theta0 + math.atan(slope)
     d2 = np.array([math.cos(theta), math.sin(theta)])
     out = []
     for ln, rho_mid in ((a, rho_a), (b, rho_b)):
         # The fitted line passes through t_mid * d + rho_mid * nv (coordinates of the theta0 frame).
-        p_mid = t_mid * d + rho_mid * nv
+        p_mid = t_mid * fr.d + rho_mid * fr.nv
         ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]])
         te = (ends - p_mid) @ d2
         q1, q2 = p_mid + te.min() * d2, p_mid + te.max() * d2
         out.append(Line.from_points(q1[0], q1[1], q2[0], q2[1], ln.length_px))
-    return out[0], out[1], int(keep.sum())
+    return out[0], out[1], n_used
 
 
 def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.035,
@@ -576,6 +665,38 @@ def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.
     Returns (angle_rad, offset1_px, offset2_px, score, runner_up_ratio): the runner-up ratio is the
     best score of directions more than 10 deg away over the best (an ambiguity measure).
     """
+    pts, h, w = _edge_gradients(gray, blur_sigma_px)
+    rmax = math.hypot(h, w) + 2.0
+    nb = int(2 * rmax / bin_px) + 2
+    box = np.ones(max(1, round(1.0 / bin_px)))
+    ks = np.arange(max(1, math.floor(width_px * (1 - width_tol) / bin_px)),
+                   math.ceil(width_px * (1 + width_tol) / bin_px) + 1)
+    if angles_rad is None:
+        angles_rad = np.radians(np.arange(0.0, 180.0, PAIR_SEARCH_STEP_DEG))
+    scores = np.zeros(len(angles_rad))
+    best = (-1.0, 0.0, 0.0, 0.0)
+    for ai, th in enumerate(angles_rad):
+        prof = np.convolve(_gradient_radon(pts, th, rmax, bin_px, nb), box, "same")
+        top, j, k = _best_band(prof, ks, polarity)
+        scores[ai] = top
+        if top > best[0]:
+            best = (top, float(th), j * bin_px - rmax, (j + k) * bin_px - rmax)
+    score, th, r1, r2 = best
+    away = np.array([angle_diff_rad(float(a), th) > PAIR_SEARCH_RUNNER_UP_AWAY_RAD for a in angles_rad])
+    ratio = float(scores[away].max() / score) if away.any() and score > 0 else 0.0
+    return th % math.pi, r1, r2, score, ratio
+
+
+#: The pair search's directions, every this many degrees over [0, 180).
+PAIR_SEARCH_STEP_DEG = 0.5
+#: Pixels with a weaker gradient (grey levels per px, Sobel / 8) are not edges for the pair search.
+PAIR_SEARCH_MIN_GRADIENT = 0.5
+#: The ambiguity of the pair search: the best direction more than this from the best one.
+PAIR_SEARCH_RUNNER_UP_AWAY_RAD = math.radians(10.0)
+
+
+def _edge_gradients(gray: np.ndarray, blur_sigma_px: float) -> tuple[tuple[np.ndarray, ...], int, int]:
+    """The edge pixels of an image: ((x, y, gx, gy) of each, image height, width)."""
     g = gray.astype(np.float32)
     if blur_sigma_px > 0:
         g = cv2.GaussianBlur(g, (0, 0), blur_sigma_px)
@@ -585,44 +706,36 @@ def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.
     yy, xx = np.mgrid[0:h, 0:w]
     xx = xx.ravel().astype(np.float64)
     yy = yy.ravel().astype(np.float64)
-    strong = np.hypot(gx, gy) > 0.5
-    xx, yy, gx, gy = xx[strong], yy[strong], gx[strong], gy[strong]
-    rmax = math.hypot(h, w) + 2.0
-    nb = int(2 * rmax / bin_px) + 2
-    box = np.ones(max(1, round(1.0 / bin_px)))
-    ks = np.arange(max(1, math.floor(width_px * (1 - width_tol) / bin_px)),
-                   math.ceil(width_px * (1 + width_tol) / bin_px) + 1)
-    if angles_rad is None:
-        angles_rad = np.radians(np.arange(0.0, 180.0, 0.5))
-    scores = np.zeros(len(angles_rad))
-    best = (-1.0, 0.0, 0.0, 0.0)
-    for ai, th in enumerate(angles_rad):
-        nx, ny = -math.sin(th), math.cos(th)
-        rho = (xx * nx + yy * ny + rmax) / bin_px
-        gn = gx * nx + gy * ny
-        i0 = np.floor(rho).astype(np.int64)
-        f = rho - i0
-        prof = np.bincount(i0, gn * (1 - f), nb) + np.bincount(i0 + 1, gn * f, nb)
-        prof = np.convolve(prof, box, "same")
-        top, arg = -1.0, (0, 0)
-        for k in ks:
-            # Both borders must be there with opposite signs (a darker or a brighter carriageway):
-            # the pair is as strong as its weaker border.
-            p1, p2 = prof[:-k], prof[k:]
-            dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0)
-            bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0)
-            pair = dark if polarity > 0 else (bright if polarity < 0 else np.maximum(dark, bright))
-            j = int(np.argmax(pair))
-            if pair[j] > top:
-                top, arg = float(pair[j]), (j, int(k))
-        scores[ai] = top
-        if top > best[0]:
-            j, k = arg
-            best = (top, float(th), j * bin_px - rmax, (j + k) * bin_px - rmax)
-    score, th, r1, r2 = best
-    away = np.array([angle_diff_rad(float(a), th) > math.radians(10.0) for a in angles_rad])
-    ratio = float(scores[away].max() / score) if away.any() and score > 0 else 0.0
-    return th % math.pi, r1, r2, score, ratio
+    strong = np.hypot(gx, gy) > PAIR_SEARCH_MIN_GRADIENT
+    return (xx[strong], yy[strong], gx[strong], gy[strong]), h, w
+
+
+def _gradient_radon(pts: tuple[np.ndarray, ...], th: float, rmax: float, bin_px: float, nb: int) -> np.ndarray:
+    """The gradient's component along the normal of direction ``th``, summed along lines of that
+    direction: a profile over the normal offset (bins of ``bin_px`` from ``-rmax``)."""
+    xx, yy, gx, gy = pts
+    nx, ny = -math.sin(th), math.cos(th)
+    rho = (xx * nx + yy * ny + rmax) / bin_px
+    gn = gx * nx + gy * ny
+    i0 = np.floor(rho).astype(np.int64)
+    f = rho - i0
+    return np.bincount(i0, gn * (1 - f), nb) + np.bincount(i0 + 1, gn * f, nb)
+
+
+def _best_band(prof: np.ndarray, ks: np.ndarray, polarity: int) -> tuple[float, int, int]:
+    """The strongest pair of opposite-sign ridges of a profile ``k`` bins apart, ``k`` in ``ks``:
+    (strength, first bin, k). Both borders must be there with opposite signs (a darker or a brighter
+    carriageway); the pair's strength is the sum of the two ridges' magnitudes."""
+    top, arg = -1.0, (0, 0)
+    for k in ks:
+        p1, p2 = prof[:-k], prof[k:]
+        dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0)
+        bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0)
+        pair = dark if polarity > 0 else (bright if polarity < 0 else np.maximum(dark, bright))
+        j = int(np.argmax(pair))
+        if pair[j] > top:
+            top, arg = float(pair[j]), (j, int(k))
+    return top, arg[0], arg[1]
 
 
 def dominant_orientation_rad(gray: np.ndarray, start_rad: float, blur_sigma_px: float = 1.0,
@@ -871,47 +984,16 @@ def borders_from_segments(
     """
     lines = list(segments)
     n_segments = len(lines)
-    if direction_hint_rad is not None:  # before merging too: merging is quadratic in the lines
-        tol = config.direction_tol_rad + config.merge_angle_tol_rad
-        lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= tol]
-    if config.merge_collinear:
-        lines = merge_collinear(lines, config.merge_angle_tol_rad, config.merge_offset_tol_px)
-    if direction_hint_rad is not None:
-        lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= config.direction_tol_rad]
-    if len(lines) > config.max_lines:
-        lines = sorted(lines, key=lambda ln: -ln.length_px)[: config.max_lines]
+    lines = _gated_lines(lines, config, direction_hint_rad)
     g = _refine_image(gray, config) if gray is not None else None
     contrast: dict[int, float] = {}
     if street_polarity is not None and g is not None:
         contrast = {id(ln): float(c) for ln, c in zip(lines, line_contrasts(g, lines), strict=True)}
-
-    n_hint = None
-    if expected_offsets_px is not None and direction_hint_rad is not None:
-        n_hint = np.array([-math.sin(direction_hint_rad), math.cos(direction_hint_rad)])
-        lo_off, hi_off = sorted(expected_offsets_px)
-
-        def near(ln: Line, target: float) -> bool:
-            return abs(float(n_hint @ np.array(ln.midpoint_px)) - target) <= offset_tol_px
-
-        lines = [ln for ln in lines if near(ln, lo_off) or near(ln, hi_off)]
-
-    def pair_ok(a: Line, b: Line) -> bool:
-        sep = line_separation_px(a, b)
-        if sep < config.min_separation_px:
-            return False
-        if width_hint_px is not None and abs(sep / width_hint_px - 1.0) > config.width_tol:
-            return False
-        if n_hint is not None:
-            lo_l, hi_l = order_along(a, b, n_hint)
-            if not (near(lo_l, lo_off) and near(hi_l, hi_off)):
-                return False
-        if contrast:
-            pol = band_polarity(a, b, contrast[id(a)], contrast[id(b)], config.min_border_contrast_dn)
-            if pol == 0 or (street_polarity and pol != street_polarity):
-                return False
-        return True
-
-    res = algorithm1(lines, config.algorithm1, pair_ok)
+    hints = _PairHints.of(config, direction_hint_rad, width_hint_px, street_polarity, expected_offsets_px,
+                          offset_tol_px, contrast)
+    if hints.normal is not None:
+        lines = [ln for ln in lines if hints.near_a_border(ln)]
+    res = algorithm1(lines, config.algorithm1, hints.pair_ok)
     if not res.ok or res.borders is None:
         return BorderResult(False, res.reason, length_threshold_px=res.length_threshold_px, n_segments=n_segments,
                             n_lines=len(lines), algorithm1=res)
@@ -926,6 +1008,71 @@ def borders_from_segments(
         polarity = band_polarity(b1, b2, float(ca), float(cb))
     return BorderResult(True, None, b1, b2, ang, line_separation_px(b1, b2), res.length_threshold_px,
                         n_segments, len(lines), res, polarity)
+
+
+def _gated_lines(lines: list[Line], config: BorderConfig, direction_hint_rad: float | None) -> list[Line]:
+    """Hough's segments as Algorithm 1's input: near the hinted direction, collinear pieces merged,
+    the longest ``max_lines``."""
+    if direction_hint_rad is not None:  # before merging too: merging is quadratic in the lines
+        tol = config.direction_tol_rad + config.merge_angle_tol_rad
+        lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= tol]
+    if config.merge_collinear:
+        lines = merge_collinear(lines, config.merge_angle_tol_rad, config.merge_offset_tol_px)
+    if direction_hint_rad is not None:
+        lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= config.direction_tol_rad]
+    if len(lines) > config.max_lines:
+        lines = sorted(lines, key=lambda ln: -ln.length_px)[: config.max_lines]
+    return lines
+
+
+@dataclass(frozen=True)
+class _PairHints:
+    """Which two lines may be the borders of the predicted street (:func:`borders_from_segments`)."""
+
+    config: BorderConfig
+    width_px: float | None
+    polarity: int | None
+    #: With expected offsets: the normal of the hint direction and the two offsets, ascending.
+    normal: np.ndarray | None
+    offsets_px: tuple[float, float]
+    offset_tol_px: float
+    contrast: dict[int, float]  # id(line) -> its contrast (with a polarity check)
+
+    @classmethod
+    def of(cls, config: BorderConfig, direction_hint_rad: float | None, width_hint_px: float | None,
+           street_polarity: int | None, expected_offsets_px: tuple[float, float] | None, offset_tol_px: float,
+           contrast: dict[int, float]) -> _PairHints:
+        normal, offsets = None, (math.nan, math.nan)
+        if expected_offsets_px is not None and direction_hint_rad is not None:
+            normal = np.array([-math.sin(direction_hint_rad), math.cos(direction_hint_rad)])
+            lo_off, hi_off = sorted(expected_offsets_px)
+            offsets = (lo_off, hi_off)
+        return cls(config, width_hint_px, street_polarity, normal, offsets, offset_tol_px, contrast)
+
+    def _near(self, ln: Line, target: float) -> bool:
+        return abs(float(self.normal @ np.array(ln.midpoint_px)) - target) <= self.offset_tol_px
+
+    def near_a_border(self, ln: Line) -> bool:
+        return self._near(ln, self.offsets_px[0]) or self._near(ln, self.offsets_px[1])
+
+    def pair_ok(self, a: Line, b: Line) -> bool:
+        """Far enough apart, of the hinted width, each where the prediction puts a kerb, bounding
+        a band of the street's polarity."""
+        cfg = self.config
+        sep = line_separation_px(a, b)
+        if sep < cfg.min_separation_px:
+            return False
+        if self.width_px is not None and abs(sep / self.width_px - 1.0) > cfg.width_tol:
+            return False
+        if self.normal is not None:
+            lo_l, hi_l = order_along(a, b, self.normal)
+            if not (self._near(lo_l, self.offsets_px[0]) and self._near(hi_l, self.offsets_px[1])):
+                return False
+        if self.contrast:
+            pol = band_polarity(a, b, self.contrast[id(a)], self.contrast[id(b)], cfg.min_border_contrast_dn)
+            if pol == 0 or (self.polarity and pol != self.polarity):
+                return False
+        return True
 
 
 # ---------------------------------------------------------------------------------------------

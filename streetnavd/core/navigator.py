@@ -153,6 +153,34 @@ class LandmarkStats:
     heading_only: int = 0  # rejected frames whose heading was learnt (see NavConfig.heading_only_gate_rad)
 
 
+@dataclass
+class _Frame:
+    """One frame's inputs as :meth:`Navigator.step` works through them. ``yaw_rad`` and ``alt_m``
+    are the AHRS yaw and baro height corrected by the learnt offsets (updated after VO's heading
+    correction and after an accepted fix, as the frame teaches them)."""
+
+    image: np.ndarray
+    roll_rad: float
+    pitch_rad: float
+    yaw_ahrs_rad: float
+    alt_baro_m: float
+    t_s: float
+    fly: bool
+    yaw_rad: float = math.nan
+    alt_m: float = math.nan
+    diag: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _LandmarkOutcome:
+    """Which mode the frame flew in, what the landmark fix did, and the distance to the waypoint after it."""
+
+    mode: str
+    fix_applied: bool
+    fix_reason: str | None
+    distance_m: float
+
+
 def start_heading_offset_rad(mission: Mission, ground_ahrs_yaws_rad: list[float]) -> float | None:
     """The AHRS heading offset (add to the AHRS yaw) from headings read at the start, when the
     mission gives the heading the vehicle was set down with; None otherwise (or < 10 samples)."""
@@ -239,17 +267,38 @@ class Navigator:
         """One frame. ``fly=False`` (climbing to the mission height): estimate only, the setpoint
         is a hold and no waypoint is matched or passed; VO already carries the position, so the
         drift of the climb is known when the mission starts."""
-        est = self.estimator
         self.frames += 1
         # OpenCV's RANSAC draws from a per-thread generator whose state depends on everything run
         # before; seeding it per frame makes a step a function of its inputs (replay = flight).
         cv2.setRNGSeed(self.frames)
-        yaw_c = yaw_rad + est.yaw_offset_rad
-        alt_c = alt_m + est.baro_offset_m
-        diag: dict[str, Any] = {}
+        frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly)
+        self._correct_attitude(frame)
+        # Mode 1, on every frame: visual odometry carries the estimate between fixes.
+        vo, health = self._odometry(frame)
+        # After the last waypoint the vehicle hovers over it, and keeps matching its landmark.
+        target = min(self.waypoint_index, len(self.mission.waypoints) - 1)
+        # Mode 2 within thr1 of a landmark waypoint (or over the take-off point): an absolute fix.
+        lm = self._landmark_mode(frame, target)
+        self._street_heading(frame, lm)
+        passed, waiting = self._advance(frame, target, lm.distance_m)
+        if lm.fix_applied:
+            self._last_fix_t_s = t_s
+        fixes_carry = self._last_fix_t_s is not None and t_s - self._last_fix_t_s < self.config.vo_lost_after_s
+        frame.diag["vo_hold"] = hold = health == HEALTH_VO_LOST and not fixes_carry
+        setpoint = self._setpoint(frame, target, hold, waiting)
+        self._last_setpoint, self._last_t_s = setpoint, t_s
+        return self._result(frame, vo, health, lm, passed, setpoint)
 
-        # Visual odometry runs on every frame, in both modes: it carries the estimate between fixes.
-        vo = self.vo.step(image, roll_rad, pitch_rad, yaw_c, alt_c, t_s)
+    def _correct_attitude(self, frame: _Frame) -> None:
+        """The AHRS yaw and the baro height with the offsets learnt so far."""
+        est = self.estimator
+        frame.yaw_rad = frame.yaw_ahrs_rad + est.yaw_offset_rad
+        frame.alt_m = frame.alt_baro_m + est.baro_offset_m
+
+    def _odometry(self, frame: _Frame) -> tuple[Any, str]:
+        """VO's increment moves the estimate; without one, dead reckoning. Returns (VO result, health)."""
+        est, t_s = self.estimator, frame.t_s
+        vo = self.vo.step(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m, t_s)
         health = self._vo_health(vo, t_s)
         if vo.ok:
             est.predict_vo(vo.delta_ned_m, vo.cov_ned_m2, t_s)
@@ -257,132 +306,158 @@ class Navigator:
             if heading_corr and self.config.learn_yaw:
                 # VO saw the AHRS heading error change (magnetic disturbance): follow the image.
                 est.track_yaw_offset(heading_corr)
-                yaw_c = yaw_rad + est.yaw_offset_rad
+                frame.yaw_rad = frame.yaw_ahrs_rad + est.yaw_offset_rad
         else:
-            if fly and self.config.advance == "thr2" and self._last_setpoint is not None:
-                sp = self._last_setpoint
-                est.predict_dead_reckoning(t_s, commanded_ne_m_s=(sp.vn_m_s, sp.ve_m_s),
-                                           response_tau_s=self.config.vehicle_velocity_tau_s)
-            else:
-                decay = 1.0
-                if health == HEALTH_VO_LOST and self._last_t_s is not None:
-                    decay = math.exp(-max(0.0, t_s - self._last_t_s) / self.config.vo_lost_stop_tau_s)
-                est.predict_dead_reckoning(t_s, velocity_scale=decay)
+            self._dead_reckon(frame, health)
             if vo.reason != "first_frame":
                 self.vo_failures[vo.reason] = self.vo_failures.get(vo.reason, 0) + 1
-        diag["vo_inliers"] = getattr(vo, "inliers", 0)
-        sent = self._last_setpoint if fly and self.config.advance == "thr2" else None
+        frame.diag["vo_inliers"] = getattr(vo, "inliers", 0)
+        sent = self._last_setpoint if frame.fly and self.config.advance == "thr2" else None
         self.trim.observe(t_s, (float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
                           None if sent is None else (sent.vn_m_s, sent.ve_m_s))
-        diag["trim_ne_m_s"] = tuple(round(b, 3) for b in self.trim.bias_ne_m_s)
+        frame.diag["trim_ne_m_s"] = tuple(round(b, 3) for b in self.trim.bias_ne_m_s)
+        return vo, health
 
-        mode = MODE_VO
-        fix_applied = False
-        fix_reason: str | None = None
-        passed: str | None = None
-        waiting = False
-        # After the last waypoint the vehicle hovers over it, and keeps matching its landmark.
-        target = min(self.waypoint_index, len(self.mission.waypoints) - 1)
+    def _dead_reckon(self, frame: _Frame, health: str) -> None:
+        """No VO increment: the estimate follows the commanded velocity (closed loop) or coasts."""
+        est, t_s = self.estimator, frame.t_s
+        if frame.fly and self.config.advance == "thr2" and self._last_setpoint is not None:
+            sp = self._last_setpoint
+            est.predict_dead_reckoning(t_s, commanded_ne_m_s=(sp.vn_m_s, sp.ve_m_s),
+                                       response_tau_s=self.config.vehicle_velocity_tau_s)
+            return
+        decay = 1.0
+        if health == HEALTH_VO_LOST and self._last_t_s is not None:
+            decay = math.exp(-max(0.0, t_s - self._last_t_s) / self.config.vo_lost_stop_tau_s)
+        est.predict_dead_reckoning(t_s, velocity_scale=decay)
+
+    def _distance_to(self, index: int) -> float:
+        wp, est = self.mission.waypoints[index], self.estimator
+        return math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
+
+    def _landmark_mode(self, frame: _Frame, target: int) -> _LandmarkOutcome:
+        """Mode 2 (d < thr1 of a waypoint with a landmark, or over the take-off point): borders,
+        Eq. 3 and NCC against the template fix the position; else mode 1 (VO) goes on."""
         wp = self.mission.waypoints[target]
-        d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        if fly and self.config.use_landmarks and wp.landmark is not None and d < self.guidance.thr1_m:
-            mode = MODE_LANDMARK
-            fix_applied, fix_reason = self._try_fix(image, roll_rad, pitch_rad, yaw_rad, yaw_c, alt_m, alt_c,
-                                                    diag, self._matcher(target), self.landmark_stats[target])
+        d = self._distance_to(target)
+        if frame.fly and self.config.use_landmarks and wp.landmark is not None and d < self.guidance.thr1_m:
+            fix_applied, fix_reason = self._try_fix(frame, self._matcher(target), self.landmark_stats[target])
             if fix_applied:
-                yaw_c = yaw_rad + est.yaw_offset_rad
-                alt_c = alt_m + est.baro_offset_m
                 self._approach_fixes += 1
-            d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        elif self._near_start(fly):
+        elif self._near_start(frame.fly):
             # Over the take-off point (climbing, or leaving it): its template fixes the position
             # and measures the heading before the first leg.
-            mode = MODE_LANDMARK
-            fix_applied, fix_reason = self._try_fix(image, roll_rad, pitch_rad, yaw_rad, yaw_c, alt_m, alt_c,
-                                                    diag, self._start_matcher(), self.start_stats, widen=False)
-            if fix_applied:
-                yaw_c = yaw_rad + est.yaw_offset_rad
-                alt_c = alt_m + est.baro_offset_m
-            d = math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m)
-        # (Also over the take-off point, where the climb sees the start crossing's kerbs; not
-        # on a frame that a fix already corrected. Nothing here depends on ``fly``: a replay,
-        # which flies nothing, must take the same measurements.)
-        at_start = mode == MODE_LANDMARK and self.waypoint_index == 0 and not fix_applied
-        if ((mode == MODE_VO or at_start) and self._street_meter is not None and self.config.learn_yaw
+            fix_applied, fix_reason = self._try_fix(frame, self._start_matcher(), self.start_stats, widen=False)
+        else:
+            return _LandmarkOutcome(MODE_VO, False, None, d)
+        return _LandmarkOutcome(MODE_LANDMARK, fix_applied, fix_reason, self._distance_to(target))
+
+    def _street_heading(self, frame: _Frame, lm: _LandmarkOutcome) -> None:
+        """Between landmarks, any mapped street's kerbs in view measure the heading.
+
+        Also over the take-off point, where the climb sees the start crossing's kerbs; not on a
+        frame that a fix already corrected. Nothing here depends on ``fly``: a replay, which flies
+        nothing, must take the same measurements. The frame's corrected yaw stays as it was (the
+        result reports the heading the frame was processed with).
+        """
+        at_start = lm.mode == MODE_LANDMARK and self.waypoint_index == 0 and not lm.fix_applied
+        if not ((lm.mode == MODE_VO or at_start) and self._street_meter is not None and self.config.learn_yaw
                 and self._street_meter.due()):
-            # Any street segment: a mapped street's kerbs give the heading between landmarks.
-            sh = self._street_meter.measure(image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m,
-                                            est.sigma_m)
-            diag["street_heading"] = sh.street if sh.ok else sh.reason
-            if sh.ok:
-                self._learn_heading(sh.yaw_rad, yaw_rad, self.config.street_heading_gain)
-                self.health.street_heading_frames += 1
-        if fly and not self.complete and self._passed(d, wp):
-            if self._should_wait_for_fix(wp, t_s):
+            return
+        est = self.estimator
+        sh = self._street_meter.measure(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
+                                        est.north_m, est.east_m, est.sigma_m)
+        frame.diag["street_heading"] = sh.street if sh.ok else sh.reason
+        if sh.ok:
+            self._learn_heading(sh.yaw_rad, frame.yaw_ahrs_rad, self.config.street_heading_gain)
+            self.health.street_heading_frames += 1
+
+    def _advance(self, frame: _Frame, target: int, d_m: float) -> tuple[str | None, bool]:
+        """Pass the waypoint when reached (thr2 or its capture line), unless the vehicle is to wait
+        over it for a first fix. Returns (name of the waypoint passed or None, waiting)."""
+        passed: str | None = None
+        waiting = False
+        wp = self.mission.waypoints[target]
+        if frame.fly and not self.complete and self._passed(d_m, wp):
+            if self._should_wait_for_fix(wp, frame.t_s):
                 waiting = True
             else:
                 passed = wp.name
-                if self._wait_since_s is not None:
-                    self.health.landmark_waits += 1
-                    self.health.landmark_wait_s += t_s - self._wait_since_s
-                if (self.config.use_landmarks and wp.landmark is not None and self._approach_fixes == 0
-                        and self.config.advance == "thr2"):
-                    self.health.landmarks_passed_without_fix.append(wp.name)
-                self.waypoint_index += 1
-                self._closest_m = math.inf
-                self._approach_fixes = 0
-                self._wait_since_s = None
-        diag["waiting_for_fix"] = waiting
+                self._next_waypoint(wp, frame.t_s)
+        frame.diag["waiting_for_fix"] = waiting
+        return passed, waiting
 
-        if fix_applied:
-            self._last_fix_t_s = t_s
-        fixes_carry = self._last_fix_t_s is not None and t_s - self._last_fix_t_s < self.config.vo_lost_after_s
-        diag["vo_hold"] = hold = health == HEALTH_VO_LOST and not fixes_carry
-        if not fly:
+    def _next_waypoint(self, wp: Any, t_s: float) -> None:
+        """``wp`` is passed: count the wait and a landmark passed without a fix, fly to the next."""
+        if self._wait_since_s is not None:
+            self.health.landmark_waits += 1
+            self.health.landmark_wait_s += t_s - self._wait_since_s
+        if (self.config.use_landmarks and wp.landmark is not None and self._approach_fixes == 0
+                and self.config.advance == "thr2"):
+            self.health.landmarks_passed_without_fix.append(wp.name)
+        self.waypoint_index += 1
+        self._closest_m = math.inf
+        self._approach_fixes = 0
+        self._wait_since_s = None
+
+    def _setpoint(self, frame: _Frame, target: int, hold: bool, waiting: bool) -> Setpoint:
+        """The command: a hold while climbing, a stop while VO is lost, a hover over the point
+        (mission complete, waiting for a fix), else Eq. 2 and Eq. 4 to the waypoint; slew-limited."""
+        est = self.estimator
+        if not frame.fly:
             setpoint = Setpoint.hold(self._last_yaw)
         elif hold:
             # Flying on a dead-reckoned estimate would be flying blind: stop and hold (altitude
             # and yaw kept) until VO or a fix returns; the daemon may act on a long outage. Near a
             # landmark the fixes alone carry the position, and the flight goes on.
-            sp = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, est.north_m, est.east_m,
+            sp = hold_over(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m, est.north_m, est.east_m,
                            self._last_yaw, self.guidance)
             setpoint = Setpoint(0.0, 0.0, sp.vd_m_s, sp.yaw_rad)
         elif self.complete or waiting:
             wp = self.mission.waypoints[target]
-            sp = hold_over(est.north_m, est.east_m, alt_c, self.mission.altitude_m, wp.north_m, wp.east_m,
+            sp = hold_over(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m, wp.north_m, wp.east_m,
                            self._last_yaw, self.guidance)
             vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
             setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad)
         else:
-            wp = self.mission.waypoints[self.waypoint_index]
-            pn, pe = self._previous_point()
-            last = self.waypoint_index == len(self.mission.waypoints) - 1
-            # Closed loop, every waypoint is approached within the braking distance: at Eq. 4's
-            # lower bound the vehicle cannot turn inside thr2 after a fix moves the estimate, and
-            # orbits the waypoint (yawing through 360 deg, which also starves VO). Replay flies no
-            # guidance, so there it does not matter.
-            stop_there = last or (self.config.brake_at_waypoints and self.config.advance == "thr2")
-            sp = velocity_to_waypoint(est.north_m, est.east_m, alt_c, self.mission.altitude_m,
-                                      wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
-            # Velocities are in the estimate's NED frame (the one the autopilot's position comes
-            # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
-            # when the autopilot takes its heading from us (streetnavd.onboard.yaw_source), ours.
-            yaw_sp = sp.yaw_rad if self.autopilot_heading_is_ours else sp.yaw_rad - est.yaw_offset_rad
-            setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp))
-            self._last_yaw = setpoint.yaw_rad
-        diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
-        setpoint = slew_limited(setpoint, self._last_setpoint,
-                                t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance,
-                                self.guidance.stop_decel_m_s2 if hold else None)
-        self._last_setpoint, self._last_t_s = setpoint, t_s
+            setpoint = self._to_waypoint(frame)
+        frame.diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
+        return slew_limited(setpoint, self._last_setpoint,
+                            frame.t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance,
+                            self.guidance.stop_decel_m_s2 if hold else None)
+
+    def _to_waypoint(self, frame: _Frame) -> Setpoint:
+        """Eq. 2 heading and Eq. 4 speed to the current waypoint (braking where it must stop)."""
+        est = self.estimator
+        wp = self.mission.waypoints[self.waypoint_index]
+        pn, pe = self._previous_point()
+        last = self.waypoint_index == len(self.mission.waypoints) - 1
+        # Closed loop, every waypoint is approached within the braking distance: at Eq. 4's
+        # lower bound the vehicle cannot turn inside thr2 after a fix moves the estimate, and
+        # orbits the waypoint (yawing through 360 deg, which also starves VO). Replay flies no
+        # guidance, so there it does not matter.
+        stop_there = last or (self.config.brake_at_waypoints and self.config.advance == "thr2")
+        sp = velocity_to_waypoint(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m,
+                                  wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
+        # Velocities are in the estimate's NED frame (the one the autopilot's position comes
+        # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
+        # when the autopilot takes its heading from us (streetnavd.onboard.yaw_source), ours.
+        yaw_sp = sp.yaw_rad if self.autopilot_heading_is_ours else sp.yaw_rad - est.yaw_offset_rad
+        setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp))
+        self._last_yaw = setpoint.yaw_rad
+        return setpoint
+
+    def _result(self, frame: _Frame, vo: Any, health: str, lm: _LandmarkOutcome, passed: str | None,
+                setpoint: Setpoint) -> NavResult:
+        est = self.estimator
         rep = est.reported_ne()
         return NavResult(
-            t_s=t_s, mode=mode, waypoint_index=self.waypoint_index,
-            north_m=est.north_m, east_m=est.east_m, down_m=-alt_c, yaw_rad=yaw_c,
+            t_s=frame.t_s, mode=lm.mode, waypoint_index=self.waypoint_index,
+            north_m=est.north_m, east_m=est.east_m, down_m=-frame.alt_m, yaw_rad=frame.yaw_rad,
             cov_ne_m2=est.cov_m2.copy(), reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
-            setpoint=setpoint, fix_applied=fix_applied, mission_complete=self.complete,
-            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=fix_reason, passed_waypoint=passed, health=health, flying=fly,
-            diagnostics=diag,
+            setpoint=setpoint, fix_applied=lm.fix_applied, mission_complete=self.complete,
+            vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=lm.fix_reason, passed_waypoint=passed, health=health,
+            flying=frame.fly, diagnostics=frame.diag,
             velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
         )
 
@@ -496,23 +571,17 @@ class Navigator:
         if rotate is not None:
             rotate(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
 
-    def _try_fix(self, image, roll_rad, pitch_rad, yaw_ahrs, yaw_c, alt_baro, alt_c, diag, matcher: Any,
-                 stats: LandmarkStats, widen: bool = True) -> tuple[bool, str | None]:
+    def _try_fix(self, frame: _Frame, matcher: Any, stats: LandmarkStats,
+                 widen: bool = True) -> tuple[bool, str | None]:
+        """Match the frame against a landmark; an accepted fix updates the estimate and teaches
+        the heading and baro offsets (the frame's corrected yaw and height follow)."""
         est = self.estimator
         stats.attempts += 1
-        fix = matcher.match(
-            image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m, est.cov_m2)
-        diag["fix_score"] = getattr(fix, "score", None)
+        fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
+                            est.north_m, est.east_m, est.cov_m2)
+        frame.diag["fix_score"] = getattr(fix, "score", None)
         if not fix.accepted:
-            stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
-            if widen and fix.reason in WIDEN_ON:
-                est.widen_search()
-            if getattr(fix, "heading_only", False):
-                # Two places match, one heading does: learn it, gently (no position from it).
-                yaw_c = yaw_ahrs + est.yaw_offset_rad
-                if abs(wrap_angle_rad(fix.yaw_rad - yaw_c)) < self.config.heading_only_gate_rad:
-                    self._learn_heading(fix.yaw_rad, yaw_ahrs, self.config.heading_only_gain)
-                    stats.heading_only += 1
+            self._rejected_fix(frame, fix, stats, widen)
             return False, fix.reason
         correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
         self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
@@ -520,9 +589,23 @@ class Navigator:
         stats.accepted += 1
         yaw_fix = getattr(fix, "yaw_rad", None)
         if yaw_fix is not None and math.isfinite(yaw_fix):
-            self._learn_heading(yaw_fix, yaw_ahrs)
+            self._learn_heading(yaw_fix, frame.yaw_ahrs_rad)
         alt_fix = getattr(fix, "alt_from_scale_m", None)
         if self.config.learn_altitude and alt_fix is not None and math.isfinite(alt_fix):
-            est.learn_altitude(alt_fix, alt_baro)
-        diag["fix_north_m"], diag["fix_east_m"] = fix.north_m, fix.east_m
+            est.learn_altitude(alt_fix, frame.alt_baro_m)
+        frame.diag["fix_north_m"], frame.diag["fix_east_m"] = fix.north_m, fix.east_m
+        self._correct_attitude(frame)
         return True, None
+
+    def _rejected_fix(self, frame: _Frame, fix: Any, stats: LandmarkStats, widen: bool) -> None:
+        """Count the rejection, widen the search after a miss, learn the heading of an ambiguous peak."""
+        est = self.estimator
+        stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
+        if widen and fix.reason in WIDEN_ON:
+            est.widen_search()
+        if getattr(fix, "heading_only", False):
+            # Two places match, one heading does: learn it, gently (no position from it).
+            yaw_c = frame.yaw_ahrs_rad + est.yaw_offset_rad
+            if abs(wrap_angle_rad(fix.yaw_rad - yaw_c)) < self.config.heading_only_gate_rad:
+                self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad, self.config.heading_only_gain)
+                stats.heading_only += 1

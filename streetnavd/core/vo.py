@@ -438,9 +438,35 @@ class VisualOdometry:
         if not dt > 0:
             self._prev_img = None
             return _not_ok(BAD_INPUT, keyframe=self._keyframe)
+        return self._increment(image, r_k, alt_m, t_s, dt)
 
-        # Predict where the keyframe's ground points appear now, track from there.
+    def _increment(self, image: np.ndarray, r_k: np.ndarray, alt_m: float, t_s: float, dt: float) -> VoResult:
+        """Track the keyframe's points into this frame, solve the camera position against their
+        ground points (PnP with the AHRS rotation), vet the motion; a failure starts a keyframe."""
+        cfg = self.config
         c_pred = self._c_prev + (self._vel * dt if self._vel_ok else 0.0)
+        nxt, ok = self._track(image, r_k, c_pred)
+        tracked = int(ok.sum())
+        if tracked < cfg.min_tracked:
+            return self._fail(TRACKING_LOST, image, nxt[ok], r_k, alt_m, t_s, tracked, 0, dt)
+        ground, pts, pts_kf = self._ground[ok], nxt[ok], self._pts_kf[ok]
+        sol = self._solve(ground, self._normalized(pts), r_k, c_pred, self._yaw_corr)
+        if sol is None:
+            return self._fail(PNP_FAILED, image, pts, r_k, alt_m, t_s, tracked, 0, dt)
+        c, _yaw_corr, inl, _cov_c, _rms_px = sol
+        n_inl = int(inl.sum())
+        if n_inl < cfg.min_inliers or n_inl < cfg.min_inlier_ratio * tracked:
+            return self._fail(TOO_FEW_INLIERS, image, pts, r_k, alt_m, t_s, tracked, n_inl, dt)
+        delta = c - self._c_prev
+        if (math.hypot(delta[0], delta[1]) > cfg.max_speed_m_s * dt
+                or abs(delta[2]) > cfg.max_vertical_speed_m_s * dt):
+            return self._fail(IMPLAUSIBLE_MOTION, image, pts[inl], r_k, alt_m, t_s, tracked, n_inl, dt)
+        return self._accept(image, r_k, alt_m, t_s, dt, sol, (ground, pts, pts_kf), tracked)
+
+    def _track(self, image: np.ndarray, r_k: np.ndarray, c_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pyramidal Lucas-Kanade from where the keyframe's ground points should appear now (the
+        attitude and the predicted position): (positions in this frame, tracked mask)."""
+        cfg, cam = self.config, self.camera
         guess = self._project(self._ground, c_pred, rotation_about_down(self._yaw_corr) @ r_k).astype(np.float32)
         bad_guess = ~np.isfinite(guess).all(axis=1)
         guess[bad_guess] = self._pts[bad_guess]
@@ -451,22 +477,17 @@ class VisualOdometry:
         nxt = nxt.reshape(-1, 2)
         ok = (status.reshape(-1) == 1) & (err.reshape(-1) < cfg.lk_max_error)
         ok &= (nxt[:, 0] >= 0) & (nxt[:, 0] <= cam.width_px - 1) & (nxt[:, 1] >= 0) & (nxt[:, 1] <= cam.height_px - 1)
-        tracked = int(ok.sum())
-        if tracked < cfg.min_tracked:
-            return self._fail(TRACKING_LOST, image, nxt[ok], r_k, alt_m, t_s, tracked, 0, dt)
-        ground, pts, pts_kf = self._ground[ok], nxt[ok], self._pts_kf[ok]
-        sol = self._solve(ground, self._normalized(pts), r_k, c_pred, self._yaw_corr)
-        if sol is None:
-            return self._fail(PNP_FAILED, image, pts, r_k, alt_m, t_s, tracked, 0, dt)
-        c, yaw_corr, inl, cov_c, rms_px = sol
-        n_inl = int(inl.sum())
-        if n_inl < cfg.min_inliers or n_inl < cfg.min_inlier_ratio * tracked:
-            return self._fail(TOO_FEW_INLIERS, image, pts, r_k, alt_m, t_s, tracked, n_inl, dt)
-        delta = c - self._c_prev
-        if (math.hypot(delta[0], delta[1]) > cfg.max_speed_m_s * dt
-                or abs(delta[2]) > cfg.max_vertical_speed_m_s * dt):
-            return self._fail(IMPLAUSIBLE_MOTION, image, pts[inl], r_k, alt_m, t_s, tracked, n_inl, dt)
+        return nxt, ok
 
+    def _accept(self, image: np.ndarray, r_k: np.ndarray, alt_m: float, t_s: float, dt: float, sol: tuple,
+                tracks: tuple[np.ndarray, np.ndarray, np.ndarray], tracked: int) -> VoResult:
+        """A good increment: keep the inlier tracks, start a new keyframe after a long baseline or
+        a large loss (in the solved heading with ``track_heading``), and report the increment."""
+        cfg = self.config
+        c, yaw_corr, inl, cov_c, rms_px = sol
+        ground, pts, pts_kf = tracks
+        n_inl = int(inl.sum())
+        delta = c - self._c_prev
         cov = self._increment_cov(delta, cov_c, alt_m)
         self._vel = delta / dt
         self._vel_ok = True
