@@ -25,6 +25,11 @@ APPEARANCES = ("intensity", "orientation")
 #: Gradient strength (Sobel of a 1 px Gaussian, grey levels per px) at which the weight is a half.
 GRADIENT_HALF_WEIGHT = 20.0
 GRADIENT_SMOOTHING_PX = 1.0
+#: The "orientation" representation: (rows, columns, (gx, gy)).
+ORIENTATION_SHAPE_TAIL = (2,)
+#: matchTemplate's normalisation: a ratio up to this far past +-1 is rounding (-> +-1); beyond it
+#: the denominator was ~0 (a flat window) and the score is 0.
+MATCH_ROUNDING_BOUND = 1.125
 
 
 def represent(gray: np.ndarray, appearance: str) -> np.ndarray:
@@ -77,7 +82,7 @@ class Correlation:
         self.patch_shape = (int(patch_shape[0]), int(patch_shape[1]))
         th, tw = template_repr.shape[:2]
         self._res_shape = (self.patch_shape[0] - th + 1, self.patch_shape[1] - tw + 1)
-        self._spectral = (appearance == "orientation" and template_repr.ndim == 3 and template_repr.shape[2] == 2
+        self._spectral = (appearance == "orientation" and template_repr.shape[2:] == ORIENTATION_SHAPE_TAIL
                           and min(self._res_shape) > 0)
         if not self._spectral:
             return
@@ -108,5 +113,5 @@ class Correlation:
         if lo <= -1.0 or hi >= 1.0:
             # As matchTemplate: past +-1 by rounding -> +-1; far past (t ~ 0) -> 0.
             a = np.abs(out)
-            out = np.where(a < 1.0, out, np.where(a < 1.125, np.sign(out), 0.0)).astype(np.float32)
+            out = np.where(a < 1.0, out, np.where(a < MATCH_ROUNDING_BOUND, np.sign(out), 0.0)).astype(np.float32)
         return out

@@ -57,6 +57,7 @@ import cv2
 import numpy as np
 
 from streetnavd.core.geometry import nearest_branch_rad
+from streetnavd.core.vision_geometry import GREY_NDIM
 
 # Reasons (named failures of Algorithm 1 and of the alignment).
 NO_LONG_LINES = "no_long_lines"  # Algorithm 1 step 2: still no line after the retry at 25 px
@@ -738,6 +739,12 @@ def _best_band(prof: np.ndarray, ks: np.ndarray, polarity: int) -> tuple[float, 
     return top, arg[0], arg[1]
 
 
+#: :func:`dominant_orientation_rad` has converged when an iteration moves it less than this.
+ORIENTATION_CONVERGED_RAD = 1e-5
+#: A line direction component below this is parallel to that image axis.
+_AXIS_PARALLEL_EPS = 1e-12
+
+
 def dominant_orientation_rad(gray: np.ndarray, start_rad: float, blur_sigma_px: float = 1.0,
                              first_window_rad: float = math.radians(4.0), window_rad: float = math.radians(1.5),
                              iterations: int = 8) -> float:
@@ -765,7 +772,7 @@ def dominant_orientation_rad(gray: np.ndarray, start_rad: float, blur_sigma_px: 
         c = float((wgt * np.cos(2 * edge_dir[sel])).sum())
         s_ = float((wgt * np.sin(2 * edge_dir[sel])).sum())
         new = (0.5 * math.atan2(s_, c)) % math.pi
-        if angle_diff_rad(new, est) < 1e-5:
+        if angle_diff_rad(new, est) < ORIENTATION_CONVERGED_RAD:
             est = new
             break
         est = new
@@ -781,7 +788,7 @@ def line_from_normal_form(angle_rad: float, offset_px: float, width_px: int, hei
     # Clip the line to the image rectangle (Liang-Barsky on t).
     t_lo, t_hi = -1e9, 1e9
     for axis, size in ((0, width_px - 1), (1, height_px - 1)):
-        if abs(d[axis]) < 1e-12:
+        if abs(d[axis]) < _AXIS_PARALLEL_EPS:
             if not 0 <= foot[axis] <= size:
                 t_lo, t_hi = 1.0, 0.0
             continue
@@ -1101,6 +1108,14 @@ class TemplateModel:
 
     #: Template pixels are exact: the measured street width must match the known one this closely.
     WIDTH_TOL = 0.08
+    #: Algorithm 1's direction within this of the pair search's: the two agree (``source``).
+    AGREE_RAD = math.radians(3.0)
+    #: The sub-pixel fit may turn the pair this far from the direction of all the street's edges.
+    MAX_FIT_TILT_RAD = math.radians(0.5)
+    #: The sub-pixel fit's cross-sections: +- this across each border, every this along it (px):
+    #: template pixels are exact, and a template's kerbs are short.
+    REFINE_HALF_WIDTH_PX = 1.5
+    REFINE_STEP_PX = 1.0
 
     @property
     def ok(self) -> bool:
@@ -1127,7 +1142,7 @@ class TemplateModel:
         kerb stones and pavement, true of nearly every orthophoto), -1 brighter, 0 unknown. It
         keeps a sidewalk's outer edge and the stripe ends of a crossing from posing as a street.
         """
-        if template.ndim != 2:
+        if template.ndim != GREY_NDIM:
             raise ValueError("template must be a single-channel grey image")
         if not gsd_m_px > 0 or not street_width_m > 0:
             raise ValueError("gsd_m_px and street_width_m must be positive")
@@ -1144,7 +1159,7 @@ class TemplateModel:
         th, _r1, _r2, _score, ratio = pair_profile_search(tpl, width_px, polarity=street_polarity)
         # Algorithm 1 is kept as a cross-check only: starting from its angle instead made the fine
         # step below land 0.9 deg off on one of the seven paper templates (measured).
-        source = "pair_search+algorithm1" if alg1.ok and angle_diff_rad(alg1.angle_rad, th) < math.radians(3.0) \
+        source = "pair_search+algorithm1" if alg1.ok and angle_diff_rad(alg1.angle_rad, th) < cls.AGREE_RAD \
             else "pair_search"
         # 2. Fine direction from every edge of about that direction (kerbs, markings along the
         #    street, building fronts): the kerbs alone are too short in a template for 0.1 deg.
@@ -1155,13 +1170,12 @@ class TemplateModel:
         a_full = line_from_normal_form(th, r1, w, h)
         b_full = line_from_normal_form(th, r2, w, h)
         g_ref = _refine_image(tpl, config)
-        ra, rb, n_used = refine_pair(g_ref, a_full, b_full, half_width_px=1.5, step_along_px=1.0,
-                                     extend_to_image=True)
-        if n_used == 0 or angle_diff_rad(mean_angle_rad([ra, rb]), th) > math.radians(0.5):
+        fine = {"half_width_px": cls.REFINE_HALF_WIDTH_PX, "step_along_px": cls.REFINE_STEP_PX, "extend_to_image": True}
+        ra, rb, n_used = refine_pair(g_ref, a_full, b_full, **fine)
+        if n_used == 0 or angle_diff_rad(mean_angle_rad([ra, rb]), th) > cls.MAX_FIT_TILT_RAD:
             # The sub-pixel fit tilted away from the direction of all the street's edges: a short
             # kerb piece next to crossing stripes. Keep the direction, fit the offsets only.
-            ra, rb, n_used = refine_pair(g_ref, a_full, b_full, half_width_px=1.5, step_along_px=1.0,
-                                         extend_to_image=True, fix_angle=True)
+            ra, rb, n_used = refine_pair(g_ref, a_full, b_full, **fine, fix_angle=True)
         if n_used == 0:
             ra, rb = a_full, b_full
         ra, rb, ang, _ = ordered_pair(ra, rb)

@@ -21,6 +21,11 @@ import numpy as np
 
 from streetnavd.core.geometry import wrap_angle_rad
 
+#: The vehicle's velocity response to a velocity command, as a first-order lag (s): ArduCopter
+#: SITL does 90 % of a 5 m/s step after 2.3 s and of a stop from 10 m/s after 3.9 s; 1.2 s is
+#: between the two. Dead reckoning on the commands follows it (NavConfig.vehicle_velocity_tau_s).
+VEHICLE_VELOCITY_TAU_S = 1.2
+
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -130,7 +135,7 @@ class PositionEstimator:
 
     def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0,
                                commanded_ne_m_s: tuple[float, float] | None = None,
-                               response_tau_s: float = 1.2) -> None:
+                               response_tau_s: float = VEHICLE_VELOCITY_TAU_S) -> None:
         """No VO this frame: coast, and admit that we know less.
 
         Without ``commanded_ne_m_s``: on the recent velocity times ``velocity_scale`` (< 1 while
@@ -161,7 +166,7 @@ class PositionEstimator:
         self._history.append((t_s, float(step_ne[0]), float(step_ne[1])))
         t0 = t_s - self.config.velocity_window_s
         steps = [(t, n, e) for t, n, e in self._history if t > t0]
-        if len(steps) >= 2:
+        if len(steps) > 1:  # a velocity needs two time stamps
             span = steps[-1][0] - steps[0][0]
             if span > 0:
                 # The first step's motion happened before the window's first time stamp.

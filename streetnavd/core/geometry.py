@@ -228,6 +228,11 @@ def project_ned(camera: CameraModel, pose: Pose, points_ned: np.ndarray) -> np.n
     return camera.project_cam(p_cam)
 
 
+#: A ray whose down component (per unit of depth along the optical axis) is below this points at
+#: or above the horizon: it does not reach the ground.
+_HORIZON_RAY_DOWN = 1e-9
+
+
 def pixels_to_ground(
     camera: CameraModel, pose: Pose, uv_px: np.ndarray, ground_down_m: float = 0.0
 ) -> np.ndarray:
@@ -240,5 +245,5 @@ def pixels_to_ground(
     rays_ned = rays_cam @ pose.r_ned_from_cam().T
     depth_m = ground_down_m - pose.down_m
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(rays_ned[:, 2] > 1e-9, depth_m / rays_ned[:, 2], np.nan)
+        t = np.where(rays_ned[:, 2] > _HORIZON_RAY_DOWN, depth_m / rays_ned[:, 2], np.nan)
     return pose.position_ned() + rays_ned * t[:, None]

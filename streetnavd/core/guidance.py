@@ -8,6 +8,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+#: Closer than this (m) the vehicle is at the point: there is no direction to fly.
+AT_POINT_M = 1e-6
+
 
 @dataclass(frozen=True)
 class GuidanceParams:
@@ -34,6 +37,9 @@ class GuidanceParams:
     max_climb_m_s: float = 2.0
     #: Never command more speed than stops the vehicle at the waypoint with this deceleration.
     max_decel_m_s2: float = 1.5
+    #: ... plus this: the braking speed falls to 0 at half thr2 from the point, and the vehicle
+    #: must still arrive (within thr2) rather than creep towards it.
+    brake_speed_margin_m_s: float = 0.3
     #: Commanded horizontal velocity changes at most this fast (a step at a waypoint would tilt
     #: a copter by 20+ deg: the camera looks 40 m ahead and VO loses its features).
     max_accel_m_s2: float = 1.5
@@ -126,7 +132,7 @@ def hold_over(north_m: float, east_m: float, alt_m: float, target_alt_m: float, 
     dn, de = wp_north_m - north_m, wp_east_m - east_m
     d = math.hypot(dn, de)
     v = min(p.hold_gain_1_s * max(0.0, d - p.hold_deadband_m), p.hold_max_speed_m_s)
-    vn, ve = (v * dn / d, v * de / d) if d > 1e-6 else (0.0, 0.0)
+    vn, ve = (v * dn / d, v * de / d) if d > AT_POINT_M else (0.0, 0.0)
     climb = max(-p.max_climb_m_s, min(p.max_climb_m_s, p.alt_gain_1_s * (target_alt_m - alt_m)))
     return Setpoint(vn, ve, -climb, yaw_rad)
 
@@ -151,8 +157,8 @@ def velocity_to_waypoint(
     if stop_there:
         # Eq. 4's lower bound keeps the vehicle moving through waypoints; where it must stop, the
         # approach respects a braking distance, the response lag's run included.
-        v = min(v, braking_speed_m_s(max(0.0, d_next - p.thr2_m / 2), p) + 0.3)
-    if d_next < 1e-6:
+        v = min(v, braking_speed_m_s(max(0.0, d_next - p.thr2_m / 2), p) + p.brake_speed_margin_m_s)
+    if d_next < AT_POINT_M:
         vn = ve = 0.0
     else:
         vn, ve = v * dn / d_next, v * de / d_next

@@ -55,11 +55,13 @@ from streetnavd.core.borders import (
 )
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.vision_geometry import (
+    GREY_NDIM,
     body_level_offset,
     frame_footprint_mask,
     frame_polygon,
     levelling_homography,
     points_in_convex_polygon,
+    require_grey_frame,
     rotation_2d,
 )
 
@@ -362,6 +364,9 @@ class _Ranked:
 class LandmarkMatcher:
     """Absolute fixes near one waypoint whose landmark is a north-up template (FORMATS.md section 1)."""
 
+    #: A smaller template holds no street with its kerbs (and its half-resolution copy is 8 px).
+    MIN_TEMPLATE_PX = 16
+
     def __init__(
         self,
         camera: CameraModel,
@@ -372,8 +377,9 @@ class LandmarkMatcher:
         waypoint_east_m: float,
         config: LandmarkConfig = LandmarkConfig(),
     ):
-        if template.ndim != 2 or template.shape[0] < 16 or template.shape[1] < 16:
-            raise ValueError("template must be a grey image of at least 16x16 px")
+        if template.ndim != GREY_NDIM or min(template.shape) < self.MIN_TEMPLATE_PX:
+            n = self.MIN_TEMPLATE_PX
+            raise ValueError(f"template must be a grey image of at least {n}x{n} px")
         self.camera = camera
         self.config = config
         self.model = TemplateModel.build(template, template_gsd_m_px, street_width_m, config.borders)
@@ -403,9 +409,7 @@ class LandmarkMatcher:
                  predicted_cov_ne_m2) -> FrameAlignment:
         """Step 1: level the frame, place the prediction in it, check the template is in view."""
         cam, cfg = self.camera, self.config
-        if image.ndim != 2 or image.shape != (cam.height_px, cam.width_px) or image.dtype != np.uint8:
-            raise ValueError(f"expected a {cam.width_px}x{cam.height_px} uint8 grey frame, got {image.shape} "
-                             f"{image.dtype}")
+        require_grey_frame(image, cam)
         cov = np.asarray(predicted_cov_ne_m2, dtype=np.float64).reshape(2, 2)
         fa = FrameAlignment(image=image, cov=cov)
         if not (alt_m > cfg.min_alt_m and np.all(np.isfinite(cov)) and math.isfinite(yaw_rad_predicted)

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from streetnavd.core.estimator import EstimatorConfig, PositionEstimator
+from streetnavd.core.estimator import VEHICLE_VELOCITY_TAU_S, EstimatorConfig, PositionEstimator
 from streetnavd.core.geometry import CameraModel, wrap_angle_rad
 from streetnavd.core.guidance import (
     GuidanceParams,
@@ -39,6 +39,9 @@ MODE_LANDMARK = "landmark"
 HEALTH_OK = "ok"
 HEALTH_VO_DEGRADED = "vo_degraded"
 HEALTH_VO_LOST = "vo_lost"
+#: Headings read on the ground before the start heading is calibrated from them (a second at 10 Hz:
+#: the AHRS's noise averages out).
+MIN_START_HEADING_SAMPLES = 10
 #: Rejections that mean "not where the prediction says": the search widens after each.
 WIDEN_ON = frozenset({"outside_search_window", "innovation_gate"})
 
@@ -84,10 +87,9 @@ class NavConfig:
     vo_lost_stop_tau_s: float = 1.0
     #: Closed loop without VO, the vehicle flies the velocity we command: the dead-reckoned
     #: velocity follows the last setpoint with this first-order lag (ArduCopter SITL's velocity
-    #: response: 90 % of a 5 m/s step after 2.3 s, of a stop from 10 m/s after 3.9 s; tau 1.2 s
-    #: between the two). Replays (``advance`` other than "thr2") coast on the recent velocity
-    #: instead, decaying by ``vo_lost_stop_tau_s``.
-    vehicle_velocity_tau_s: float = 1.2
+    #: response, see streetnavd.core.estimator.VEHICLE_VELOCITY_TAU_S). Replays (``advance`` other
+    #: than "thr2") coast on the recent velocity instead, decaying by ``vo_lost_stop_tau_s``.
+    vehicle_velocity_tau_s: float = VEHICLE_VELOCITY_TAU_S
     #: Holding over a point (mission complete, waiting for a fix), the commands are trimmed by the
     #: autopilot's velocity-tracking bias learnt from VO (streetnavd.core.tracking_trim; tau_s 0:
     #: off). Without it the fitted fake drifted up to 5.9 m off the last waypoint in a hover.
@@ -184,7 +186,7 @@ class _LandmarkOutcome:
 def start_heading_offset_rad(mission: Mission, ground_ahrs_yaws_rad: list[float]) -> float | None:
     """The AHRS heading offset (add to the AHRS yaw) from headings read at the start, when the
     mission gives the heading the vehicle was set down with; None otherwise (or < 10 samples)."""
-    if not mission.start_yaw_known or len(ground_ahrs_yaws_rad) < 10:
+    if not mission.start_yaw_known or len(ground_ahrs_yaws_rad) < MIN_START_HEADING_SAMPLES:
         return None
     s = sum(math.sin(y) for y in ground_ahrs_yaws_rad)
     c = sum(math.cos(y) for y in ground_ahrs_yaws_rad)

@@ -92,7 +92,7 @@ def crop_north_up(
         raise ValueError("template size must be positive")
     src, src_raster = image, raster
     factor = int(gsd_m_px / raster.gsd_m_px + 1e-9)
-    if factor >= 2:
+    if factor > 1:
         # Area-average only the neighbourhood we need, then sample the coarser grid.
         margin_m = 0.5 * max(width_px, height_px) * gsd_m_px + 4 * factor * raster.gsd_m_px
         c0, r0 = raster.to_pixel(center_north_m + margin_m, center_east_m - margin_m)

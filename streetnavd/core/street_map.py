@@ -15,6 +15,9 @@ from typing import Any
 
 import numpy as np
 
+#: A segment shorter than this (m) has no direction: its two ends are the same point.
+MIN_SEGMENT_M = 1e-6
+
 
 @dataclass(frozen=True)
 class StreetSegment:
@@ -82,7 +85,7 @@ class StreetMap:
             vals = (seg.north0_m, seg.east0_m, seg.north1_m, seg.east1_m, seg.width_m)
             if not all(math.isfinite(v) for v in vals) or seg.width_m <= 0:
                 raise ValueError(f"{where}: streets[{i}]: coordinates must be finite and width_m positive")
-            if math.hypot(seg.north1_m - seg.north0_m, seg.east1_m - seg.east0_m) < 1e-6:
+            if math.hypot(seg.north1_m - seg.north0_m, seg.east1_m - seg.east0_m) < MIN_SEGMENT_M:
                 raise ValueError(f"{where}: streets[{i}]: the two ends are the same point")
             out.append(seg)
         return cls(out)

@@ -41,6 +41,9 @@ import numpy as np
 
 from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotations_ned_from_body
 
+#: Two time stamps closer than this (s) are the same frame's.
+SAME_STAMP_S = 1e-9
+
 
 @dataclass(frozen=True)
 class TimeOffsetConfig:
@@ -170,7 +173,7 @@ class TimeOffsetEstimator:
         predicted = rotation_shift_px(self.camera, rpy[:k], rpy[k:])
         rate = (shift_px - predicted) / (t1_s - t0_s)  # translation (and error) in px/s
         last, self._prev_rate = self._prev_rate, (t1_s, rate)
-        if last is None or abs(last[0] - t0_s) > 1e-9:  # not the pair right before this one
+        if last is None or abs(last[0] - t0_s) > SAME_STAMP_S:  # not the pair right before this one
             return
         change = np.sum((rate - last[1]) ** 2, axis=1)
         term = np.minimum(change, cfg.truncate_px_s ** 2)

@@ -21,10 +21,21 @@ import numpy as np
 from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_2d, rotation_ned_from_body
 
 __all__ = ["body_level_offset", "frame_footprint_mask", "frame_polygon", "level_from_cam", "levelling_homography",
-           "ned_offset", "points_in_convex_polygon", "rotation_2d"]
+           "ned_offset", "points_in_convex_polygon", "require_grey_frame", "rotation_2d"]
+
+#: Dimensions of a grey image (rows, columns: one channel).
+GREY_NDIM = 2
 
 #: Sub-pixel bits of the polygon vertices given to OpenCV's fill and line drawing (1/16 px).
 _DRAW_SHIFT_BITS = 4
+
+
+def require_grey_frame(image: np.ndarray, camera: CameraModel) -> None:
+    """Raise ValueError unless ``image`` is a uint8 grey frame of the camera's size."""
+    cam = camera
+    if image.ndim != GREY_NDIM or image.shape != (cam.height_px, cam.width_px) or image.dtype != np.uint8:
+        raise ValueError(f"expected a {cam.width_px}x{cam.height_px} uint8 grey frame, got {image.shape} "
+                         f"{image.dtype}")
 
 
 def level_from_cam(roll_rad: float, pitch_rad: float) -> np.ndarray:

@@ -51,6 +51,7 @@ import cv2
 import numpy as np
 
 from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_about_down, rotation_ned_from_body
+from streetnavd.core.vision_geometry import require_grey_frame
 
 FIRST_FRAME = "first_frame"
 TOO_LITTLE_TEXTURE = "too_little_texture"
@@ -62,6 +63,21 @@ BAD_INPUT = "bad_input"
 
 REASONS = (FIRST_FRAME, TOO_LITTLE_TEXTURE, TRACKING_LOST, TOO_FEW_INLIERS, PNP_FAILED, IMPLAUSIBLE_MOTION,
            BAD_INPUT)
+
+#: Unknowns of the position solve: the camera position (3), with ``solve_yaw`` a heading
+#: correction (4), with ``solve_ground_slope`` the ground's slope north and east (6).
+UNKNOWNS_WITH_HEADING = 4
+#: Fewer inliers than unknowns of the position: nothing to fit.
+MIN_FIT_POINTS = 3
+#: Depth (m along the optical axis per m of ray) under which a point is at or behind the camera;
+#: depths are clamped to it (a ray that does not go down does not reach the ground).
+MIN_DEPTH = 1e-3
+#: A RANSAC hypothesis whose 4 x m normal matrix has a smaller determinant is degenerate.
+MIN_HYPOTHESIS_DET = 1e-12
+#: Above this condition number (2-norm) of the least-squares normal matrix: degenerate geometry.
+MAX_CONDITION = 1e12
+#: A horizontal increment shorter than this (m) has no direction for the along/across errors.
+MIN_INCREMENT_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -118,7 +134,7 @@ class VoConfig:
     seed: int = 0  # RANSAC sampling (deterministic)
 
     def __post_init__(self) -> None:
-        if self.min_inliers < 3 or self.min_tracked < self.min_inliers:
+        if self.min_inliers < MIN_FIT_POINTS or self.min_tracked < self.min_inliers:
             raise ValueError("need 3 <= min_inliers <= min_tracked")
         if self.max_features < self.min_features:
             raise ValueError("max_features < min_features")
@@ -227,7 +243,7 @@ class VisualOdometry:
         xy = self._normalized(pts)
         rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ r_ned_from_cam.T
         down = rays[:, 2]
-        ok = down > 1e-3
+        ok = down > MIN_DEPTH
         pts, rays, down = pts[ok], rays[ok], down[ok]
         t = alt_m / down
         self._ground = np.array([0.0, 0.0, -alt_m]) + rays * t[:, None]
@@ -268,14 +284,14 @@ class VisualOdometry:
         if found is None:
             return None
         u, inl = found
-        if sys_.m == 4 and cfg.solve_ground_slope:
+        if sys_.m == UNKNOWNS_WITH_HEADING and cfg.solve_ground_slope:
             sys_, u = self._with_ground_slope(sys_, ground, u)
         fit = self._reweighted_fit(sys_, u, inl)
         if fit is None:
             return None
         u, inl, ata1, sigma2, rms_px = fit
         cov = sigma2 * np.linalg.inv(ata1)
-        if sys_.m >= 4:
+        if sys_.m >= UNKNOWNS_WITH_HEADING:
             delta = float(u[3])
             if abs(delta) >= cfg.max_yaw_correction_rad:
                 return None
@@ -317,22 +333,22 @@ class VisualOdometry:
         b = np.stack([b1[i], b2[i], b1[j], b2[j]], axis=1)  # (h, 4)
         ata = np.einsum("hki,hkj->hij", a, a)
         atb = np.einsum("hki,hk->hi", a, b)
-        good = np.abs(np.linalg.det(ata)) > 1e-12
+        good = np.abs(np.linalg.det(ata)) > MIN_HYPOTHESIS_DET
         if not good.any():
             return None
         u_h = np.linalg.solve(ata[good] + np.eye(m) * 1e-12, atb[good][..., None])[..., 0]  # (g, m)
         u_h = np.concatenate([u_h, sys_.u_guess[None, :]])  # the prediction is a hypothesis too
-        if m == 4:
+        if m == UNKNOWNS_WITH_HEADING:
             u_h = u_h[np.abs(u_h[:, 3]) < cfg.max_yaw_correction_rad]
             if len(u_h) == 0:
                 return None
         depth = sys_.depth(u_h)  # (g, n)
         # Reprojection error under the threshold, squared and without the division by the depth;
-        # a point at or behind the camera (depth <= 1e-3) counts, as its error is taken as 0.
+        # a point at or behind the camera (depth <= MIN_DEPTH) counts, as its error is taken as 0.
         r1 = u_h @ a1.T - b1[None, :]
         r2 = u_h @ a2.T - b2[None, :]
         thr = cfg.ransac_threshold_px / self.camera.fx_px
-        inside = (r1 * r1 + r2 * r2 < (thr * thr) * (depth * depth)) | (depth <= 1e-3)
+        inside = (r1 * r1 + r2 * r2 < (thr * thr) * (depth * depth)) | (depth <= MIN_DEPTH)
         best = int(np.argmax(inside.sum(axis=1)))
         return u_h[best], inside[best]
 
@@ -347,7 +363,7 @@ class VisualOdometry:
         cfg = self.config
         a1, a2 = sys_.a1, sys_.a2
         rel = ground - self._c_kf  # keyframe rays to the points (keyframe NED)
-        depth_kf = np.maximum(rel[:, 2], 1e-3)
+        depth_kf = np.maximum(rel[:, 2], MIN_DEPTH)
         q_n = -rel * (rel[:, 0] / depth_kf)[:, None]  # dX / d(slope north)
         q_e = -rel * (rel[:, 1] / depth_kf)[:, None]  # dX / d(slope east)
         a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1[:, :3], q_n)[:, None],
@@ -371,9 +387,9 @@ class VisualOdometry:
         a_all = np.concatenate([sys_.a1, sys_.a2])  # (2n, m): both equations of every point
         b_all = np.concatenate([sys_.b1, sys_.b2])
         cut = cfg.above_ground_cut_px
-        d_all = np.maximum(sys_.depth(u[:4] if sys_.m >= 4 else u), 1e-3)
+        d_all = np.maximum(sys_.depth(u[:UNKNOWNS_WITH_HEADING] if sys_.m >= UNKNOWNS_WITH_HEADING else u), MIN_DEPTH)
         for _ in range(5 if cut > 0 else 3):
-            if inl.sum() < 3:
+            if inl.sum() < MIN_FIT_POINTS:
                 return None
             w_used = 1.0 / d_all
             wgt = np.tile(inl * w_used, 2)  # 1/depth on inliers, 0 elsewhere
@@ -386,7 +402,8 @@ class VisualOdometry:
                 return None
             u = np.linalg.solve(ata1, atb)
             rows_inl = inl
-            d_all = np.maximum(sys_.depth(u[:4] if sys_.m >= 4 else u), 1e-3)
+            d_all = np.maximum(sys_.depth(u[:UNKNOWNS_WITH_HEADING] if sys_.m >= UNKNOWNS_WITH_HEADING else u),
+                               MIN_DEPTH)
             res = a_all @ u - b_all
             e1, e2 = res[:n] / d_all, res[n:] / d_all
             err = f * np.sqrt(e1 * e1 + e2 * e2)
@@ -403,7 +420,7 @@ class VisualOdometry:
             if (new_inl == inl).all():
                 break
             inl = new_inl
-        if inl.sum() < 3:
+        if inl.sum() < MIN_FIT_POINTS:
             return None
         # Residual variance of the last fit: its inlier equations with its weights, and the prior.
         r_fit = np.concatenate([(res[:n] * w_used)[rows_inl], (res[n:] * w_used)[rows_inl]])
@@ -420,10 +437,8 @@ class VisualOdometry:
     def step(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad: float, alt_m: float,
              t_s: float) -> VoResult:
         """Process one frame taken at ``t_s`` with the autopilot's attitude and barometric altitude."""
-        cfg, cam = self.config, self.camera
-        if image.ndim != 2 or image.shape != (cam.height_px, cam.width_px) or image.dtype != np.uint8:
-            raise ValueError(f"expected a {cam.width_px}x{cam.height_px} uint8 grey frame, got {image.shape} "
-                             f"{image.dtype}")
+        cfg = self.config
+        require_grey_frame(image, self.camera)
         if not (math.isfinite(alt_m) and alt_m >= cfg.min_alt_m and math.isfinite(t_s)
                 and all(math.isfinite(a) for a in (roll_rad, pitch_rad, yaw_rad))):
             self._prev_img = None
@@ -531,7 +546,7 @@ class VisualOdometry:
         cfg = self.config
         cov = 2.0 * cov_c  # position now and at the previous frame, both against the keyframe
         dh = float(math.hypot(delta[0], delta[1]))
-        if dh > 1e-9:
+        if dh > MIN_INCREMENT_M:
             u = np.array([delta[0] / dh, delta[1] / dh, 0.0])
             v = np.array([-u[1], u[0], 0.0])
             s_along = cfg.altitude_sigma_m / alt_m * dh
@@ -577,12 +592,12 @@ class _System:
     def depth(self, u: np.ndarray) -> np.ndarray:
         """Depth of every point for unknowns ``u`` ((m,) or (g, m)): (n,) or (g, n)."""
         d = self.ground_depth - np.asarray(u[..., :3] @ self.r3)[..., None]
-        if u.shape[-1] >= 4:
+        if u.shape[-1] >= UNKNOWNS_WITH_HEADING:
             d = d + u[..., 3:4] * self.w_depth
         return d
 
 
 def _ill_conditioned(ata: np.ndarray) -> bool:
-    """Condition number (2-norm) of the symmetric normal matrix above 1e12: degenerate geometry."""
+    """Condition number (2-norm) of the symmetric normal matrix above MAX_CONDITION: degenerate geometry."""
     ev = np.linalg.eigvalsh(ata)
-    return not ev[0] > 0 or ev[-1] / ev[0] > 1e12
+    return not ev[0] > 0 or ev[-1] / ev[0] > MAX_CONDITION
