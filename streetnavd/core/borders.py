@@ -387,7 +387,14 @@ def merge_collinear(lines: Sequence[Line], angle_tol_rad: float = math.radians(1
 
 def hough_lines(edges: np.ndarray, min_length_px: float, max_gap_px: float, votes: int,
                 theta_step_rad: float = math.pi / 180.0) -> list[Line]:
-    """``cv2.HoughLinesP`` segments as :class:`Line` objects."""
+    """``cv2.HoughLinesP`` segments as :class:`Line` objects.
+
+    The probabilistic Hough transform visits the edge points in a random order, drawn from a
+    generator of its own with a fixed seed (OpenCV's hough.cpp: ``RNG rng((uint64)-1)``), not from
+    OpenCV's global one: the segments are a function of the edges alone, whatever ran before.
+    Nothing else in streetnavd.core draws from OpenCV's global generator (VO's RANSAC and the
+    border refinement's use numpy generators of their own, seeded), so no caller needs to seed it.
+    """
     raw = cv2.HoughLinesP(edges, 1.0, theta_step_rad, votes, minLineLength=min_length_px, maxLineGap=max_gap_px)
     segs = np.asarray(raw if raw is not None else [], dtype=np.float64).reshape(-1, 4)
     return [Line.from_points(*s) for s in segs]

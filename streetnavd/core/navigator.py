@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
 
 from streetnavd.core.estimator import VEHICLE_VELOCITY_TAU_S, EstimatorConfig, PositionEstimator
@@ -270,9 +269,6 @@ class Navigator:
         is a hold and no waypoint is matched or passed; VO already carries the position, so the
         drift of the climb is known when the mission starts."""
         self.frames += 1
-        # OpenCV's RANSAC draws from a per-thread generator whose state depends on everything run
-        # before; seeding it per frame makes a step a function of its inputs (replay = flight).
-        cv2.setRNGSeed(self.frames)
         frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly)
         self._correct_attitude(frame)
         # Mode 1, on every frame: visual odometry carries the estimate between fixes.
