@@ -29,9 +29,14 @@ from streetnavd.core.guidance import (
     velocity_to_waypoint,
 )
 from streetnavd.core.tracking_trim import TrackingTrim, TrimParams
+from streetnavd.core.vo import VisualOdometry, VoResult
 
-if TYPE_CHECKING:  # the mission types only; core never reads files
-    from streetnavd.core.mission import Mission
+if TYPE_CHECKING:  # the mission types only (core never reads files), and the matcher's
+    from collections.abc import Callable
+
+    from streetnavd.core.landmark import LandmarkFix, LandmarkMatcher
+    from streetnavd.core.mission import Mission, Waypoint
+    from streetnavd.core.street_heading import StreetHeadingMeter
 
 MODE_VO = "vo"
 MODE_LANDMARK = "landmark"
@@ -196,7 +201,8 @@ class Navigator:
     """Flies ``mission`` from its start; call :meth:`step` once per processed frame."""
 
     def __init__(self, mission: Mission, camera: CameraModel, config: NavConfig | None = None,
-                 vo: Any = None, matcher_factory: Any = None):
+                 vo: VisualOdometry | None = None,
+                 matcher_factory: Callable[[Waypoint], LandmarkMatcher] | None = None):
         self.mission = mission
         self.camera = camera
         self.config = NavConfig() if config is None else config
@@ -205,24 +211,22 @@ class Navigator:
                                        thr1_m=g.thr1_m, thr2_m=g.thr2_m)
         self.estimator = PositionEstimator(mission.start_north_m, mission.start_east_m, self.config.estimator)
         if vo is None:
-            from streetnavd.core.vo import VisualOdometry
-
             vo = VisualOdometry(camera)
         self.vo = vo
         if matcher_factory is None:
             matcher_factory = self._default_matcher
         self._matcher_factory = matcher_factory
-        self._street_meter: Any = None
+        self._street_meter: StreetHeadingMeter | None = None
         if (self.config.street_heading and self.config.use_landmarks
                 and mission.street_map is not None and len(mission.street_map)):
             from streetnavd.core.street_heading import StreetHeadingMeter
 
             self._street_meter = StreetHeadingMeter(camera, mission.street_map)
-        self._matchers: dict[int, Any] = {}
+        self._matchers: dict[int, LandmarkMatcher] = {}
         self.waypoint_index = 0
         self.landmark_stats = [LandmarkStats() for _ in mission.waypoints]
         self.start_stats = LandmarkStats()  # the take-off template (mission.start_landmark)
-        self._start_matcher_obj: Any = None
+        self._start_matcher_obj: LandmarkMatcher | None = None
         self.vo_failures: dict[str, int] = {}
         self.frames = 0
         self._last_yaw = mission.start_yaw_rad
@@ -244,13 +248,13 @@ class Navigator:
     def complete(self) -> bool:
         return self.waypoint_index >= len(self.mission.waypoints)
 
-    def _default_matcher(self, wp: Any) -> Any:
+    def _default_matcher(self, wp: Waypoint) -> LandmarkMatcher:
         from streetnavd.core.landmark import LandmarkMatcher
 
         lm = wp.landmark
         return LandmarkMatcher(self.camera, lm.template, lm.gsd_m_px, lm.street_width_m, wp.north_m, wp.east_m)
 
-    def _matcher(self, index: int) -> Any:
+    def _matcher(self, index: int) -> LandmarkMatcher:
         m = self._matchers.get(index)
         if m is None:
             m = self._matcher_factory(self.mission.waypoints[index])
@@ -293,14 +297,15 @@ class Navigator:
         frame.yaw_rad = frame.yaw_ahrs_rad + est.yaw_offset_rad
         frame.alt_m = frame.alt_baro_m + est.baro_offset_m
 
-    def _odometry(self, frame: _Frame) -> tuple[Any, str]:
+    def _odometry(self, frame: _Frame) -> tuple[VoResult, str]:
         """VO's increment moves the estimate; without one, dead reckoning. Returns (VO result, health)."""
         est, t_s = self.estimator, frame.t_s
         vo = self.vo.step(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m, t_s)
         health = self._vo_health(vo, t_s)
         if vo.ok:
             est.predict_vo(vo.delta_ned_m, vo.cov_ned_m2, t_s)
-            heading_corr = getattr(vo, "heading_correction_rad", 0.0)
+            # (A VO of another type, a test's stand-in, measures no heading correction.)
+            heading_corr = vo.heading_correction_rad if isinstance(vo, VoResult) else 0.0
             if heading_corr and self.config.learn_yaw:
                 # VO saw the AHRS heading error change (magnetic disturbance): follow the image.
                 est.track_yaw_offset(heading_corr)
@@ -309,7 +314,7 @@ class Navigator:
             self._dead_reckon(frame, health)
             if vo.reason != "first_frame":
                 self.vo_failures[vo.reason] = self.vo_failures.get(vo.reason, 0) + 1
-        frame.diag["vo_inliers"] = getattr(vo, "inliers", 0)
+        frame.diag["vo_inliers"] = vo.inliers
         sent = self._last_setpoint if frame.fly and self.config.advance == "thr2" else None
         self.trim.observe(t_s, (float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
                           None if sent is None else (sent.vn_m_s, sent.ve_m_s))
@@ -385,7 +390,7 @@ class Navigator:
         frame.diag["waiting_for_fix"] = waiting
         return passed, waiting
 
-    def _next_waypoint(self, wp: Any, t_s: float) -> None:
+    def _next_waypoint(self, wp: Waypoint, t_s: float) -> None:
         """``wp`` is passed: count the wait and a landmark passed without a fix, fly to the next."""
         if self._wait_since_s is not None:
             self.health.landmark_waits += 1
@@ -445,7 +450,7 @@ class Navigator:
         self._last_yaw = setpoint.yaw_rad
         return setpoint
 
-    def _result(self, frame: _Frame, vo: Any, health: str, lm: _LandmarkOutcome, passed: str | None,
+    def _result(self, frame: _Frame, vo: VoResult, health: str, lm: _LandmarkOutcome, passed: str | None,
                 setpoint: Setpoint) -> NavResult:
         est = self.estimator
         rep = est.reported_ne()
@@ -459,7 +464,7 @@ class Navigator:
             velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
         )
 
-    def _vo_health(self, vo: Any, t_s: float) -> str:
+    def _vo_health(self, vo: VoResult, t_s: float) -> str:
         """Track VO outages: "ok", "vo_degraded" (this frame failed) or "vo_lost" (for too long)."""
         h = self.health
         if vo.ok or vo.reason == "first_frame":
@@ -511,7 +516,7 @@ class Navigator:
             self.estimator.yaw_offset_rad = offset
         return offset
 
-    def _should_wait_for_fix(self, wp: Any, t_s: float) -> bool:
+    def _should_wait_for_fix(self, wp: Waypoint, t_s: float) -> bool:
         """Hold over a landmark waypoint that has given no fix on this approach, for a while."""
         if (self.config.advance != "thr2" or not self.config.use_landmarks or wp.landmark is None
                 or self._approach_fixes > 0 or self.config.landmark_wait_s <= 0):
@@ -520,7 +525,7 @@ class Navigator:
             self._wait_since_s = t_s
         return t_s - self._wait_since_s < self.config.landmark_wait_s
 
-    def _passed(self, d_m: float, wp: Any) -> bool:
+    def _passed(self, d_m: float, wp: Waypoint) -> bool:
         if self.config.advance == "closest_approach":
             self._closest_m = min(self._closest_m, d_m)
             return self._closest_m < self.guidance.thr1_m and d_m > self._closest_m + self.config.pass_hysteresis_m
@@ -540,7 +545,7 @@ class Navigator:
         est = self.estimator
         return math.hypot(est.north_m - m.start_north_m, est.east_m - m.start_east_m) < self.guidance.thr1_m
 
-    def _start_matcher(self) -> Any:
+    def _start_matcher(self) -> LandmarkMatcher:
         if self._start_matcher_obj is None:
             from streetnavd.core.mission import Waypoint
 
@@ -565,11 +570,10 @@ class Navigator:
         est = self.estimator
         before = est.yaw_offset_rad
         est.learn_yaw(yaw_measured_rad, yaw_ahrs_rad, gain=gain)
-        rotate = getattr(self.vo, "rotate_frame", None)
-        if rotate is not None:
-            rotate(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
+        if isinstance(self.vo, VisualOdometry):
+            self.vo.rotate_frame(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
 
-    def _try_fix(self, frame: _Frame, matcher: Any, stats: LandmarkStats,
+    def _try_fix(self, frame: _Frame, matcher: LandmarkMatcher, stats: LandmarkStats,
                  widen: bool = True) -> tuple[bool, str | None]:
         """Match the frame against a landmark; an accepted fix updates the estimate and teaches
         the heading and baro offsets (the frame's corrected yaw and height follow)."""
@@ -577,7 +581,7 @@ class Navigator:
         stats.attempts += 1
         fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
                             est.north_m, est.east_m, est.cov_m2)
-        frame.diag["fix_score"] = getattr(fix, "score", None)
+        frame.diag["fix_score"] = fix.score
         if not fix.accepted:
             self._rejected_fix(frame, fix, stats, widen)
             return False, fix.reason
@@ -585,23 +589,21 @@ class Navigator:
         self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
                                                    float(np.hypot(*correction)))
         stats.accepted += 1
-        yaw_fix = getattr(fix, "yaw_rad", None)
-        if yaw_fix is not None and math.isfinite(yaw_fix):
-            self._learn_heading(yaw_fix, frame.yaw_ahrs_rad)
-        alt_fix = getattr(fix, "alt_from_scale_m", None)
-        if self.config.learn_altitude and alt_fix is not None and math.isfinite(alt_fix):
-            est.learn_altitude(alt_fix, frame.alt_baro_m)
+        if math.isfinite(fix.yaw_rad):  # NaN: the heading was not measured (aligned by the prediction)
+            self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad)
+        if self.config.learn_altitude and math.isfinite(fix.alt_from_scale_m):
+            est.learn_altitude(fix.alt_from_scale_m, frame.alt_baro_m)
         frame.diag["fix_north_m"], frame.diag["fix_east_m"] = fix.north_m, fix.east_m
         self._correct_attitude(frame)
         return True, None
 
-    def _rejected_fix(self, frame: _Frame, fix: Any, stats: LandmarkStats, widen: bool) -> None:
+    def _rejected_fix(self, frame: _Frame, fix: LandmarkFix, stats: LandmarkStats, widen: bool) -> None:
         """Count the rejection, widen the search after a miss, learn the heading of an ambiguous peak."""
         est = self.estimator
         stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
         if widen and fix.reason in WIDEN_ON:
             est.widen_search()
-        if getattr(fix, "heading_only", False):
+        if fix.heading_only:
             # Two places match, one heading does: learn it, gently (no position from it).
             yaw_c = frame.yaw_ahrs_rad + est.yaw_offset_rad
             if abs(wrap_angle_rad(fix.yaw_rad - yaw_c)) < self.config.heading_only_gate_rad:
