@@ -361,28 +361,36 @@ def merge_collinear(lines: Sequence[Line], angle_tol_rad: float = math.radians(1
             continue
         dvec = np.array([normals[i, 1], -normals[i, 0]])
         t1, t2 = p1[grp] @ dvec, p2[grp] @ dvec
-        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        srt = np.argsort(lo)
-        covered, cur0, cur1 = 0.0, lo[srt[0]], hi[srt[0]]
-        for j in srt[1:].tolist():
-            if lo[j] > cur1:
-                covered += cur1 - cur0
-                cur0, cur1 = lo[j], hi[j]
-            elif hi[j] > cur1:
-                cur1 = hi[j]
-        covered += cur1 - cur0
-        # Weighted least-squares line (closed-form principal axis of the endpoint scatter).
-        pts = np.concatenate([p1[grp], p2[grp]])
-        w = np.concatenate([length[grp], length[grp]])
-        c = (pts * w[:, None]).sum(axis=0) / w.sum()
-        q = pts - c
-        sxx, syy, sxy = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()
-        phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-        dfit = np.array([math.cos(phi), math.sin(phi)])
-        ts = q @ dfit
-        a, b = c + ts.min() * dfit, c + ts.max() * dfit
-        out.append(Line.from_points(a[0], a[1], b[0], b[1], min(covered, float(ts.max() - ts.min()))))
+        covered = _covered_length(np.minimum(t1, t2), np.maximum(t1, t2))
+        out.append(_fitted_line(np.concatenate([p1[grp], p2[grp]]), np.concatenate([length[grp], length[grp]]),
+                                covered))
     return out
+
+
+def _covered_length(lo: np.ndarray, hi: np.ndarray) -> float:
+    """Length of the union of the intervals [lo_i, hi_i] (the pieces' extents along their line)."""
+    srt = np.argsort(lo)
+    covered, cur0, cur1 = 0.0, lo[srt[0]], hi[srt[0]]
+    for j in srt[1:].tolist():
+        if lo[j] > cur1:
+            covered += cur1 - cur0
+            cur0, cur1 = lo[j], hi[j]
+        elif hi[j] > cur1:
+            cur1 = hi[j]
+    return covered + (cur1 - cur0)
+
+
+def _fitted_line(pts: np.ndarray, w: np.ndarray, covered_px: float) -> Line:
+    """The weighted least-squares line through the points (closed-form principal axis of their
+    scatter), spanning their extent; its length the covered length (at most that extent)."""
+    c = (pts * w[:, None]).sum(axis=0) / w.sum()
+    q = pts - c
+    sxx, syy, sxy = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()
+    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    dfit = np.array([math.cos(phi), math.sin(phi)])
+    ts = q @ dfit
+    a, b = c + ts.min() * dfit, c + ts.max() * dfit
+    return Line.from_points(a[0], a[1], b[0], b[1], min(covered_px, float(ts.max() - ts.min())))
 
 
 def hough_lines(edges: np.ndarray, min_length_px: float, max_gap_px: float, votes: int,
