@@ -55,10 +55,13 @@ from streetnavd.core.borders import (
 )
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.vision_geometry import (
+    GREY_NDIM,
     body_level_offset,
+    frame_footprint_mask,
     frame_polygon,
     levelling_homography,
     points_in_convex_polygon,
+    require_grey_frame,
     rotation_2d,
 )
 
@@ -157,7 +160,6 @@ class LandmarkConfig:
     #: the true heading at 0.97-0.98.
     heading_from_ambiguous_peak: bool = True
     heading_only_min_score: float = 0.70
-    refine_fine_scale: bool = False  # a third, finer scale step (measured: no gain in fix error)
     refine_max_gain: float = 0.25  # below min_score by more than this before refining: weak at once
     # After an accepted fix, align the next frames with the AHRS yaw and baro scale corrected by it
     # (see LandmarkMatcher.match); Algorithm 1 still runs on every borders_every-th frame.
@@ -362,6 +364,9 @@ class _Ranked:
 class LandmarkMatcher:
     """Absolute fixes near one waypoint whose landmark is a north-up template (FORMATS.md section 1)."""
 
+    #: A smaller template holds no street with its kerbs (and its half-resolution copy is 8 px).
+    MIN_TEMPLATE_PX = 16
+
     def __init__(
         self,
         camera: CameraModel,
@@ -372,8 +377,9 @@ class LandmarkMatcher:
         waypoint_east_m: float,
         config: LandmarkConfig = LandmarkConfig(),
     ):
-        if template.ndim != 2 or template.shape[0] < 16 or template.shape[1] < 16:
-            raise ValueError("template must be a grey image of at least 16x16 px")
+        if template.ndim != GREY_NDIM or min(template.shape) < self.MIN_TEMPLATE_PX:
+            n = self.MIN_TEMPLATE_PX
+            raise ValueError(f"template must be a grey image of at least {n}x{n} px")
         self.camera = camera
         self.config = config
         self.model = TemplateModel.build(template, template_gsd_m_px, street_width_m, config.borders)
@@ -399,31 +405,11 @@ class LandmarkMatcher:
 
     # ------------------------------------------------------------------------------------------
 
-    def align(
-        self,
-        image: np.ndarray,
-        roll_rad: float,
-        pitch_rad: float,
-        yaw_rad_predicted: float,
-        alt_m: float,
-        predicted_north_m: float,
-        predicted_east_m: float,
-        predicted_cov_ne_m2: np.ndarray,
-    ) -> FrameAlignment:
-        """Steps 1 and 2: level the frame, find the landmark street's borders, Eq. 3."""
-        fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
-                           predicted_east_m, predicted_cov_ne_m2)
-        if fa.reason is None:
-            self._find_borders(fa, yaw_rad_predicted)
-        return fa
-
     def _prepare(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
                  predicted_cov_ne_m2) -> FrameAlignment:
         """Step 1: level the frame, place the prediction in it, check the template is in view."""
         cam, cfg = self.camera, self.config
-        if image.ndim != 2 or image.shape != (cam.height_px, cam.width_px) or image.dtype != np.uint8:
-            raise ValueError(f"expected a {cam.width_px}x{cam.height_px} uint8 grey frame, got {image.shape} "
-                             f"{image.dtype}")
+        require_grey_frame(image, cam)
         cov = np.asarray(predicted_cov_ne_m2, dtype=np.float64).reshape(2, 2)
         fa = FrameAlignment(image=image, cov=cov)
         if not (alt_m > cfg.min_alt_m and np.all(np.isfinite(cov)) and math.isfinite(yaw_rad_predicted)
@@ -519,10 +505,7 @@ class LandmarkMatcher:
                      y0: int) -> np.ndarray:
         """The pixels of the border search window to look at: inside the frame, off its outline
         (``frame_edge_mask_px``), inside the kerb band."""
-        mask = np.zeros(shape, np.uint8)
-        poly_roi = np.round((valid_poly - [x0, y0]) * 16).astype(np.int32)
-        cv2.fillConvexPoly(mask, poly_roi, 255, cv2.LINE_8, 4)
-        cv2.polylines(mask, [poly_roi], True, 0, self.config.frame_edge_mask_px, cv2.LINE_8, 4)
+        mask = frame_footprint_mask(shape, valid_poly, self.config.frame_edge_mask_px, (x0, y0))
         band_mask = np.zeros(shape, np.uint8)
         cv2.fillConvexPoly(band_mask, np.round((band - [x0, y0]) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
         cv2.bitwise_and(mask, band_mask, dst=mask)
@@ -893,8 +876,6 @@ class LandmarkMatcher:
         stages = [("scale", cfg.refine_scale_step * 2.0)]
         if cfg.refine_rotation or rotate:
             stages.append(("rot", cfg.refine_rotation_step_rad))
-        if cfg.refine_fine_scale:
-            stages.append(("scale", cfg.refine_scale_step * 0.6))
         for kind, step in stages:
             cur = self._refine_stage(smooth, win, cur, kind, step)
         cur_psi, cur_s = cur[0], cur[1]
