@@ -62,6 +62,12 @@ class EstimatorConfig:
     scale_fix_sigma_m: float = 1.0
     scale_prior_sigma: float = 0.02
     max_vo_scale_error: float = 0.05
+    #: Correlation time (s) of the error that successive fixes share: the autopilot's roll/pitch
+    #: error times the height (LandmarkFix.common_cov_ne_m2), which its EKF moves over seconds,
+    #: not from frame to frame (measured on the fake's EKF3 stand-in: see docs/evaluation.md).
+    #: Fixes 50 ms apart are not independent; fused as if they were, 20 of them claimed a
+    #: tenth of the error they had (seed 0: NEES 37 per dof on fix frames).
+    fix_common_tau_s: float = 10.0
 
 
 @dataclass
@@ -89,10 +95,22 @@ class PositionEstimator:
         self._since_fix_ne = np.zeros(2)  # corrected VO travel since the last fix
         self._since_fix_clean = True  # no dead-reckoned step since the last fix
         self.scale_measurements = 0
+        # The fixes' shared error (a Schmidt "consider" state, never estimated: nothing tells it
+        # apart from the position): its variance and its cross-covariance with the position error.
+        self._common_m2 = 0.0  # per axis, isotropic
+        self._cov_pc = np.zeros((2, 2))
 
     @property
     def position_ne(self) -> np.ndarray:
         return np.array([self.north_m, self.east_m])
+
+    @property
+    def fix_prediction_cov_m2(self) -> np.ndarray:
+        """What to add a fix's covariance (its shared part included) to for its innovation's
+        covariance: P + X + X^T, with X the position error's cross-covariance with the fixes'
+        shared error. Not itself a covariance: once fixes are in, X is negative (the position
+        error is minus the shared error), and only this plus the shared variance is one."""
+        return self.cov_m2 + self._cov_pc + self._cov_pc.T
 
     def widen(self, variance_m2: float) -> None:
         """At least ``variance_m2`` (per axis) of position uncertainty: what nothing measured before."""
@@ -172,23 +190,46 @@ class PositionEstimator:
         if self.sigma_m < self.config.max_search_sigma_m:
             self.cov_m2 = self.cov_m2 * self.config.search_widen_factor**2
 
-    def update_fix(self, north_m: float, east_m: float, cov_ne_m2: np.ndarray) -> np.ndarray:
-        """Kalman update with an absolute fix; returns the correction applied to the state."""
+    def update_fix(self, north_m: float, east_m: float, cov_ne_m2: np.ndarray,
+                   common_var_m2: float = 0.0) -> np.ndarray:
+        """Kalman update with an absolute fix; returns the correction applied to the state.
+
+        ``cov_ne_m2`` is the fix's whole error covariance; ``common_var_m2`` (per axis) the part of
+        it that successive fixes share (the autopilot's tilt error times the height). That part is
+        a Schmidt consider state: its variance and cross-covariance with the position are carried,
+        it is never estimated. So a burst of fixes averages their own noise away but not the
+        shared error: the covariance stops at the shared error, as the position error does.
+        """
         z = np.array([north_m, east_m])
-        r = np.asarray(cov_ne_m2, dtype=np.float64)
+        r_all = np.asarray(cov_ne_m2, dtype=np.float64)
+        c = float(min(max(0.0, common_var_m2), float(np.min(np.diag(r_all)))))
+        self._set_common(c)
+        r = r_all - np.eye(2) * c  # the fix's own noise, independent from fix to fix
         self._learn_scale(z - self.position_ne)
-        s = self.cov_m2 + r
-        k = self.cov_m2 @ np.linalg.inv(s)
-        correction = k @ (z - self.position_ne)
+        # State [position p; shared error b], measurement z = p + b + noise (H = [I I]).
+        p4 = np.block([[self.cov_m2, self._cov_pc], [self._cov_pc.T, np.eye(2) * c]])
+        h = np.hstack([np.eye(2), np.eye(2)])
+        s = h @ p4 @ h.T + r
+        k = np.vstack([(self.cov_m2 + self._cov_pc) @ np.linalg.inv(s), np.zeros((2, 2))])  # b not updated
+        correction = k[:2] @ (z - self.position_ne)
         before = self.position_ne
         self.north_m += float(correction[0])
         self.east_m += float(correction[1])
         self._vo_track = self._vo_track + correction  # the VO track moves with the fix
-        i_k = np.eye(2) - k
-        self.cov_m2 = i_k @ self.cov_m2 @ i_k.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
+        i_kh = np.eye(4) - k @ h
+        p4 = i_kh @ p4 @ i_kh.T + k @ r @ k.T  # Joseph form (valid for any gain): symmetric PSD
+        self.cov_m2 = 0.5 * (p4[:2, :2] + p4[:2, :2].T)
+        self._cov_pc = p4[:2, 2:]
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
         return correction
+
+    def _set_common(self, var_m2: float) -> None:
+        """A new level of the shared error (the height changed): keep its correlation with the position."""
+        if var_m2 != self._common_m2:
+            self._cov_pc = (self._cov_pc * math.sqrt(var_m2 / self._common_m2) if self._common_m2 > 0
+                            else np.zeros((2, 2)))
+            self._common_m2 = var_m2
 
     def _learn_scale(self, innovation_ne_m: np.ndarray) -> None:
         """The first fix after a long VO stretch: the innovation along the travel is its scale error."""
@@ -209,7 +250,7 @@ class PositionEstimator:
     def innovation_m2(self, north_m: float, east_m: float, cov_ne_m2: np.ndarray) -> float:
         """Squared Mahalanobis distance of a candidate fix from the prediction (chi-square, 2 dof)."""
         v = np.array([north_m, east_m]) - self.position_ne
-        s = self.cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)
+        s = self.fix_prediction_cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)
         return float(v @ np.linalg.solve(s, v))
 
     def learn_yaw(self, measured_yaw_rad: float, ahrs_yaw_rad: float, gain: float | None = None) -> None:
@@ -241,6 +282,10 @@ class PositionEstimator:
     def _dt(self, t_s: float) -> float:
         dt = 0.0 if self._last_t is None else max(0.0, t_s - self._last_t)
         self._last_t = t_s
+        if dt > 0 and self._common_m2 > 0:
+            # The shared error moves on (Gauss-Markov, fix_common_tau_s): what the position error
+            # has in common with the next fix's fades.
+            self._cov_pc = self._cov_pc * math.exp(-dt / self.config.fix_common_tau_s)
         return dt
 
     def _decay_display(self, dt_s: float) -> None:

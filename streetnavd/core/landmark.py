@@ -225,6 +225,9 @@ class LandmarkFix:
     width_px: float = float("nan")  # Eq. 3 l_p
     search_radius_m: float = float("nan")
     innovation_ne_m: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    #: The part of ``cov_ne_m2`` (per axis, m^2) that every fix of these seconds shares: the
+    #: autopilot's roll/pitch error times the height moves all of them alike (estimator's consider state).
+    common_var_m2: float = 0.0
     mahalanobis2: float = float("nan")
     aligned_by: str | None = None  # "borders" (Algorithm 1 + Eq. 3 on this frame) or "previous_fix"
     borders: BorderResult | None = field(default=None, repr=False)
@@ -762,7 +765,7 @@ class LandmarkMatcher:
         except np.linalg.LinAlgError:
             d2 = float("inf")
         fix = {"north_m": north, "east_m": east, "cov_ne_m2": r_fix, "yaw_rad": psi, "innovation_ne_m": innov,
-               "mahalanobis2": d2, **scores, **info}
+               "common_var_m2": (alt_m * cfg.attitude_sigma_rad) ** 2, "mahalanobis2": d2, **scores, **info}
         if d2 > cfg.gate_chi2:
             return LandmarkFix(False, INNOVATION_GATE, **fix)
         return LandmarkFix(True, None, **fix)

@@ -501,7 +501,7 @@ class Navigator:
         est = self.estimator
         stats.attempts += 1
         fix = matcher.match(
-            image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m, est.cov_m2)
+            image, roll_rad, pitch_rad, yaw_c, alt_c, est.north_m, est.east_m, est.fix_prediction_cov_m2)
         diag["fix_score"] = getattr(fix, "score", None)
         if not fix.accepted:
             stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
@@ -514,7 +514,7 @@ class Navigator:
                     self._learn_heading(fix.yaw_rad, yaw_ahrs, self.config.heading_only_gain)
                     stats.heading_only += 1
             return False, fix.reason
-        correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
+        correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2, fix.common_var_m2)
         self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
                                                    float(np.hypot(*correction)))
         stats.accepted += 1
