@@ -56,6 +56,9 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from streetnavd.core.geometry import nearest_branch_rad
+from streetnavd.core.vision_geometry import GREY_NDIM
+
 # Reasons (named failures of Algorithm 1 and of the alignment).
 NO_LONG_LINES = "no_long_lines"  # Algorithm 1 step 2: still no line after the retry at 25 px
 NO_PARALLEL_PAIR = "no_parallel_pair"  # Algorithm 1 step 5: no candidate set with a partner
@@ -126,10 +129,11 @@ def _median(x: np.ndarray) -> float:
     return float(v[n // 2]) if n % 2 else 0.5 * float(v[n // 2 - 1] + v[n // 2])
 
 
-def angle_diff_rad(a_rad: float, b_rad: float) -> float:
-    """Smallest difference of two undirected line angles, in [0, pi/2]."""
+def angle_diff_rad(a_rad, b_rad):
+    """Smallest difference of two undirected line angles, in [0, pi/2]: floats give a float,
+    arrays the element-wise (broadcast) differences. The one place angles are folded by pi."""
     d = abs(a_rad - b_rad) % math.pi
-    return min(d, math.pi - d)
+    return np.minimum(d, math.pi - d) if isinstance(d, np.ndarray) else min(d, math.pi - d)
 
 
 def line_separation_px(a: Line, b: Line) -> float:
@@ -150,6 +154,22 @@ def mean_angle_rad(lines: Sequence[Line]) -> float:
     c = sum(ln.length_px * math.cos(2 * ln.angle_rad) for ln in lines)
     s = sum(ln.length_px * math.sin(2 * ln.angle_rad) for ln in lines)
     return (0.5 * math.atan2(s, c)) % math.pi
+
+
+def order_along(a: Line, b: Line, normal: np.ndarray) -> tuple[Line, Line]:
+    """The two lines by their offset along ``normal`` (of their midpoints), the smaller first."""
+    if normal @ np.array(a.midpoint_px) > normal @ np.array(b.midpoint_px):
+        return b, a
+    return a, b
+
+
+def ordered_pair(a: Line, b: Line) -> tuple[Line, Line, float, np.ndarray]:
+    """A border pair in the order used everywhere (border1 = the smaller offset along the normal of
+    their length-weighted mean direction), that direction and its unit normal."""
+    ang = mean_angle_rad([a, b])
+    normal = np.array([-math.sin(ang), math.cos(ang)])
+    lo, hi = order_along(a, b, normal)
+    return lo, hi, ang, normal
 
 
 # ---------------------------------------------------------------------------------------------
@@ -223,38 +243,69 @@ def _algorithm1_once(lines: Sequence[Line], config: Algorithm1Config, pair_ok: P
         long_lines = [ln for ln in lines if ln.length_px >= length_l]
         if not long_lines:
             return Algorithm1Result(False, NO_LONG_LINES, None, length_l, retried=True)
-    n = len(long_lines)
-    ang = np.array([ln.angle_rad for ln in long_lines])
-    length = np.array([ln.length_px for ln in long_lines])
-    d = np.abs(ang[:, None] - ang[None, :]) % math.pi
-    d = np.minimum(d, math.pi - d)
-    parallel = np.tan(d) < config.alpha
-
-    def admissible(i: int, k: int) -> bool:
-        return pair_ok is None or pair_ok(long_lines[i], long_lines[k])
-
-    # Step 3: candidate sets. Set i holds i itself and the lines parallel to it, except those whose
-    # own set already holds i (footnote 1: "if A is a candidate to B, the opposite is true too").
-    member = np.zeros((n, n), dtype=bool)
-    for i in range(n):
-        for k in range(n):
-            if parallel[i, k] and not member[k, i] and (k == i or admissible(i, k)):
-                member[i, k] = True
-    candidate_sets = tuple(tuple(int(k) for k in np.flatnonzero(member[i])) for i in range(n))
-
+    ll = _LongLines.of(long_lines, config.alpha, pair_ok)
+    # Step 3: candidate sets.
+    candidate_sets = ll.candidate_sets()
     # Step 4: drop the sets with a single line (no partner).
-    kept = [(i, s) for i, s in enumerate(candidate_sets) if len(s) >= 2]
+    kept = [(i, s) for i, s in enumerate(candidate_sets) if len(s) > 1]
     # Step 5: nothing left -> no parallel lines.
     if not kept:
         return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
+    # Step 6: the two longest lines of each set.
+    pairs: list[tuple[int, int]] = []
+    kept_sets: list[tuple[int, ...]] = []
+    for root, members in kept:
+        p = ll.best_pair(root, members)
+        if p is not None:
+            pairs.append(p)
+            kept_sets.append(members)
+    if not pairs:
+        return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
+    # Step 7: keep the set with the longest lines.
+    a, b = min(pairs, key=ll.set_key)
+    # Step 8: the remaining pair is the street borders.
+    return Algorithm1Result(True, None, (long_lines[a], long_lines[b]), length_l, retried, tuple(long_lines),
+                            candidate_sets, tuple(kept_sets), tuple(pairs))
 
-    # Step 6: the two longest lines of each set; equal lengths are broken by the smallest slope
-    # difference. With a pair predicate "the two longest" means the longest admissible pair.
-    def best_pair(root: int, members: tuple[int, ...]) -> tuple[int, int] | None:
+
+@dataclass(frozen=True)
+class _LongLines:
+    """Step 1's lines and what steps 3 to 7 compare of them, pair by pair."""
+
+    lines: Sequence[Line]
+    length: np.ndarray  # (n,) px
+    d: np.ndarray  # (n, n) angle between lines i and k, [0, pi/2]
+    parallel: np.ndarray  # (n, n) |tan d| < alpha: the paper's |m_i - m_n| < alpha
+    pair_ok: PairPredicate | None
+
+    @classmethod
+    def of(cls, lines: Sequence[Line], alpha: float, pair_ok: PairPredicate | None) -> _LongLines:
+        ang = np.array([ln.angle_rad for ln in lines])
+        d = angle_diff_rad(ang[:, None], ang[None, :])
+        return cls(lines, np.array([ln.length_px for ln in lines]), d, np.tan(d) < alpha, pair_ok)
+
+    def admissible(self, i: int, k: int) -> bool:
+        return self.pair_ok is None or self.pair_ok(self.lines[i], self.lines[k])
+
+    def candidate_sets(self) -> tuple[tuple[int, ...], ...]:
+        """Step 3. Set i holds i itself and the lines parallel to it, except those whose own set
+        already holds i (footnote 1: "if A is a candidate to B, the opposite is true too")."""
+        n = len(self.lines)
+        member = np.zeros((n, n), dtype=bool)
+        for i in range(n):
+            for k in range(n):
+                if self.parallel[i, k] and not member[k, i] and (k == i or self.admissible(i, k)):
+                    member[i, k] = True
+        return tuple(tuple(int(k) for k in np.flatnonzero(member[i])) for i in range(n))
+
+    def best_pair(self, root: int, members: tuple[int, ...]) -> tuple[int, int] | None:
+        """Step 6: the two longest lines of a set; equal lengths are broken by the smallest slope
+        difference. With a pair predicate "the two longest" means the longest admissible pair."""
+        length, d = self.length, self.d
         best_key, best = None, None
         for ai, a in enumerate(members):
             for b in members[ai + 1 :]:
-                if not parallel[a, b] or not admissible(a, b):
+                if not self.parallel[a, b] or not self.admissible(a, b):
                     continue
                 hi, lo = (a, b) if length[a] >= length[b] else (b, a)
                 # Longest first, then the longer second line; ties: the most parallel to the root
@@ -264,25 +315,10 @@ def _algorithm1_once(lines: Sequence[Line], config: Algorithm1Config, pair_ok: P
                     best_key, best = key, (hi, lo)
         return best
 
-    pairs: list[tuple[int, int]] = []
-    kept_sets: list[tuple[int, ...]] = []
-    for root, members in kept:
-        p = best_pair(root, members)
-        if p is not None:
-            pairs.append(p)
-            kept_sets.append(members)
-    if not pairs:
-        return Algorithm1Result(False, NO_PARALLEL_PAIR, None, length_l, retried, tuple(long_lines), candidate_sets)
-
-    # Step 7: keep the set with the longest lines (total length of its pair; ties: most parallel).
-    def set_key(p: tuple[int, int]) -> tuple[float, float, int, int]:
+    def set_key(self, p: tuple[int, int]) -> tuple[float, float, int, int]:
+        """Step 7's order: total length of the pair (longest first); ties: the most parallel."""
         a, b = p
-        return (-(length[a] + length[b]), float(d[a, b]), a, b)
-
-    a, b = min(pairs, key=set_key)
-    # Step 8: the remaining pair is the street borders.
-    return Algorithm1Result(True, None, (long_lines[a], long_lines[b]), length_l, retried, tuple(long_lines),
-                            candidate_sets, tuple(kept_sets), tuple(pairs))
+        return (-(self.length[a] + self.length[b]), float(self.d[a, b]), a, b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -307,8 +343,7 @@ def merge_collinear(lines: Sequence[Line], angle_tol_rad: float = math.radians(1
     offs = np.array([ln.offset_px for ln in lines])
     normals = np.stack([-np.sin(ang), np.cos(ang)], axis=1)
     # joinable[i, k]: segment k lies on segment i's line (all pairs at once).
-    dang = np.abs(ang[:, None] - ang[None, :]) % math.pi
-    dang = np.minimum(dang, math.pi - dang)
+    dang = angle_diff_rad(ang[:, None], ang[None, :])
     e1 = np.abs(normals @ p1.T - offs[:, None])
     e2 = np.abs(normals @ p2.T - offs[:, None])
     joinable = (dang <= angle_tol_rad) & (np.maximum(e1, e2) <= offset_tol_px)
@@ -326,33 +361,48 @@ def merge_collinear(lines: Sequence[Line], angle_tol_rad: float = math.radians(1
             continue
         dvec = np.array([normals[i, 1], -normals[i, 0]])
         t1, t2 = p1[grp] @ dvec, p2[grp] @ dvec
-        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        srt = np.argsort(lo)
-        covered, cur0, cur1 = 0.0, lo[srt[0]], hi[srt[0]]
-        for j in srt[1:].tolist():
-            if lo[j] > cur1:
-                covered += cur1 - cur0
-                cur0, cur1 = lo[j], hi[j]
-            elif hi[j] > cur1:
-                cur1 = hi[j]
-        covered += cur1 - cur0
-        # Weighted least-squares line (closed-form principal axis of the endpoint scatter).
-        pts = np.concatenate([p1[grp], p2[grp]])
-        w = np.concatenate([length[grp], length[grp]])
-        c = (pts * w[:, None]).sum(axis=0) / w.sum()
-        q = pts - c
-        sxx, syy, sxy = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()
-        phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-        dfit = np.array([math.cos(phi), math.sin(phi)])
-        ts = q @ dfit
-        a, b = c + ts.min() * dfit, c + ts.max() * dfit
-        out.append(Line.from_points(a[0], a[1], b[0], b[1], min(covered, float(ts.max() - ts.min()))))
+        covered = _covered_length(np.minimum(t1, t2), np.maximum(t1, t2))
+        out.append(_fitted_line(np.concatenate([p1[grp], p2[grp]]), np.concatenate([length[grp], length[grp]]),
+                                covered))
     return out
+
+
+def _covered_length(lo: np.ndarray, hi: np.ndarray) -> float:
+    """Length of the union of the intervals [lo_i, hi_i] (the pieces' extents along their line)."""
+    srt = np.argsort(lo)
+    covered, cur0, cur1 = 0.0, lo[srt[0]], hi[srt[0]]
+    for j in srt[1:].tolist():
+        if lo[j] > cur1:
+            covered += cur1 - cur0
+            cur0, cur1 = lo[j], hi[j]
+        elif hi[j] > cur1:
+            cur1 = hi[j]
+    return covered + (cur1 - cur0)
+
+
+def _fitted_line(pts: np.ndarray, w: np.ndarray, covered_px: float) -> Line:
+    """The weighted least-squares line through the points (closed-form principal axis of their
+    scatter), spanning their extent; its length the covered length (at most that extent)."""
+    c = (pts * w[:, None]).sum(axis=0) / w.sum()
+    q = pts - c
+    sxx, syy, sxy = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()
+    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    dfit = np.array([math.cos(phi), math.sin(phi)])
+    ts = q @ dfit
+    a, b = c + ts.min() * dfit, c + ts.max() * dfit
+    return Line.from_points(a[0], a[1], b[0], b[1], min(covered_px, float(ts.max() - ts.min())))
 
 
 def hough_lines(edges: np.ndarray, min_length_px: float, max_gap_px: float, votes: int,
                 theta_step_rad: float = math.pi / 180.0) -> list[Line]:
-    """``cv2.HoughLinesP`` segments as :class:`Line` objects."""
+    """``cv2.HoughLinesP`` segments as :class:`Line` objects.
+
+    The probabilistic Hough transform visits the edge points in a random order, drawn from a
+    generator of its own with a fixed seed (OpenCV's hough.cpp: ``RNG rng((uint64)-1)``), not from
+    OpenCV's global one: the segments are a function of the edges alone, whatever ran before.
+    Nothing else in streetnavd.core draws from OpenCV's global generator (VO's RANSAC and the
+    border refinement's use numpy generators of their own, seeded), so no caller needs to seed it.
+    """
     raw = cv2.HoughLinesP(edges, 1.0, theta_step_rad, votes, minLineLength=min_length_px, maxLineGap=max_gap_px)
     segs = np.asarray(raw if raw is not None else [], dtype=np.float64).reshape(-1, 4)
     return [Line.from_points(*s) for s in segs]
@@ -420,20 +470,53 @@ def _fit_parallel(tt: np.ndarray, vv: np.ndarray, is_b: np.ndarray, fix_angle: b
     return np.linalg.solve(m, r)
 
 
+# Sub-pixel refinement of a border pair (refine_pair): its thresholds, each with its reason.
+#: A RANSAC hypothesis needs its two samples this far apart along the border (px): closer, the
+#: slope through them is noise.
+RANSAC_MIN_BASELINE_PX = 3.0
+#: A border hypothesis steeper than this against the coarse direction is not the border (Hough's
+#: direction is good to a degree or two).
+RANSAC_MAX_SLOPE = math.tan(math.radians(4.0))
+#: Fewer samples than this: RANSAC has nothing to choose from, all are inliers.
+RANSAC_MIN_SAMPLES = 4
+#: A cross-section whose gradient peak is below this share of the border's median is too weak
+#: to locate the edge (a car, a shadow, a gap in the kerb).
+REFINE_MIN_STRENGTH_RATIO = 0.35
+#: Samples on one straight border agree to this (px): the sub-pixel peaks' noise, ~0.15 px rms.
+REFINE_INLIER_TOL_PX = 0.4
+#: Each border needs this many samples for a fit (and the reference one for its slope).
+REFINE_MIN_SAMPLES = 5
+#: Rounds of the least-squares fit with outlier rejection (it settles in two).
+REFINE_ROUNDS = 3
+#: Median absolute deviation -> standard deviation of a normal distribution.
+MAD_TO_SIGMA = 1.4826
+#: Residuals within this (px) are never outliers, however tight the fit (a floor on 3 sigma).
+REFINE_MIN_RESID_TOL_PX = 0.3
+REFINE_RESID_SIGMAS = 3.0
+#: A refined offset may move further than ``max_shift_px`` by this much per unit of slope (a
+#: tilted fit moves the offset far from the pivot): 200 px, about the frame's half diagonal.
+REFINE_SHIFT_PER_SLOPE_PX = 200.0
+#: A refinement that turns the pair by more than this is not a refinement: the inputs stand.
+REFINE_MAX_SLOPE = math.tan(math.radians(3.0))
+#: Along a border's own extent the first and last samples are this far inside its endpoints (px):
+#: Hough endpoints overshoot into the crossing street by a pixel or two.
+REFINE_END_INSET_PX = 2.0
+
+
 def _ransac_line_inliers(t: np.ndarray, v: np.ndarray, tol_px: float, hypotheses: int = 64) -> np.ndarray:
     """Inlier mask of the best straight line v = a + b t through the samples (deterministic RANSAC)."""
     n = t.size
-    if n < 4:
+    if n < RANSAC_MIN_SAMPLES:
         return np.ones(n, dtype=bool)
     rng = np.random.default_rng(12345)
     i = rng.integers(0, n, hypotheses)
     k = rng.integers(0, n, hypotheses)
-    good = np.abs(t[k] - t[i]) > 3.0
+    good = np.abs(t[k] - t[i]) > RANSAC_MIN_BASELINE_PX
     i, k = i[good], k[good]
     if i.size == 0:
         return np.ones(n, dtype=bool)
     slope = (v[k] - v[i]) / (t[k] - t[i])
-    flat = np.abs(slope) < math.tan(math.radians(4.0))
+    flat = np.abs(slope) < RANSAC_MAX_SLOPE
     i, k, slope = i[flat], k[flat], slope[flat]
     if i.size == 0:
         return np.ones(n, dtype=bool)
@@ -457,6 +540,94 @@ def _consensus_offset_inliers(offsets: np.ndarray, tol_px: float) -> np.ndarray:
     return np.abs(offsets - centre) <= tol_px
 
 
+@dataclass(frozen=True)
+class _PairFrame:
+    """The coarse pair's frame: direction ``d`` of their mean angle ``theta0`` and its normal ``nv``."""
+
+    theta0: float
+    d: np.ndarray
+    nv: np.ndarray
+
+    @classmethod
+    def of(cls, a: Line, b: Line) -> _PairFrame:
+        theta0 = mean_angle_rad([a, b])
+        return cls(theta0, np.array([math.cos(theta0), math.sin(theta0)]),
+                   np.array([-math.sin(theta0), math.cos(theta0)]))
+
+    def offset(self, ln: Line) -> float:
+        return float(self.nv @ np.array(ln.midpoint_px))
+
+
+def _pair_samples(gray_f32: np.ndarray, a: Line, b: Line, fr: _PairFrame, half_width_px: float,
+                  step_along_px: float, extend_to_image: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each border's strong sub-pixel edge samples as (t along ``fr.d``, offset along ``fr.nv``)."""
+    h, w = gray_f32.shape
+    specs, rhos = [], []
+    for ln in (a, b):
+        rho = fr.offset(ln)
+        if extend_to_image:
+            tc = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64) @ fr.d
+            t0, t1 = float(tc.min()), float(tc.max())
+        else:
+            t_ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]]) @ fr.d
+            t0, t1 = float(t_ends.min()) + REFINE_END_INSET_PX, float(t_ends.max()) - REFINE_END_INSET_PX
+        specs.append((rho * fr.nv, fr.d, t0, t1))
+        rhos.append(rho)
+    samples = []
+    for (t, s_, g), rho in zip(_edge_samples_multi(gray_f32, specs, half_width_px, step_along_px), rhos, strict=True):
+        strong = g > REFINE_MIN_STRENGTH_RATIO * _median(g) if t.size else np.zeros(0, dtype=bool)
+        samples.append((t[strong], s_[strong] + rho))
+    return samples
+
+
+def _pair_inliers(samples: list[tuple[np.ndarray, np.ndarray]], fix_angle: bool) -> list[np.ndarray]:
+    """The samples of each border that lie on it.
+
+    Each border on its own first: the largest set of samples on one straight line (RANSAC), so a
+    kerb seen over a third of the chord is not dragged by crossing stripes or cars elsewhere. The
+    border with more support sets the direction; the other one only has to agree with it (a 1-D
+    consensus on its offset), so a short kerb next to crossing stripes cannot tilt the pair.
+    """
+    inliers = [_ransac_line_inliers(t, v, REFINE_INLIER_TOL_PX) for t, v in samples]
+    ref = 0 if inliers[0].sum() >= inliers[1].sum() else 1
+    t_r, v_r = samples[ref][0][inliers[ref]], samples[ref][1][inliers[ref]]
+    if fix_angle:
+        inliers = [_consensus_offset_inliers(v, REFINE_INLIER_TOL_PX) for _t, v in samples]
+    elif t_r.size >= REFINE_MIN_SAMPLES:
+        tm_ = t_r - t_r.mean()
+        slope_ref = float((tm_ * (v_r - v_r.mean())).sum() / max((tm_ * tm_).sum(), 1e-9))
+        other = 1 - ref
+        t_o, v_o = samples[other]
+        inliers[other] = _consensus_offset_inliers(v_o - slope_ref * t_o, REFINE_INLIER_TOL_PX)
+    return inliers
+
+
+def _fit_pair(kept: list[tuple[np.ndarray, np.ndarray]], fix_angle: bool) -> tuple[np.ndarray, float, int] | None:
+    """Two parallel lines through both borders' samples by least squares, outliers rejected over
+    ``REFINE_ROUNDS``: (rho_a, rho_b, slope) at t_mid, t_mid and the samples kept; None if too few."""
+    n_a, n_b = kept[0][0].size, kept[1][0].size
+    if n_a < REFINE_MIN_SAMPLES or n_b < REFINE_MIN_SAMPLES:
+        return None
+    tt = np.concatenate([kept[0][0], kept[1][0]])
+    vv = np.concatenate([kept[0][1], kept[1][1]])
+    is_b = np.concatenate([np.zeros(n_a), np.ones(n_b)])
+    t_mid = _median(tt)
+    tt = tt - t_mid
+    keep = np.ones(tt.size, dtype=bool)
+    coef = np.zeros(3)
+    for _ in range(REFINE_ROUNDS):
+        if (is_b[keep] == 0).sum() < REFINE_MIN_SAMPLES or (is_b[keep] == 1).sum() < REFINE_MIN_SAMPLES:
+            return None
+        coef = _fit_parallel(tt[keep], vv[keep], is_b[keep], fix_angle)
+        resid = vv - (coef[0] * (1.0 - is_b) + coef[1] * is_b + coef[2] * tt)
+        sigma = MAD_TO_SIGMA * _median(np.abs(resid[keep]))
+        new_keep = np.abs(resid) < max(REFINE_MIN_RESID_TOL_PX, REFINE_RESID_SIGMAS * sigma)
+        if (new_keep == keep).all():
+            break
+        keep = new_keep
+    return coef, t_mid, int(keep.sum())
+
+
 def refine_pair(gray_f32: np.ndarray, a: Line, b: Line, half_width_px: float = 3.0, step_along_px: float = 2.0,
                 extend_to_image: bool = False, max_shift_px: float = 2.0,
                 fix_angle: bool = False) -> tuple[Line, Line, int]:
@@ -469,86 +640,36 @@ def refine_pair(gray_f32: np.ndarray, a: Line, b: Line, half_width_px: float = 3
     is kept). Returns the refined lines and the number of samples used; the
     inputs are returned unchanged (with 0) when the samples do not support a fit.
     """
-    h, w = gray_f32.shape
-    theta0 = mean_angle_rad([a, b])
-    d = np.array([math.cos(theta0), math.sin(theta0)])
-    nv = np.array([-math.sin(theta0), math.cos(theta0)])
-    specs, rhos = [], []
-    for ln in (a, b):
-        rho = float(nv @ np.array(ln.midpoint_px))
-        if extend_to_image:
-            tc = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64) @ d
-            t0, t1 = float(tc.min()), float(tc.max())
-        else:
-            t_ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]]) @ d
-            t0, t1 = float(t_ends.min()) + 2.0, float(t_ends.max()) - 2.0
-        specs.append((rho * nv, d, t0, t1))
-        rhos.append(rho)
-    samples = []
-    for (t, s_, g), rho in zip(_edge_samples_multi(gray_f32, specs, half_width_px, step_along_px), rhos, strict=True):
-        strong = g > 0.35 * _median(g) if t.size else np.zeros(0, dtype=bool)
-        samples.append((t[strong], s_[strong] + rho))
-    # Each border on its own first: the largest set of samples on one straight line (RANSAC), so a
-    # kerb seen over a third of the chord is not dragged by crossing stripes or cars elsewhere.
-    inliers = [_ransac_line_inliers(t, v, 0.4) for t, v in samples]
-    # The border with more support sets the direction; the other one only has to agree with it
-    # (a 1-D consensus on its offset), so a short kerb next to crossing stripes cannot tilt the pair.
-    ref = 0 if inliers[0].sum() >= inliers[1].sum() else 1
-    t_r, v_r = samples[ref][0][inliers[ref]], samples[ref][1][inliers[ref]]
-    if fix_angle:
-        inliers = [_consensus_offset_inliers(v, 0.4) for _t, v in samples]
-    elif t_r.size >= 5:
-        tm_ = t_r - t_r.mean()
-        slope_ref = float((tm_ * (v_r - v_r.mean())).sum() / max((tm_ * tm_).sum(), 1e-9))
-        other = 1 - ref
-        t_o, v_o = samples[other]
-        inliers[other] = _consensus_offset_inliers(v_o - slope_ref * t_o, 0.4)
-    kept = [(samples[j][0][inliers[j]], samples[j][1][inliers[j]]) for j in (0, 1)]
-    n_a, n_b = kept[0][0].size, kept[1][0].size
-    if n_a < 5 or n_b < 5:
+    fr = _PairFrame.of(a, b)
+    samples = _pair_samples(gray_f32, a, b, fr, half_width_px, step_along_px, extend_to_image)
+    inliers = _pair_inliers(samples, fix_angle)
+    fit = _fit_pair([(samples[j][0][inliers[j]], samples[j][1][inliers[j]]) for j in (0, 1)], fix_angle)
+    if fit is None:
         return a, b, 0
-    tt = np.concatenate([kept[0][0], kept[1][0]])
-    vv = np.concatenate([kept[0][1], kept[1][1]])
-    is_b = np.concatenate([np.zeros(n_a), np.ones(n_b)])
-    t_mid = _median(tt)
-    tt = tt - t_mid
-    keep = np.ones(tt.size, dtype=bool)
-    coef = np.zeros(3)
-    for _ in range(3):
-        if (is_b[keep] == 0).sum() < 5 or (is_b[keep] == 1).sum() < 5:
-            return a, b, 0
-        coef = _fit_parallel(tt[keep], vv[keep], is_b[keep], fix_angle)
-        resid = vv - (coef[0] * (1.0 - is_b) + coef[1] * is_b + coef[2] * tt)
-        sigma = 1.4826 * _median(np.abs(resid[keep]))
-        new_keep = np.abs(resid) < max(0.3, 3.0 * sigma)
-        if (new_keep == keep).all():
-            break
-        keep = new_keep
+    coef, t_mid, n_used = fit
     rho_a, rho_b, slope = (float(c) for c in coef)
     # Offsets at t_mid; angle theta0 + atan(slope). Reject wild corrections.
-    rho_a0 = float(nv @ np.array(a.midpoint_px))
-    rho_b0 = float(nv @ np.array(b.midpoint_px))
-    if abs(rho_a - rho_a0) > max_shift_px + abs(slope) * 200 or abs(rho_b - rho_b0) > max_shift_px + abs(slope) * 200:
+    shift_tol = max_shift_px + abs(slope) * REFINE_SHIFT_PER_SLOPE_PX
+    if abs(rho_a - fr.offset(a)) > shift_tol or abs(rho_b - fr.offset(b)) > shift_tol:
         return a, b, 0
-    if abs(slope) > math.tan(math.radians(3.0)):
+    if abs(slope) > REFINE_MAX_SLOPE:
         return a, b, 0
-    theta = theta0 + math.atan(slope)
+    theta = fr.theta0 + math.atan(slope)
     d2 = np.array([math.cos(theta), math.sin(theta)])
     out = []
     for ln, rho_mid in ((a, rho_a), (b, rho_b)):
         # The fitted line passes through t_mid * d + rho_mid * nv (coordinates of the theta0 frame).
-        p_mid = t_mid * d + rho_mid * nv
+        p_mid = t_mid * fr.d + rho_mid * fr.nv
         ends = np.array([[ln.x1_px, ln.y1_px], [ln.x2_px, ln.y2_px]])
         te = (ends - p_mid) @ d2
         q1, q2 = p_mid + te.min() * d2, p_mid + te.max() * d2
         out.append(Line.from_points(q1[0], q1[1], q2[0], q2[1], ln.length_px))
-    return out[0], out[1], int(keep.sum())
+    return out[0], out[1], n_used
 
 
 def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.035,
                         angles_rad: np.ndarray | None = None, bin_px: float = 0.25,
-                        blur_sigma_px: float = 0.7, polarity: int = 1,
-                        combine: str = "sum") -> tuple[float, float, float, float, float]:
+                        blur_sigma_px: float = 0.7, polarity: int = 1) -> tuple[float, float, float, float, float]:
     """Global search for the direction and offsets of a street of known width (a pair Radon transform).
 
     For each direction the normal component of the grey-level gradient is summed along lines
@@ -560,6 +681,38 @@ def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.
     Returns (angle_rad, offset1_px, offset2_px, score, runner_up_ratio): the runner-up ratio is the
     best score of directions more than 10 deg away over the best (an ambiguity measure).
     """
+    pts, h, w = _edge_gradients(gray, blur_sigma_px)
+    rmax = math.hypot(h, w) + 2.0
+    nb = int(2 * rmax / bin_px) + 2
+    box = np.ones(max(1, round(1.0 / bin_px)))
+    ks = np.arange(max(1, math.floor(width_px * (1 - width_tol) / bin_px)),
+                   math.ceil(width_px * (1 + width_tol) / bin_px) + 1)
+    if angles_rad is None:
+        angles_rad = np.radians(np.arange(0.0, 180.0, PAIR_SEARCH_STEP_DEG))
+    scores = np.zeros(len(angles_rad))
+    best = (-1.0, 0.0, 0.0, 0.0)
+    for ai, th in enumerate(angles_rad):
+        prof = np.convolve(_gradient_radon(pts, th, rmax, bin_px, nb), box, "same")
+        top, j, k = _best_band(prof, ks, polarity)
+        scores[ai] = top
+        if top > best[0]:
+            best = (top, float(th), j * bin_px - rmax, (j + k) * bin_px - rmax)
+    score, th, r1, r2 = best
+    away = np.array([angle_diff_rad(float(a), th) > PAIR_SEARCH_RUNNER_UP_AWAY_RAD for a in angles_rad])
+    ratio = float(scores[away].max() / score) if away.any() and score > 0 else 0.0
+    return th % math.pi, r1, r2, score, ratio
+
+
+#: The pair search's directions, every this many degrees over [0, 180).
+PAIR_SEARCH_STEP_DEG = 0.5
+#: Pixels with a weaker gradient (grey levels per px, Sobel / 8) are not edges for the pair search.
+PAIR_SEARCH_MIN_GRADIENT = 0.5
+#: The ambiguity of the pair search: the best direction more than this from the best one.
+PAIR_SEARCH_RUNNER_UP_AWAY_RAD = math.radians(10.0)
+
+
+def _edge_gradients(gray: np.ndarray, blur_sigma_px: float) -> tuple[tuple[np.ndarray, ...], int, int]:
+    """The edge pixels of an image: ((x, y, gx, gy) of each, image height, width)."""
     g = gray.astype(np.float32)
     if blur_sigma_px > 0:
         g = cv2.GaussianBlur(g, (0, 0), blur_sigma_px)
@@ -569,44 +722,42 @@ def pair_profile_search(gray: np.ndarray, width_px: float, width_tol: float = 0.
     yy, xx = np.mgrid[0:h, 0:w]
     xx = xx.ravel().astype(np.float64)
     yy = yy.ravel().astype(np.float64)
-    strong = np.hypot(gx, gy) > 0.5
-    xx, yy, gx, gy = xx[strong], yy[strong], gx[strong], gy[strong]
-    rmax = math.hypot(h, w) + 2.0
-    nb = int(2 * rmax / bin_px) + 2
-    box = np.ones(max(1, round(1.0 / bin_px)))
-    ks = np.arange(max(1, math.floor(width_px * (1 - width_tol) / bin_px)),
-                   math.ceil(width_px * (1 + width_tol) / bin_px) + 1)
-    if angles_rad is None:
-        angles_rad = np.radians(np.arange(0.0, 180.0, 0.5))
-    scores = np.zeros(len(angles_rad))
-    best = (-1.0, 0.0, 0.0, 0.0)
-    for ai, th in enumerate(angles_rad):
-        nx, ny = -math.sin(th), math.cos(th)
-        rho = (xx * nx + yy * ny + rmax) / bin_px
-        gn = gx * nx + gy * ny
-        i0 = np.floor(rho).astype(np.int64)
-        f = rho - i0
-        prof = np.bincount(i0, gn * (1 - f), nb) + np.bincount(i0 + 1, gn * f, nb)
-        prof = np.convolve(prof, box, "same")
-        top, arg = -1.0, (0, 0)
-        for k in ks:
-            # Both borders must be there with opposite signs (a darker or a brighter carriageway):
-            # the pair is as strong as its weaker border.
-            p1, p2 = prof[:-k], prof[k:]
-            dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0) if combine == "sum" else np.minimum(p2, -p1)
-            bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0) if combine == "sum" else np.minimum(p1, -p2)
-            pair = dark if polarity > 0 else (bright if polarity < 0 else np.maximum(dark, bright))
-            j = int(np.argmax(pair))
-            if pair[j] > top:
-                top, arg = float(pair[j]), (j, int(k))
-        scores[ai] = top
-        if top > best[0]:
-            j, k = arg
-            best = (top, float(th), j * bin_px - rmax, (j + k) * bin_px - rmax)
-    score, th, r1, r2 = best
-    away = np.array([angle_diff_rad(float(a), th) > math.radians(10.0) for a in angles_rad])
-    ratio = float(scores[away].max() / score) if away.any() and score > 0 else 0.0
-    return th % math.pi, r1, r2, score, ratio
+    strong = np.hypot(gx, gy) > PAIR_SEARCH_MIN_GRADIENT
+    return (xx[strong], yy[strong], gx[strong], gy[strong]), h, w
+
+
+def _gradient_radon(pts: tuple[np.ndarray, ...], th: float, rmax: float, bin_px: float, nb: int) -> np.ndarray:
+    """The gradient's component along the normal of direction ``th``, summed along lines of that
+    direction: a profile over the normal offset (bins of ``bin_px`` from ``-rmax``)."""
+    xx, yy, gx, gy = pts
+    nx, ny = -math.sin(th), math.cos(th)
+    rho = (xx * nx + yy * ny + rmax) / bin_px
+    gn = gx * nx + gy * ny
+    i0 = np.floor(rho).astype(np.int64)
+    f = rho - i0
+    return np.bincount(i0, gn * (1 - f), nb) + np.bincount(i0 + 1, gn * f, nb)
+
+
+def _best_band(prof: np.ndarray, ks: np.ndarray, polarity: int) -> tuple[float, int, int]:
+    """The strongest pair of opposite-sign ridges of a profile ``k`` bins apart, ``k`` in ``ks``:
+    (strength, first bin, k). Both borders must be there with opposite signs (a darker or a brighter
+    carriageway); the pair's strength is the sum of the two ridges' magnitudes."""
+    top, arg = -1.0, (0, 0)
+    for k in ks:
+        p1, p2 = prof[:-k], prof[k:]
+        dark = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0)
+        bright = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0)
+        pair = dark if polarity > 0 else (bright if polarity < 0 else np.maximum(dark, bright))
+        j = int(np.argmax(pair))
+        if pair[j] > top:
+            top, arg = float(pair[j]), (j, int(k))
+    return top, arg[0], arg[1]
+
+
+#: :func:`dominant_orientation_rad` has converged when an iteration moves it less than this.
+ORIENTATION_CONVERGED_RAD = 1e-5
+#: A line direction component below this is parallel to that image axis.
+_AXIS_PARALLEL_EPS = 1e-12
 
 
 def dominant_orientation_rad(gray: np.ndarray, start_rad: float, blur_sigma_px: float = 1.0,
@@ -636,7 +787,7 @@ def dominant_orientation_rad(gray: np.ndarray, start_rad: float, blur_sigma_px: 
         c = float((wgt * np.cos(2 * edge_dir[sel])).sum())
         s_ = float((wgt * np.sin(2 * edge_dir[sel])).sum())
         new = (0.5 * math.atan2(s_, c)) % math.pi
-        if angle_diff_rad(new, est) < 1e-5:
+        if angle_diff_rad(new, est) < ORIENTATION_CONVERGED_RAD:
             est = new
             break
         est = new
@@ -652,7 +803,7 @@ def line_from_normal_form(angle_rad: float, offset_px: float, width_px: int, hei
     # Clip the line to the image rectangle (Liang-Barsky on t).
     t_lo, t_hi = -1e9, 1e9
     for axis, size in ((0, width_px - 1), (1, height_px - 1)):
-        if abs(d[axis]) < 1e-12:
+        if abs(d[axis]) < _AXIS_PARALLEL_EPS:
             if not 0 <= foot[axis] <= size:
                 t_lo, t_hi = 1.0, 0.0
             continue
@@ -676,9 +827,6 @@ class BorderConfig:
 
     # The product runs Algorithm 1 with its one extension on (see Algorithm1Config.retry_when_no_pair).
     algorithm1: Algorithm1Config = field(default_factory=lambda: Algorithm1Config(retry_when_no_pair=True))
-    # 0: Canny and Hough on the image itself; 1: on its half-resolution pyramid level (4x fewer
-    # pixels; pyrDown smooths like a Gaussian of about 1 px, blur_sigma_px above 2 adds to it).
-    edge_level: int = 0
     blur_sigma_px: float = 1.0
     # Canny thresholds scale with the image contrast (grey-level standard deviation) so a darker or
     # flatter exposure finds the same kerbs: thresholds = ratio * std, within [floor, cap].
@@ -727,7 +875,7 @@ class BorderResult:
 
 
 def canny_edges(gray: np.ndarray, config: BorderConfig = BorderConfig(), mask: np.ndarray | None = None,
-                direction_rad: float | None = None, blurred: np.ndarray | None = None) -> np.ndarray:
+                direction_rad: float | None = None) -> np.ndarray:
     """Canny edges of a grey image with contrast-relative thresholds.
 
     With ``direction_rad`` only edge pixels whose gradient is within ``config.edge_direction_tol_rad``
@@ -735,8 +883,7 @@ def canny_edges(gray: np.ndarray, config: BorderConfig = BorderConfig(), mask: n
     border of that direction (fewer pixels, fewer accidental lines through crossings and cars).
     """
     img = gray if gray.dtype == np.uint8 else np.clip(gray, 0, 255).astype(np.uint8)
-    if blurred is None:
-        blurred = cv2.GaussianBlur(img, (0, 0), config.blur_sigma_px) if config.blur_sigma_px > 0 else img
+    blurred = cv2.GaussianBlur(img, (0, 0), config.blur_sigma_px) if config.blur_sigma_px > 0 else img
     _, std = cv2.meanStdDev(blurred, mask=mask)
     sd = float(std[0, 0])
     low = max(config.canny_low_floor, config.canny_low_ratio * sd)
@@ -791,26 +938,11 @@ def extract_borders(
     ``mask`` (uint8, nonzero = usable): edges outside it are ignored (e.g. outside the valid part of
     a warped frame).
     """
-    if config.edge_level == 1:
-        # Edges and Hough at half resolution (pyrDown: small pixel i is full pixel 2i); lengths and
-        # positions are reported in full-resolution pixels and refined there.
-        small = cv2.pyrDown(gray if gray.dtype == np.uint8 else np.clip(gray, 0, 255).astype(np.uint8))
-        small_mask = None
-        if mask is not None:
-            small_mask = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
-        blurred = cv2.GaussianBlur(small, (0, 0), config.blur_sigma_px / 2) if config.blur_sigma_px > 2.0 else small
-        edges = canny_edges(small, config, small_mask, direction_hint_rad, blurred=blurred)
-        scale = 2.0
-    else:
-        edges = canny_edges(gray, config, mask, direction_hint_rad)
-        scale = 1.0
-    if cv2.countNonZero(edges) * scale < config.algorithm1.retry_length_px:
+    edges = canny_edges(gray, config, mask, direction_hint_rad)
+    if cv2.countNonZero(edges) < config.algorithm1.retry_length_px:
         return BorderResult(False, NOT_ENOUGH_EDGES, length_threshold_px=config.algorithm1.retry_length_px)
-    segments = hough_lines(edges, config.algorithm1.retry_length_px * 0.5 / scale, config.hough_max_gap_px / scale,
-                           max(4, round(config.hough_votes / scale)), config.hough_theta_step_rad)
-    if scale != 1.0:
-        segments = [Line.from_points(ln.x1_px * scale, ln.y1_px * scale, ln.x2_px * scale, ln.y2_px * scale)
-                    for ln in segments]
+    segments = hough_lines(edges, config.algorithm1.retry_length_px * 0.5, config.hough_max_gap_px,
+                           config.hough_votes, config.hough_theta_step_rad)
     return borders_from_segments(segments, gray, config, direction_hint_rad=direction_hint_rad,
                                  width_hint_px=width_hint_px, street_polarity=street_polarity,
                                  expected_offsets_px=expected_offsets_px, offset_tol_px=offset_tol_px)
@@ -837,11 +969,10 @@ def line_contrasts(gray_f32: np.ndarray, lines: Sequence[Line], offset_px: float
 def band_polarity(a: Line, b: Line, contrast_a: float, contrast_b: float, min_contrast_dn: float = 0.0) -> int:
     """+1 when the band between two parallel lines is darker than outside (a dark street), -1 when it
     is brighter, 0 when the two edges do not bound a band (same sign, or too faint)."""
-    ang = mean_angle_rad([a, b])
-    nbar = np.array([-math.sin(ang), math.cos(ang)])
+    lower, _upper, _ang, nbar = ordered_pair(a, b)
     ca = contrast_a * (1.0 if a.normal @ nbar > 0 else -1.0)
     cb = contrast_b * (1.0 if b.normal @ nbar > 0 else -1.0)
-    if nbar @ np.array(a.midpoint_px) > nbar @ np.array(b.midpoint_px):
+    if lower is not a:
         ca, cb = cb, ca
     if min(abs(ca), abs(cb)) < min_contrast_dn:
         return 0
@@ -875,6 +1006,35 @@ def borders_from_segments(
     """
     lines = list(segments)
     n_segments = len(lines)
+    lines = _gated_lines(lines, config, direction_hint_rad)
+    g = _refine_image(gray, config) if gray is not None else None
+    contrast: dict[int, float] = {}
+    if street_polarity is not None and g is not None:
+        contrast = {id(ln): float(c) for ln, c in zip(lines, line_contrasts(g, lines), strict=True)}
+    hints = _PairHints.of(config, direction_hint_rad, width_hint_px, street_polarity, expected_offsets_px,
+                          offset_tol_px, contrast)
+    if hints.normal is not None:
+        lines = [ln for ln in lines if hints.near_a_border(ln)]
+    res = algorithm1(lines, config.algorithm1, hints.pair_ok)
+    if not res.ok or res.borders is None:
+        return BorderResult(False, res.reason, length_threshold_px=res.length_threshold_px, n_segments=n_segments,
+                            n_lines=len(lines), algorithm1=res)
+    b1, b2 = res.borders
+    if config.refine and g is not None:
+        b1, b2, _ = refine_pair(g, b1, b2, half_width_px=config.refine_half_width_px,
+                                step_along_px=config.refine_step_px, extend_to_image=config.refine_full_chord)
+    b1, b2, ang, _ = ordered_pair(b1, b2)  # border1 = the smaller offset along the common normal
+    polarity = 0
+    if g is not None:
+        ca, cb = line_contrasts(g, [b1, b2])
+        polarity = band_polarity(b1, b2, float(ca), float(cb))
+    return BorderResult(True, None, b1, b2, ang, line_separation_px(b1, b2), res.length_threshold_px,
+                        n_segments, len(lines), res, polarity)
+
+
+def _gated_lines(lines: list[Line], config: BorderConfig, direction_hint_rad: float | None) -> list[Line]:
+    """Hough's segments as Algorithm 1's input: near the hinted direction, collinear pieces merged,
+    the longest ``max_lines``."""
     if direction_hint_rad is not None:  # before merging too: merging is quadratic in the lines
         tol = config.direction_tol_rad + config.merge_angle_tol_rad
         lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= tol]
@@ -884,56 +1044,57 @@ def borders_from_segments(
         lines = [ln for ln in lines if angle_diff_rad(ln.angle_rad, direction_hint_rad) <= config.direction_tol_rad]
     if len(lines) > config.max_lines:
         lines = sorted(lines, key=lambda ln: -ln.length_px)[: config.max_lines]
-    g = _refine_image(gray, config) if gray is not None else None
-    contrast: dict[int, float] = {}
-    if street_polarity is not None and g is not None:
-        contrast = {id(ln): float(c) for ln, c in zip(lines, line_contrasts(g, lines), strict=True)}
+    return lines
 
-    n_hint = None
-    if expected_offsets_px is not None and direction_hint_rad is not None:
-        n_hint = np.array([-math.sin(direction_hint_rad), math.cos(direction_hint_rad)])
-        lo_off, hi_off = sorted(expected_offsets_px)
 
-        def near(ln: Line, target: float) -> bool:
-            return abs(float(n_hint @ np.array(ln.midpoint_px)) - target) <= offset_tol_px
+@dataclass(frozen=True)
+class _PairHints:
+    """Which two lines may be the borders of the predicted street (:func:`borders_from_segments`)."""
 
-        lines = [ln for ln in lines if near(ln, lo_off) or near(ln, hi_off)]
+    config: BorderConfig
+    width_px: float | None
+    polarity: int | None
+    #: With expected offsets: the normal of the hint direction and the two offsets, ascending.
+    normal: np.ndarray | None
+    offsets_px: tuple[float, float]
+    offset_tol_px: float
+    contrast: dict[int, float]  # id(line) -> its contrast (with a polarity check)
 
-    def pair_ok(a: Line, b: Line) -> bool:
+    @classmethod
+    def of(cls, config: BorderConfig, direction_hint_rad: float | None, width_hint_px: float | None,
+           street_polarity: int | None, expected_offsets_px: tuple[float, float] | None, offset_tol_px: float,
+           contrast: dict[int, float]) -> _PairHints:
+        normal, offsets = None, (math.nan, math.nan)
+        if expected_offsets_px is not None and direction_hint_rad is not None:
+            normal = np.array([-math.sin(direction_hint_rad), math.cos(direction_hint_rad)])
+            lo_off, hi_off = sorted(expected_offsets_px)
+            offsets = (lo_off, hi_off)
+        return cls(config, width_hint_px, street_polarity, normal, offsets, offset_tol_px, contrast)
+
+    def _near(self, ln: Line, target: float) -> bool:
+        return abs(float(self.normal @ np.array(ln.midpoint_px)) - target) <= self.offset_tol_px
+
+    def near_a_border(self, ln: Line) -> bool:
+        return self._near(ln, self.offsets_px[0]) or self._near(ln, self.offsets_px[1])
+
+    def pair_ok(self, a: Line, b: Line) -> bool:
+        """Far enough apart, of the hinted width, each where the prediction puts a kerb, bounding
+        a band of the street's polarity."""
+        cfg = self.config
         sep = line_separation_px(a, b)
-        if sep < config.min_separation_px:
+        if sep < cfg.min_separation_px:
             return False
-        if width_hint_px is not None and abs(sep / width_hint_px - 1.0) > config.width_tol:
+        if self.width_px is not None and abs(sep / self.width_px - 1.0) > cfg.width_tol:
             return False
-        if n_hint is not None:
-            lo_l, hi_l = sorted((a, b), key=lambda ln: float(n_hint @ np.array(ln.midpoint_px)))
-            if not (near(lo_l, lo_off) and near(hi_l, hi_off)):
+        if self.normal is not None:
+            lo_l, hi_l = order_along(a, b, self.normal)
+            if not (self._near(lo_l, self.offsets_px[0]) and self._near(hi_l, self.offsets_px[1])):
                 return False
-        if contrast:
-            pol = band_polarity(a, b, contrast[id(a)], contrast[id(b)], config.min_border_contrast_dn)
-            if pol == 0 or (street_polarity and pol != street_polarity):
+        if self.contrast:
+            pol = band_polarity(a, b, self.contrast[id(a)], self.contrast[id(b)], cfg.min_border_contrast_dn)
+            if pol == 0 or (self.polarity and pol != self.polarity):
                 return False
         return True
-
-    res = algorithm1(lines, config.algorithm1, pair_ok)
-    if not res.ok or res.borders is None:
-        return BorderResult(False, res.reason, length_threshold_px=res.length_threshold_px, n_segments=n_segments,
-                            n_lines=len(lines), algorithm1=res)
-    b1, b2 = res.borders
-    if config.refine and g is not None:
-        b1, b2, _ = refine_pair(g, b1, b2, half_width_px=config.refine_half_width_px,
-                                step_along_px=config.refine_step_px, extend_to_image=config.refine_full_chord)
-    # Order the borders by their offset along the common normal (border1 = smaller offset).
-    ang = mean_angle_rad([b1, b2])
-    nvec = np.array([-math.sin(ang), math.cos(ang)])
-    if nvec @ np.array(b1.midpoint_px) > nvec @ np.array(b2.midpoint_px):
-        b1, b2 = b2, b1
-    polarity = 0
-    if g is not None:
-        ca, cb = line_contrasts(g, [b1, b2])
-        polarity = band_polarity(b1, b2, float(ca), float(cb))
-    return BorderResult(True, None, b1, b2, ang, line_separation_px(b1, b2), res.length_threshold_px,
-                        n_segments, len(lines), res, polarity)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -962,6 +1123,14 @@ class TemplateModel:
 
     #: Template pixels are exact: the measured street width must match the known one this closely.
     WIDTH_TOL = 0.08
+    #: Algorithm 1's direction within this of the pair search's: the two agree (``source``).
+    AGREE_RAD = math.radians(3.0)
+    #: The sub-pixel fit may turn the pair this far from the direction of all the street's edges.
+    MAX_FIT_TILT_RAD = math.radians(0.5)
+    #: The sub-pixel fit's cross-sections: +- this across each border, every this along it (px):
+    #: template pixels are exact, and a template's kerbs are short.
+    REFINE_HALF_WIDTH_PX = 1.5
+    REFINE_STEP_PX = 1.0
 
     @property
     def ok(self) -> bool:
@@ -988,7 +1157,7 @@ class TemplateModel:
         kerb stones and pavement, true of nearly every orthophoto), -1 brighter, 0 unknown. It
         keeps a sidewalk's outer edge and the stripe ends of a crossing from posing as a street.
         """
-        if template.ndim != 2:
+        if template.ndim != GREY_NDIM:
             raise ValueError("template must be a single-channel grey image")
         if not gsd_m_px > 0 or not street_width_m > 0:
             raise ValueError("gsd_m_px and street_width_m must be positive")
@@ -1005,7 +1174,7 @@ class TemplateModel:
         th, _r1, _r2, _score, ratio = pair_profile_search(tpl, width_px, polarity=street_polarity)
         # Algorithm 1 is kept as a cross-check only: starting from its angle instead made the fine
         # step below land 0.9 deg off on one of the seven paper templates (measured).
-        source = "pair_search+algorithm1" if alg1.ok and angle_diff_rad(alg1.angle_rad, th) < math.radians(3.0) \
+        source = "pair_search+algorithm1" if alg1.ok and angle_diff_rad(alg1.angle_rad, th) < cls.AGREE_RAD \
             else "pair_search"
         # 2. Fine direction from every edge of about that direction (kerbs, markings along the
         #    street, building fronts): the kerbs alone are too short in a template for 0.1 deg.
@@ -1016,19 +1185,15 @@ class TemplateModel:
         a_full = line_from_normal_form(th, r1, w, h)
         b_full = line_from_normal_form(th, r2, w, h)
         g_ref = _refine_image(tpl, config)
-        ra, rb, n_used = refine_pair(g_ref, a_full, b_full, half_width_px=1.5, step_along_px=1.0,
-                                     extend_to_image=True)
-        if n_used == 0 or angle_diff_rad(mean_angle_rad([ra, rb]), th) > math.radians(0.5):
+        fine = {"half_width_px": cls.REFINE_HALF_WIDTH_PX, "step_along_px": cls.REFINE_STEP_PX, "extend_to_image": True}
+        ra, rb, n_used = refine_pair(g_ref, a_full, b_full, **fine)
+        if n_used == 0 or angle_diff_rad(mean_angle_rad([ra, rb]), th) > cls.MAX_FIT_TILT_RAD:
             # The sub-pixel fit tilted away from the direction of all the street's edges: a short
             # kerb piece next to crossing stripes. Keep the direction, fit the offsets only.
-            ra, rb, n_used = refine_pair(g_ref, a_full, b_full, half_width_px=1.5, step_along_px=1.0,
-                                         extend_to_image=True, fix_angle=True)
+            ra, rb, n_used = refine_pair(g_ref, a_full, b_full, **fine, fix_angle=True)
         if n_used == 0:
             ra, rb = a_full, b_full
-        ang = mean_angle_rad([ra, rb])
-        nvec = np.array([-math.sin(ang), math.cos(ang)])
-        if nvec @ np.array(ra.midpoint_px) > nvec @ np.array(rb.midpoint_px):
-            ra, rb = rb, ra
+        ra, rb, ang, _ = ordered_pair(ra, rb)
         sep = line_separation_px(ra, rb)
         ca, cb = line_contrasts(g_ref, [ra, rb])
         polarity = band_polarity(ra, rb, float(ca), float(cb))
@@ -1060,10 +1225,6 @@ class Alignment:
     width_px: float
     template_scale: float
 
-    @property
-    def yaw_rad(self) -> float:
-        return self.psi_rad
-
 
 def align_to_template(
     frame_borders: BorderResult,
@@ -1089,9 +1250,7 @@ def align_to_template(
     if not template_borders.ok:
         return Alignment(False, "template_has_no_borders", float("nan"), float("nan"), float("nan"), float("nan"))
     # psi = atan(m2) - atan(m1), template minus frame, modulo pi; pick the branch nearest the prediction.
-    psi0 = template_borders.angle_rad - frame_borders.angle_rad
-    k = round((predicted_yaw_rad - psi0) / math.pi)
-    psi = math.remainder(psi0 + k * math.pi, 2 * math.pi)
+    psi = nearest_branch_rad(template_borders.angle_rad - frame_borders.angle_rad, predicted_yaw_rad)
     l_p = frame_borders.width_px
     s_est = street_width_m / l_p
     return Alignment(True, None, psi, s_est, l_p, s_est / template_gsd_m_px)
