@@ -580,12 +580,12 @@ class Navigator:
         est = self.estimator
         stats.attempts += 1
         fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
-                            est.north_m, est.east_m, est.cov_m2)
+                            est.north_m, est.east_m, est.fix_prediction_cov_m2)
         frame.diag["fix_score"] = fix.score
         if not fix.accepted:
             self._rejected_fix(frame, fix, stats, widen)
             return False, fix.reason
-        correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2)
+        correction = est.update_fix(fix.north_m, fix.east_m, fix.cov_ne_m2, fix.common_var_m2)
         self.health.largest_fix_correction_m = max(self.health.largest_fix_correction_m,
                                                    float(np.hypot(*correction)))
         stats.accepted += 1
