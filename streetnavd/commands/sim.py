@@ -114,6 +114,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
+    g.add_argument("--lens-distortion", action="store_true",
+                   help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
+                        "calibration and undistorts with it (default: a distortion-free lens)")
     g.add_argument("--sitl-like", action="store_true",
                    help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
@@ -141,7 +144,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core, "estimate_message": args.estimate,
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
-            "compass_bias_deg": args.compass_bias_deg}
+            "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -56,6 +56,7 @@ from streetnavd.core.borders import (
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.vision_geometry import (
     GREY_NDIM,
+    FrameUndistorter,
     body_level_offset,
     frame_footprint_mask,
     frame_polygon,
@@ -396,12 +397,7 @@ class LandmarkMatcher:
         self.street_width_m = float(street_width_m)
         self.waypoint_ne = (float(waypoint_north_m), float(waypoint_east_m))
         self.reset()
-        self._undistort_maps = None
-        if camera.has_distortion:
-            k = camera.k_matrix
-            self._undistort_maps = cv2.initUndistortRectifyMap(
-                k, np.asarray(camera.dist, dtype=np.float64), None, k, (camera.width_px, camera.height_px),
-                cv2.CV_16SC2)
+        self._undistort = FrameUndistorter(camera)
 
     # ------------------------------------------------------------------------------------------
 
@@ -419,8 +415,7 @@ class LandmarkMatcher:
         if not self.model.ok:
             fa.reason = TEMPLATE_HAS_NO_BORDERS
             return fa
-        if self._undistort_maps is not None:
-            fa.image = cv2.remap(image, self._undistort_maps[0], self._undistort_maps[1], cv2.INTER_LINEAR)
+        fa.image = self._undistort(image)
         cx, cy = cam.cx_px, cam.cy_px
         gsd_baro = alt_m / cam.fx_px
         fa.gsd_baro = gsd_baro

@@ -27,6 +27,7 @@ from streetnavd.core.borders import BorderConfig, extract_borders
 from streetnavd.core.geometry import CameraModel, nearest_branch_rad, wrap_angle_rad
 from streetnavd.core.street_map import StreetMap, StreetSegment
 from streetnavd.core.vision_geometry import (
+    FrameUndistorter,
     body_level_offset,
     frame_footprint_mask,
     frame_polygon,
@@ -75,6 +76,7 @@ class StreetHeadingMeter:
 
     def __init__(self, camera: CameraModel, street_map: StreetMap, config: StreetHeadingConfig | None = None):
         self.camera = camera
+        self._undistort = FrameUndistorter(camera)
         self.map = street_map
         self.config = config or StreetHeadingConfig()
         self._frames = 0
@@ -98,8 +100,8 @@ class StreetHeadingMeter:
             return StreetHeading(False, NO_STREET)
         gsd = alt_m / cam.fx_px
         h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
-        level = cv2.warpPerspective(image, h_lvl, (cam.width_px, cam.height_px), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_REPLICATE)
+        level = cv2.warpPerspective(self._undistort(image), h_lvl, (cam.width_px, cam.height_px),
+                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),
                                     cfg.frame_edge_mask_px)
         reason = NO_BORDERS

@@ -38,6 +38,24 @@ def require_grey_frame(image: np.ndarray, camera: CameraModel) -> None:
                          f"{image.dtype}")
 
 
+class FrameUndistorter:
+    """The frame as a pinhole camera would have seen it (the camera's own K), for the steps that
+    work on pixels (borders, correlation, the street heading); VO undistorts its points instead.
+    The identity for a camera without distortion."""
+
+    def __init__(self, camera: CameraModel):
+        self._maps = None
+        if camera.has_distortion:
+            k = camera.k_matrix
+            self._maps = cv2.initUndistortRectifyMap(k, np.asarray(camera.dist, dtype=np.float64), None, k,
+                                                     (camera.width_px, camera.height_px), cv2.CV_16SC2)
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        if self._maps is None:
+            return image
+        return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+
+
 def level_from_cam(roll_rad: float, pitch_rad: float) -> np.ndarray:
     """Rotation taking camera-frame vectors to the level camera's frame (same yaw, no roll/pitch).
 

@@ -31,7 +31,13 @@ from streetnavd.onboard.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
 from streetnavd.onboard.vehicle_link import VehicleLink
 from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
 from streetnavd.sim.fake_clock import ManualClock
-from streetnavd.sim.lens import CalibrationErrorConfig, calibration_error_report, true_camera
+from streetnavd.sim.lens import (
+    CalibrationErrorConfig,
+    LensDistortionConfig,
+    calibration_error_report,
+    true_camera,
+    with_lens_distortion,
+)
 from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import terrain_for
@@ -73,6 +79,9 @@ class SimOptions:
     #: The camera renders with a model slightly off the calibrated one the navigator is given
     #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
     calibration_error: bool = True
+    #: A distorting lens (streetnavd.sim.lens.LensDistortionConfig, drawn per seed): the navigator is
+    #: given its calibration (and undistorts with it), the renderer draws through the true lens.
+    lens_distortion: bool = False
     #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
     #: as from a real capture pipeline (sensor readout, driver and ISP buffers, decoding). None:
     #: drawn per seed from ``camera_latency_range_s``; 0: frames stamped at their exposure.
@@ -122,6 +131,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     cv2.setNumThreads(1)
     mission = scenario.mission
     camera = CameraModel.default(*opts.camera_size)  # the calibrated model: what the navigator knows
+    if opts.lens_distortion:
+        camera = with_lens_distortion(camera, LensDistortionConfig(), np.random.default_rng([opts.seed, 9002]))
     lens = (true_camera(camera, CalibrationErrorConfig(), np.random.default_rng([opts.seed, 9001]))
             if opts.calibration_error else camera)
     clock = ManualClock()
@@ -308,6 +319,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
         camera_calibration_error=calibration_error_report(camera, lens),
+        lens_distortion=opts.lens_distortion,
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
