@@ -40,6 +40,7 @@ class _Fix:
     alt_from_scale_m: float | None = None
     score: float = 0.9
     heading_only: bool = False
+    common_var_m2: float = 0.0  # LandmarkFix: the part of cov_ne_m2 the fixes share
 
 
 class World:
