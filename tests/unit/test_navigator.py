@@ -110,7 +110,9 @@ class AmbiguousMatcher(FakeMatcher):
 
 def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
          vo_outage_s: tuple[float, float] | None = None, blind_waypoint: str | None = None,
-         matcher=None):
+         matcher=None, after_s: float = 0.0):
+    """Fly the mission (and ``after_s`` more of the hold over the last waypoint): the navigator
+    and, as truth, the kinematic vehicle it commands (first-order, 0.8 s velocity lag)."""
     world = World()
     rng = np.random.default_rng(seed)
     mission = _mission()
@@ -124,10 +126,13 @@ def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
     vel = np.zeros(2)
     dt = 0.05
     log = []
+    done_at = None
     for k in range(6000):
         r = nav.step(None, 0.0, 0.0, world.yaw + math.radians(ahrs_yaw_bias_deg), 100.0, k * dt)
         log.append((r, world.pos.copy()))
-        if r.mission_complete:
+        if r.mission_complete and done_at is None:
+            done_at = r.t_s
+        if done_at is not None and r.t_s >= done_at + after_s - 1e-9:
             break
         cmd = np.array([r.setpoint.vn_m_s, r.setpoint.ve_m_s])
         vel += (cmd - vel) * (dt / 0.8)
@@ -190,46 +195,56 @@ def test_vo_only_drifts_and_misses_the_waypoints():
     assert err > 5.0  # 3 % scale and 3 deg heading over ~330 m
 
 
-def test_speed_profile_follows_eq4():
-    _, log, mission = _fly(use_landmarks=True)
+#: Eq. 4 with the default guidance (V_av 10 m/s, thr1 20 m, V_min 4 m/s): V = max(d / thr1 * V_av,
+#: V_min) inside thr1, V_av beyond, d from the waypoint just left (the paper: the speed is recovered
+#: at the same ratio). (distance m, target m/s), worked by hand.
+EQ4_LEAVING = ((2.0, 4.0), (6.0, 4.0), (10.0, 5.0), (12.0, 6.0), (15.0, 7.5), (18.0, 9.0), (21.0, 10.0), (30.0, 10.0))
+#: Approaching a waypoint the braking cap instead (in the closed loop every waypoint is approached
+#: to stop): the speed v that, run on for the 1 s response lag and then braked at 1.5 m/s^2, stops
+#: 0.5 m short, v + v^2 / 3 = d - 0.5, plus 0.3 m/s; worked by hand. Below Eq. 4's V_min near the
+#: point; above V_av (so Eq. 4's 10 m/s) beyond 42 m.
+BRAKING = ((40.0, 9.789), (30.0, 8.326), (20.0, 6.594), (15.0, 5.564), (10.0, 4.345), (5.0, 2.769), (2.0, 1.398))
+
+
+def _target_at(leg, dist, d_m: float) -> float:
+    """The speed target where the estimate's distance ``dist`` crosses ``d_m`` (first crossing),
+    interpolated between the two frames either side of it (0.5 m apart at 10 m/s)."""
+    for (a, da), (b, db) in itertools.pairwise(zip(leg, dist, strict=True)):
+        if min(da, db) <= d_m <= max(da, db) and da != db:
+            va, vb = a.diagnostics["speed_target_m_s"], b.diagnostics["speed_target_m_s"]
+            return va + (vb - va) * (d_m - da) / (db - da)
+    raise AssertionError(f"the leg never crosses {d_m} m")
+
+
+def test_speed_profile_follows_eq4_and_brakes_to_arrive():
     g = GuidanceParams()
+    assert (g.cruise_speed_m_s, g.thr1_m, g.min_speed_m_s, g.max_decel_m_s2, g.response_lag_s,
+            g.max_accel_m_s2) == (10.0, 20.0, 4.0, 1.5, 1.0, 1.5)  # what the numbers above were worked for
+    _, log, mission = _fly(use_landmarks=True, after_s=20.0)
     wp1, wp2 = mission.waypoints[0], mission.waypoints[1]  # the longest leg: 80 m
-
-    def dist(r):
-        return np.hypot(r.north_m - wp2.north_m, r.east_m - wp2.east_m)
-
-    def from_prev(r):
-        return np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m)
-
-    first_leg = [r for r, _ in log if r.waypoint_index == 1]
-    # beyond braking (10 m/s runs on 0.7 s, 7 m, and stops at 1.5 m/s^2 in 33 m) and past thr1
-    far = [r for r in first_leg if dist(r) > 42 and from_prev(r) > 25]
+    first_leg = [r for r, _ in log if r.waypoint_index == 1 and not r.mission_complete]
+    from_prev = [np.hypot(r.north_m - wp1.north_m, r.east_m - wp1.east_m) for r in first_leg]
+    to_next = [np.hypot(r.north_m - wp2.north_m, r.east_m - wp2.east_m) for r in first_leg]
+    for d, v in EQ4_LEAVING:
+        assert _target_at(first_leg, from_prev, d) == pytest.approx(v, abs=0.02), f"{d} m after wp1"
+    for d, v in BRAKING:
+        assert _target_at(first_leg, to_next, d) == pytest.approx(v, abs=0.02), f"{d} m before wp2"
+    # Mid-leg (over 20 m from wp1, over 42 m from wp2) the cruise speed, and the vehicle (truth)
+    # gets up to it: measured 9.58 m/s at most with the 0.8 s lag.
+    far = [r for r, a, b in zip(first_leg, from_prev, to_next, strict=True) if a > 21 and b > 43]
     assert far and all(r.diagnostics["speed_target_m_s"] == pytest.approx(10.0) for r in far)
-    assert max(r.setpoint.speed_m_s for r in far) > 8.0  # still accelerating at max_accel_m_s2
-    # The target speed is Eq. 4 (lambda = d / thr1, lower bound V_min) outside the braking
-    # distance, and the braking cap inside it: a speed v (less the 0.3 m/s margin) that, run on
-    # for the response lag and then braked at max_decel, stops 0.5 m (thr2 / 2) short of d.
-    checked = braking = 0
-    for r in first_leg:
-        d = dist(r)
-        d_eq4 = min(d, from_prev(r))  # the nearer of the next and previous point
-        eq4 = 10.0 if d_eq4 > 20.0 else max(d_eq4 / 20.0 * 10.0, 4.0)
-        v = r.diagnostics["speed_target_m_s"]
-        if d > 1.0:
-            if v == pytest.approx(eq4, abs=1e-6):
-                run = (eq4 - 0.3) * g.response_lag_s + (eq4 - 0.3) ** 2 / (2 * g.max_decel_m_s2)
-                assert run <= d - 0.5 + 1e-6  # Eq. 4 only where it still stops in time
-            else:
-                vb = v - 0.3
-                assert v < eq4
-                assert vb * g.response_lag_s + vb**2 / (2 * g.max_decel_m_s2) == pytest.approx(d - 0.5, abs=1e-6)
-                braking += 1
-            checked += 1
-    assert checked > 50 and braking > 10
-    # The command follows the target at most max_accel_m_s2 per second.
+    truth = np.array([p for _, p in log])
+    speed = np.hypot(*np.diff(truth, axis=0).T) / 0.05
+    assert 9.0 < speed.max() <= 10.0 + 1e-9
+    # The command follows the target at most 1.5 m/s^2 (no step: no tilt spike).
     for (a, _), (b, _) in itertools.pairwise(log):
         dv = math.hypot(b.setpoint.vn_m_s - a.setpoint.vn_m_s, b.setpoint.ve_m_s - a.setpoint.ve_m_s)
-        assert dv <= g.max_accel_m_s2 * (b.t_s - a.t_s) + 1e-9
+        assert dv <= 1.5 * (b.t_s - a.t_s) + 1e-9
+    # The vehicle arrives: braked to the last waypoint, it is still doing 2.8 m/s where the mission
+    # completes (measured; 0.9 m from it), and 20 s of the hold later it is at rest over it
+    # (measured: 0.28 m from it, 0.6 mm/s; the hold's dead band is 0.3 m, the fixes' noise 0.1 m).
+    last = mission.waypoints[-1]
+    assert speed[-1] < 0.05 and np.hypot(*(truth[-1] - [last.north_m, last.east_m])) < 0.5
 
 
 def test_sustained_vo_failure_holds_then_resumes():
