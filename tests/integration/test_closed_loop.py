@@ -29,28 +29,63 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
+def _truth_at(res, t_s):
+    """The fake autopilot's own truth (north, east) at times ``t_s``: its track as the loop sampled
+    it, every processed frame's tick, interpolated. Neither the evaluator's records nor the
+    camera's exposure bookkeeping (whose truth the report's errors use) go into it."""
+    track = np.array(res.truth_track)
+    return np.interp(t_s, track[:, 0], track[:, 1]), np.interp(t_s, track[:, 0], track[:, 2])
+
+
+def _logged_errors(res, track_csv):
+    """The daemon's logged track (``--log-dir``'s track.csv: estimate and its exposure time) against
+    the autopilot's truth then, frame by frame."""
+    rows = _rows(track_csv)
+    t = np.array([float(r["t_s"]) for r in rows])
+    n, e = _truth_at(res, t)
+    return np.hypot(np.array([float(r["north_m"]) for r in rows]) - n,
+                    np.array([float(r["east_m"]) for r in rows]) - e), rows
+
+
 def test_paper_mission_completes_near_every_waypoint(flight, paper):
-    res, _ = flight
+    res, out = flight
     rep = res.report
     assert rep["mission_complete"] is True
     assert rep["waypoints_passed"] == [w.name for w in paper.mission.waypoints]
-    # The vehicle itself (truth, not the estimate) ends up at the last waypoint.
-    assert rep["final_true_distance_to_last_waypoint_m"] < 2.0
     assert rep["landmark_fixes_accepted"] >= 7
     assert all(n > 0 for n in rep["fixes_per_landmark"].values()), rep["fixes_per_landmark"]
-    # Errors are measured against simulator truth on every processed frame of the mission; the
-    # climb (VO from 20 m up, no guidance) is reported apart.
-    def errs(climb):
-        return np.array([np.hypot(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1])
-                         for r in res.evaluator.records if r.climb == climb])
-
-    assert rep["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(errs(False)**2))), abs=1e-3)
-    assert rep["max_error_m"] == pytest.approx(float(errs(False).max()), abs=1e-3)
-    assert rep["climb"]["frames"] == len(errs(True)) > 100
-    assert rep["climb"]["max_error_m"] == pytest.approx(float(errs(True).max()), abs=1e-3)
-    assert rep["frames"] == len(res.evaluator.records)
-    # Accuracy against truth (seed 0 measured 0.96 m rms, 1.92 m max; bounds catch regressions).
-    assert rep["rms_error_m"] < 1.2 and rep["max_error_m"] < 2.5
+    assert rep["frames"] == len(res.evaluator.records) == len(res.truth_track)
+    # The vehicle itself (the autopilot's truth, not the estimate) came by every waypoint and ends
+    # up at the last one. Measured (seed 0): closest approach 0.04-1.67 m (wp5 the worst), 1.34 m
+    # from wp7 at the end.
+    track = np.array(res.truth_track)
+    for w in paper.mission.waypoints:
+        closest = float(np.min(np.hypot(track[:, 1] - w.north_m, track[:, 2] - w.east_m)))
+        assert closest < 2.0, (w.name, closest)
+    last = paper.mission.waypoints[-1]
+    final = math.hypot(track[-1, 1] - last.north_m, track[-1, 2] - last.east_m)
+    assert final < 1.6
+    assert rep["final_true_distance_to_last_waypoint_m"] == pytest.approx(final, abs=0.05)
+    # Accuracy: the daemon's logged track against the autopilot's truth at each frame's exposure,
+    # over the mission (from the first guided frame; the climb, VO from 20 m up with no guidance,
+    # is reported apart). Measured (seed 0, map gap none): rms 0.968 m, max 1.826 m; the project's
+    # targets are rms <= 1.0 and max <= 2.0 m.
+    err, _ = _logged_errors(res, out / "log" / "track.csv")
+    climb = rep["climb"]["frames"]
+    assert 100 < climb < len(err)
+    mission = err[climb:]
+    rms, worst = float(np.sqrt(np.mean(mission**2))), float(mission.max())
+    assert rms < 1.05 and worst < 2.0, (rms, worst)
+    # The report says the same (its truth is the camera's at the exposure, the track's interpolated
+    # here from 20 Hz: they agree within 0.016 m a frame over the mission).
+    assert rep["rms_error_m"] == pytest.approx(rms, abs=0.02)
+    assert rep["max_error_m"] == pytest.approx(worst, abs=0.05)
+    # The path flown (truth) against the route: no loops, no orbits. Measured 439.7 m for 424.9
+    # (1.035; README: at most 1.083 over 20 seeds).
+    flown = track[climb:]
+    path = float(np.hypot(*np.diff(flown[:, 1:], axis=0).T).sum())
+    assert path / paper.mission.path_length_m < 1.06, path
+    assert rep["path_length_m"] == pytest.approx(path, abs=0.5)
 
 
 def test_the_street_map_measures_heading_and_height_between_landmarks(flight, paper):
@@ -73,16 +108,19 @@ def test_every_accepted_fix_is_logged_and_measured_against_truth(flight):
     rows = [r for r in _rows(out / "log" / "track.diagnostics.csv") if r["fix_north_m"]]
     track = _rows(out / "log" / "track.csv")
     assert len(rows) == sum(r["fix"] == "1" for r in track) == rep["fix_error_m"]["count"]
-    e = np.array([np.hypot(float(r["fix_north_m"]) - float(r["truth_north_m"]),
-                           float(r["fix_east_m"]) - float(r["truth_east_m"])) for r in rows])
-    assert rep["fix_error_m"]["max"] == pytest.approx(float(e.max()), abs=1e-3)
+    # Each logged fix against the autopilot's truth at its frame's exposure. Measured (seed 0):
+    # 631 fixes, p95 1.48 m, max 1.62 m (the report: 1.483 / 1.616).
+    n, e = _truth_at(res, np.array([float(r["t_s"]) for r in rows]))
+    err = np.hypot(np.array([float(r["fix_north_m"]) for r in rows]) - n,
+                   np.array([float(r["fix_east_m"]) for r in rows]) - e)
+    assert len(err) > 500 and np.percentile(err, 95) < 1.6 and err.max() < 1.8, (np.percentile(err, 95), err.max())
+    assert rep["fix_error_m"]["max"] == pytest.approx(float(err.max()), abs=0.05)
     # A fix is as good as the autopilot's attitude lets it be (every camera position carries
     # h * its tilt error; on the fitted EKF3 that is up to ~1 deg, 1.7 m at 100 m): once that
-    # part is taken out, what is left is the matcher's own error.
-    res = flight[0]
+    # part is taken out, what is left is the matcher's own error (measured: p95 0.29 m).
     rest = np.array([math.hypot(r.fix_ne[0] - r.truth_ne[0] - r.tilt_ne[0], r.fix_ne[1] - r.truth_ne[1] - r.tilt_ne[1])
                      for r in res.evaluator.records if r.fix_ne is not None and r.tilt_ne is not None])
-    assert len(rest) > 100 and np.percentile(rest, 95) < 1.0
+    assert len(rest) > 100 and np.percentile(rest, 95) < 0.4
 
 
 def test_the_camera_latency_is_measured_from_the_images(flight):
@@ -95,14 +133,16 @@ def test_the_camera_latency_is_measured_from_the_images(flight):
     assert abs(rep["camera_latency_ms"] - true_ms) < 3.0, rep
     assert rep["camera_latency_used_ms"] == rep["camera_latency_ms"]
     assert rep["camera_latency_std_ms"] < 5.0
-    # Truth is taken at the exposure: the climb's error would be metres with the stamps as given.
-    # (Until the take-off template's first fix the climb is blind below 20 m: the EKF, fed the
-    # start point, does not see the wind's drift, 3.9 m here; from that fix on it is measured.)
-    recs = flight[0].evaluator.records
-    climb = [r for r in recs if r.climb]
-    first = next(i for i, r in enumerate(climb) if r.fix)
-    after = np.array([math.hypot(r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1]) for r in climb[first:]])
-    assert len(after) > 100 and float(np.sqrt(np.mean(after**2))) < 1.2
+    # The track is stamped with the exposure the daemon worked out: against the autopilot's truth
+    # at those stamps the climb's error would be metres were they off by the latency. (Until the
+    # take-off template's first fix the climb is blind below 20 m: the EKF, fed the start point,
+    # does not see the wind's drift, 3.5 m here; from that fix on it is measured.) Measured (seed
+    # 0): 280 frames from the first fix, rms 0.83 m.
+    err, rows = _logged_errors(flight[0], flight[1] / "log" / "track.csv")
+    climb = rep["climb"]["frames"]
+    first = next(i for i, r in enumerate(rows[:climb]) if r["fix"] == "1")
+    after = err[first:climb]
+    assert len(after) > 100 and float(np.sqrt(np.mean(after**2))) < 0.95, float(np.sqrt(np.mean(after**2)))
     # The fake autopilot (ArduPilot) answers VISO_DELAY_MS = 10: the daemon says it should be the
     # latency plus the processing.
     delay = rep["estimate_delay"]
