@@ -364,6 +364,29 @@ class EstimateFeeder:
             conn.close()
 
 
+#: The MAVLink 2 signing key of :func:`yaw_source_6_signed_flight` (test_signing_daemon's ``KEY``).
+SIGNED_FLIGHT_KEY_PASSPHRASE = "daemon and autopilot share this"
+#: The xdist group of the tests that use :func:`yaw_source_6_signed_flight`: on one worker, flown once.
+SIGNED_FLIGHT_GROUP = "flight_yaw_source_6_signed"
+
+
+@pytest.fixture(scope="session")
+def yaw_source_6_signed_flight(paper, tmp_path_factory):
+    """The paper mission (seed 0) with the autopilot taking its heading from our estimates
+    (EK3_SRC1_YAW=6) and MAVLink 2 signing on both ends, flown once for two tests: the heading one
+    (test_closed_loop) and the signed-traffic one (test_signing_daemon), which each flew a flight of
+    its own before (the second a 1-waypoint mission). Signing leaves the flight as it was: the
+    report's rms, max, heading error and frame count were the same to the last digit with and
+    without it (0.9009 m, 1.7003 m, 0.087 deg, 2452). Both tests are in ``SIGNED_FLIGHT_GROUP``."""
+    from streetnavd.mavlink.signing import key_from_passphrase
+    from streetnavd.sim.closed_loop import SimOptions, run_simulation
+
+    out = tmp_path_factory.mktemp("yaw_source_6_signed")
+    res = run_simulation(paper, SimOptions(seed=0, autopilot_params={"EK3_SRC1_YAW": 6}, log_dir=out / "log",
+                                           signing_key=key_from_passphrase(SIGNED_FLIGHT_KEY_PASSPHRASE)))
+    return res, out
+
+
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str, step_s: float = 0.05) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

@@ -13,6 +13,7 @@ import pytest
 
 from streetnavd.cli import main
 from streetnavd.sim.closed_loop import SimOptions, run_simulation
+from tests.integration.conftest import SIGNED_FLIGHT_GROUP
 
 pytestmark = pytest.mark.slow
 
@@ -248,14 +249,25 @@ def test_replay_measures_the_latency_of_a_recording_stamped_on_arrival(flight, t
     assert stamped > 1.0 and stamped > 5.0 * auto_off, (stamped, auto_off)
 
 
-@pytest.mark.xdist_group("closed_loop_yaw_source_6")  # a flight of its own: need not wait for the one above
-def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_true_one(paper):
+@pytest.mark.xdist_group(SIGNED_FLIGHT_GROUP)  # a flight of its own, shared with test_signing_daemon
+def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_true_one(yaw_source_6_signed_flight,
+                                                                                        paper):
     """EK3_SRC1_YAW=6: ArduPilot's heading comes from our estimates. Sent back the AHRS's own yaw
     (as before session 7), the estimate's heading and the autopilot's chased each other: the
     mission failed (rms 20 m, the autopilot's heading 115 deg off). The navigator's heading (the
-    AHRS's corrected by the fixes and the kerbs) makes the autopilot's right."""
-    res = run_simulation(paper, SimOptions(seed=0, autopilot_params={"EK3_SRC1_YAW": 6}))
+    AHRS's corrected by the fixes and the kerbs) makes the autopilot's right. (The flight is also
+    signed: that changes nothing in it, tests/integration/conftest.py.)"""
+    res, out = yaw_source_6_signed_flight
     rep = res.report
     assert rep["mission_complete"] is True
-    assert rep["rms_error_m"] < 1.0 and rep["max_error_m"] < 2.0
-    assert abs(rep["autopilot_yaw_error_deg"]) < 0.5  # with the compass (EK3_SRC1_YAW=1): 1.1 deg
+    assert rep["waypoints_passed"] == [w.name for w in paper.mission.waypoints]
+    # The logged track against the autopilot's truth over the mission. Measured (seed 0): rms
+    # 0.90 m, max 1.70 m (the report: 0.9009 / 1.7003); the project's targets 1.0 / 2.0 m.
+    err, _ = _logged_errors(res, out / "log" / "track.csv")
+    mission = err[rep["climb"]["frames"]:]
+    rms, worst = float(np.sqrt(np.mean(mission**2))), float(mission.max())
+    assert rms < 1.0 and worst < 1.9, (rms, worst)
+    assert rep["rms_error_m"] == pytest.approx(rms, abs=0.02) and rep["max_error_m"] == pytest.approx(worst, abs=0.05)
+    # The autopilot's own heading at the end against the truth. Measured 0.087 deg; with the
+    # compass (EK3_SRC1_YAW=1): 1.1 deg.
+    assert abs(rep["autopilot_yaw_error_deg"]) < 0.3

@@ -8,9 +8,7 @@ the key through and refuses a key file others can read.
 
 from __future__ import annotations
 
-import math
 import socket
-from dataclasses import replace
 
 import pytest
 
@@ -19,6 +17,7 @@ from streetnavd.mavlink.connection import dialect_module, local_port, open_link
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.mavlink.signing import key_from_passphrase, setup_link_signing, signing_timestamp
 from streetnavd.onboard.daemon import PHASE_MISSION
+from tests.integration.conftest import SIGNED_FLIGHT_GROUP, SIGNED_FLIGHT_KEY_PASSPHRASE
 from tests.integration.test_safety import fly, make_bench, received
 
 KEY = key_from_passphrase("daemon and autopilot share this")
@@ -163,19 +162,17 @@ def test_the_daemon_keeps_its_signing_timestamp_near_the_wall_clock(signed_bench
 
 
 @pytest.mark.slow
-def test_a_signed_closed_loop_completes_a_short_mission(paper):
-    from streetnavd.sim.closed_loop import SimOptions, run_simulation
-
-    wp = paper.mission.waypoints[0]
-    mission = replace(paper.mission, name="short", altitude_m=35.0, waypoints=(wp,),
-                      start_yaw_rad=math.atan2(wp.east_m, wp.north_m))
-    res = run_simulation(replace(paper, mission=mission), SimOptions(seed=0, signing_key=KEY, max_time_s=120.0,
-                                                                     max_hover_s=5.0))
+@pytest.mark.xdist_group(SIGNED_FLIGHT_GROUP)  # the flight is shared with test_closed_loop: one worker flies it
+def test_a_signed_closed_loop_completes_a_mission(yaw_source_6_signed_flight):
+    """The paper mission flown with signing on both ends (and EK3_SRC1_YAW=6, for test_closed_loop's
+    heading test: one flight for both; it used to be a 1-waypoint mission of its own)."""
+    assert key_from_passphrase(SIGNED_FLIGHT_KEY_PASSPHRASE) == KEY  # the flight's key is this file's
+    res, _ = yaw_source_6_signed_flight
     assert res.mission_complete
     sg = res.report["signing"]
-    # A whole short flight's traffic went signed both ways (the guidance's capture radius makes
-    # it shorter than it was: 976 to the autopilot where it was over 1000).
-    assert sg["daemon_good"] > 500 and sg["autopilot_good"] > 500
+    # A whole mission's traffic went signed both ways, none of it refused. Measured: 14351 signed
+    # messages good at the daemon, 4223 at the autopilot (the short mission: 976 to the autopilot).
+    assert sg["daemon_good"] > 10000 and sg["autopilot_good"] > 3000
     assert sg["daemon_bad"] == sg["daemon_rejected"] == sg["autopilot_rejected"] == 0
 
 
