@@ -72,11 +72,14 @@ def test_auto_landmarks_fly_in_sim(world_dir: Path, tmp_path: Path, capsys):
     print(made, "\nfixes per landmark:", fixes, "rejections:", rep["rejections"], "rms", rep["rms_error_m"],
           "max", rep["max_error_m"], "final", rep["final_true_distance_to_last_waypoint_m"])
     assert set(fixes) == {w.name for w in mission.waypoints}
-    assert all(n >= 5 for n in fixes.values()), fixes
-    # (< 2.0 m on the old fake; on the one fitted to ArduCopter the hover holds to 2-3 m: the
-    # issue-16 hover regression, docs/arducopter.md and test_vo_outage's xfail.)
-    assert rep["final_true_distance_to_last_waypoint_m"] < 3.0
-    assert rep["rms_error_m"] < 3.0
+    assert all(n >= 5 for n in fixes.values()), fixes  # measured: 5, 57, 116 (lm1 at the bound)
+    # Against truth. Measured (seed 0): 1.66 m from the last landmark at the end (< 2.0 m on the
+    # old fake; on the one fitted to ArduCopter the hover holds to 2-3 m: the issue-16 hover
+    # regression, docs/arducopter.md and test_vo_outage's xfail); rms 2.01 m, max 4.41 m (lm1's
+    # five fixes come late); accepted fixes max 1.48 m.
+    assert rep["final_true_distance_to_last_waypoint_m"] < 2.0
+    assert rep["rms_error_m"] < 2.3 and rep["max_error_m"] < 5.0
+    assert rep["fix_error_m"]["max"] < 1.7
 
 
 def _dist_to_segment(n: float, e: float, a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -128,14 +131,18 @@ def test_start_template_from_landmark_make_fixes_the_climb_in_sim(world_dir: Pat
     assert f"fixes against truth: {f['count']} accepted, error p50 {f['p50']} m" in printed
     assert f"the autopilot's attitude error alone {b['tilt_rms_m']} m rms" in printed
     start = rep["navigation"]["start_landmark"]
-    assert start["accepted"] >= 50, start  # measured: 239, nothing rejected but frames without it in view
+    assert start["accepted"] >= 180, start  # measured: 226 of 726, the rest not_in_view
     # outside_search_window: the climb is blind below 20 m and drifts (the fitted EKF does not see
     # the wind's drift while it is fed the start point), so the first frames look too far off.
     assert set(start["rejected"]) <= {"not_in_view", "peak_weak", "peak_not_unique", "outside_search_window"}
     # The climb's worst is before the template's first fix (blind below 20 m, the drift the EKF
-    # does not see: 3.4 m here; < 2.0 on the old fake); the fixes themselves, next, are good.
-    assert rep["climb"]["max_error_m"] < 4.0
-    assert rep["fix_error_m"]["max"] < 2.5  # every fix, the start's included, against truth
+    # does not see: 3.17 m here; < 2.0 on the old fake); the fixes themselves, next, are good.
+    assert rep["climb"]["max_error_m"] < 3.5
+    assert rep["fix_error_m"]["max"] < 1.6  # every fix, the start's included, against truth: measured 1.32 m
+    # And the one-waypoint mission after the climb, against truth: measured complete, rms 1.02 m,
+    # max 1.30 m, 0.60 m from wp5 at the end.
+    assert rep["mission_complete"] is True and rep["max_error_m"] < 1.6
+    assert rep["final_true_distance_to_last_waypoint_m"] < 1.0
 
 
 def _csv(tmp_path: Path, rows: str) -> str:
