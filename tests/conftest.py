@@ -83,6 +83,9 @@ def paper(world0: World, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
 
 # ====================================================================== parallel runs (pytest-xdist)
 
+#: Handed out second (see below): a slow file whose world (seed 7) no other test needs.
+SECOND_GROUP = "tests/unit/test_landmark_uniqueness.py"
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Under ``--dist loadgroup`` (what ``make test`` runs): keep each test file on one worker, in
@@ -105,4 +108,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     first = {}
     for k, item in enumerate(items):
         first.setdefault(group(item), k)
-    items.sort(key=lambda i: (group(i) not in has_slow, first[group(i)]))
+    order = sorted(first, key=lambda g: (g not in has_slow, first[g]))
+    # The first two groups start at once, one on each worker. With an empty cache (a clean CI run)
+    # the first (the closed-loop flight) generates the seed-0 world and builds the paper scenario,
+    # and a second group that needed them too would wait for both (14 s); SECOND_GROUP generates a
+    # world of its own meanwhile.
+    if SECOND_GROUP in has_slow and len(order) > 2:
+        order.remove(SECOND_GROUP)
+        order.insert(1, SECOND_GROUP)
+    rank = {g: k for k, g in enumerate(order)}
+    items.sort(key=lambda i: rank[group(i)])
