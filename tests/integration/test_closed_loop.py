@@ -81,6 +81,10 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     # here from 20 Hz: they agree within 0.016 m a frame over the mission).
     assert rep["rms_error_m"] == pytest.approx(rms, abs=0.02)
     assert rep["max_error_m"] == pytest.approx(worst, abs=0.05)
+    # The climb, kept apart: blind below 20 m (the EKF, fed the start point, does not see the
+    # wind's drift) until the take-off template's fixes. Measured: max 3.53 m (the report 3.528).
+    assert float(err[:climb].max()) < 4.0
+    assert rep["climb"]["max_error_m"] == pytest.approx(float(err[:climb].max()), abs=0.05)
     # The path flown (truth) against the route: no loops, no orbits. Measured 439.7 m for 424.9
     # (1.035; README: at most 1.083 over 20 seeds).
     flown = track[climb:]
