@@ -55,9 +55,7 @@ def test_daemon_flies_a_short_mission_against_the_fake_autopilot_process(paper, 
     start_yaw_deg = math.degrees(mission.start_yaw_rad)
     ap = subprocess.Popen([sys.executable, "-m", "streetnavd", "fake-autopilot", "--listen",
                            f"udpin:127.0.0.1:{ap_port}", "--listen", f"udpin:127.0.0.1:{gcs_port}",
-                           "--start", f"0,0,{start_yaw_deg:.3f}", "--seed", "3",
-                           # Climb at 5 m/s, not 2.5: the 60 m take-off is half of this real-time test.
-                           "--param", "WPNAV_SPEED_UP=500"],
+                           "--start", f"0,0,{start_yaw_deg:.3f}", "--seed", "3"],
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     daemon = None
     try:
