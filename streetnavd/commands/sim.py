@@ -117,6 +117,10 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--lens-distortion", action="store_true",
                    help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
                         "calibration and undistorts with it (default: a distortion-free lens)")
+    g.add_argument("--shared-fix-error", action="store_true",
+                   help="the estimator carries the error a landmark's fixes share (the autopilot's tilt times "
+                        "the height) as a consider state: an honest covariance after fixes (report key "
+                        "consistency), not yet better flights (docs/evaluation.md session 11)")
     g.add_argument("--sitl-like", action="store_true",
                    help="the conditions of the real-SITL flights: no vibration, no wind, 15 ms camera latency "
                         "(what the options above do not set themselves)")
@@ -144,7 +148,8 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core, "estimate_message": args.estimate,
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
-            "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion}
+            "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
+            "shared_fix_error": args.shared_fix_error}
 
 
 def run(args: argparse.Namespace) -> int:

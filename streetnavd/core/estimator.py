@@ -73,6 +73,11 @@ class EstimatorConfig:
     #: Fixes 50 ms apart are not independent; fused as if they were, 20 of them claimed a
     #: tenth of the error they had (seed 0: NEES 37 per dof on fix frames).
     fix_common_tau_s: float = 10.0
+    #: Carry that shared error (a Schmidt consider state) at all. Off by default: over 20 seeds it
+    #: makes the covariance honest after fixes (frames outside the 99 % ellipse: median 8.5 % ->
+    #: 0 %) but pessimistic on VO legs, and the flights came out no better (rms median 0.978 ->
+    #: 1.002 m, max median 2.140 -> 2.219 m; docs/evaluation.md session 11). ``sim --shared-fix-error``.
+    model_shared_fix_error: bool = False
 
 
 @dataclass
@@ -207,6 +212,8 @@ class PositionEstimator:
         """
         z = np.array([north_m, east_m])
         r_all = np.asarray(cov_ne_m2, dtype=np.float64)
+        if not self.config.model_shared_fix_error:
+            return self._update_independent(z, r_all)
         c = float(min(max(0.0, common_var_m2), float(np.min(np.diag(r_all)))))
         self._set_common(c)
         r = r_all - np.eye(2) * c  # the fix's own noise, independent from fix to fix
@@ -225,6 +232,22 @@ class PositionEstimator:
         p4 = i_kh @ p4 @ i_kh.T + k @ r @ k.T  # Joseph form (valid for any gain): symmetric PSD
         self.cov_m2 = 0.5 * (p4[:2, :2] + p4[:2, :2].T)
         self._cov_pc = p4[:2, 2:]
+        self._display_offset += before - self.position_ne
+        self.fixes_applied += 1
+        return correction
+
+    def _update_independent(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The plain Kalman update: every fix's error independent of the last one's."""
+        self._learn_scale(z - self.position_ne)
+        s = self.cov_m2 + r
+        k = self.cov_m2 @ np.linalg.inv(s)
+        correction = k @ (z - self.position_ne)
+        before = self.position_ne
+        self.north_m += float(correction[0])
+        self.east_m += float(correction[1])
+        self._vo_track = self._vo_track + correction  # the VO track moves with the fix
+        i_k = np.eye(2) - k
+        self.cov_m2 = i_k @ self.cov_m2 @ i_k.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
         return correction

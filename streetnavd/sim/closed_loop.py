@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from streetnavd.analysis.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
+from streetnavd.core.estimator import EstimatorConfig
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.navigator import NavConfig, Navigator
 from streetnavd.core.tracking_trim import TrimParams
@@ -82,6 +83,8 @@ class SimOptions:
     #: A distorting lens (streetnavd.sim.lens.LensDistortionConfig, drawn per seed): the navigator is
     #: given its calibration (and undistorts with it), the renderer draws through the true lens.
     lens_distortion: bool = False
+    #: The estimator carries the error the fixes share (EstimatorConfig.model_shared_fix_error).
+    shared_fix_error: bool = False
     #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
     #: as from a real capture pipeline (sensor readout, driver and ISP buffers, decoding). None:
     #: drawn per seed from ``camera_latency_range_s``; 0: frames stamped at their exposure.
@@ -166,8 +169,9 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                        **({} if opts.estimate_error_floor_m is None else
                           {"estimate_error_floor_m": opts.estimate_error_floor_m}),
                        require_signing=opts.signing_key is not None)
-    nav = Navigator(mission, camera, NavConfig(use_landmarks=opts.use_landmarks,
-                                               **({} if opts.hold_trim else {"hold_trim": TrimParams(tau_s=0.0)})))
+    nav = Navigator(mission, camera, NavConfig(
+        use_landmarks=opts.use_landmarks, **({} if opts.hold_trim else {"hold_trim": TrimParams(tau_s=0.0)}),
+        **({"estimator": EstimatorConfig(model_shared_fix_error=True)} if opts.shared_fix_error else {})))
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
     effects = SensorEffects(motion_blur=opts.motion_blur)
@@ -320,6 +324,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
         camera_calibration_error=calibration_error_report(camera, lens),
         lens_distortion=opts.lens_distortion,
+        shared_fix_error=opts.shared_fix_error,
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),

@@ -36,7 +36,8 @@ def _nees_after_bursts(common: bool, trials: int = 1000, n: int = 20) -> tuple[f
     rng = np.random.default_rng(5)
     nees, sig = [], []
     for _ in range(trials):
-        est = PositionEstimator(0.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, fix_common_tau_s=10.0))
+        est = PositionEstimator(0.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, fix_common_tau_s=10.0,
+                                                          model_shared_fix_error=True))
         truth = rng.normal(0.0, 3.0, 2)  # the prior is honest: N(0, 3 m)
         shared = rng.normal(0.0, COMMON_SIGMA_M, 2)
         _burst(est, truth, shared, rng, n, 0.0, common)
@@ -62,7 +63,7 @@ def test_fused_as_independent_the_same_burst_is_overconfident():
 
 def test_the_shared_error_changes_nothing_of_the_first_fix():
     a = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0))
-    b = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0))
+    b = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, model_shared_fix_error=True))
     ca = a.update_fix(0.0, 0.0, np.eye(2) * 1.0)
     cb = b.update_fix(0.0, 0.0, np.eye(2) * 1.0, common_var_m2=0.8)
     assert ca == pytest.approx(cb)
@@ -78,7 +79,8 @@ def test_at_the_next_landmark_the_shared_error_is_a_new_one():
     rng = np.random.default_rng(11)
     errs, sig = [], []
     for _ in range(300):
-        est = PositionEstimator(0.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, fix_common_tau_s=5.0))
+        est = PositionEstimator(0.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, fix_common_tau_s=5.0,
+                                                          model_shared_fix_error=True))
         truth = rng.normal(0.0, 3.0, 2)
         t = _burst(est, truth, rng.normal(0.0, COMMON_SIGMA_M, 2), rng, 20, 0.0, True)
         # 24 s of VO to the next landmark; the shared error there is drawn afresh (24 s >> tau = 5 s).
@@ -97,7 +99,7 @@ def test_at_the_next_landmark_the_shared_error_is_a_new_one():
 
 
 def test_the_covariance_stays_symmetric_and_positive():
-    est = PositionEstimator(0.0, 0.0)
+    est = PositionEstimator(0.0, 0.0, EstimatorConfig(model_shared_fix_error=True))
     rng = np.random.default_rng(2)
     for k in range(500):
         est.predict_vo(rng.normal(0.0, 0.5, 3), np.eye(3) * 0.01, t_s=0.05 * k)
@@ -109,3 +111,12 @@ def test_the_covariance_stays_symmetric_and_positive():
         # The position and the shared error together: a covariance, whatever the fixes did.
         assert np.all(np.linalg.eigvalsh(est.fix_prediction_cov_m2 + np.eye(2) * est._common_m2) > -1e-12)
         assert np.all(np.linalg.eigvalsh(p) > 0)
+
+
+def test_off_by_default_the_update_is_the_plain_one():
+    """The default estimator fuses every fix as independent (the shared error ignored)."""
+    a = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0))
+    for _ in range(5):
+        a.update_fix(0.0, 0.0, np.eye(2) * 1.0, common_var_m2=0.8)
+    assert a.cov_m2[0, 0] == pytest.approx(1.0 / (1.0 / 9.0 + 5.0))  # five independent looks
+    assert np.array_equal(a.fix_prediction_cov_m2, a.cov_m2)
