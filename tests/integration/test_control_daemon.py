@@ -88,7 +88,9 @@ def test_the_daemon_process_serves_status_show_and_upload_with_push_on_its_socke
             st = _status_when_linked(sock, daemon)
             assert st["mission"]["name"] == "alpha" and st["mission"]["version"] == first.version
             assert st["mission"]["source"] == str(state / "mission.yaml")
-            assert st["flying"] is False and st["frames"] >= 0
+            # On the ground and disarmed the navigator has processed no frame: the simulated camera
+            # sees nothing below its minimum height (measured: 0, mode STABILIZE, disarmed).
+            assert st["flying"] is False and st["armed"] is False and st["frames"] == 0, st
             assert oct(os.stat(sock).st_mode & 0o777) == "0o660"
             shown = _cli("mission", "show", "--socket", str(sock))
             assert shown.returncode == 0, shown.stderr
