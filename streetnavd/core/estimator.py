@@ -224,16 +224,11 @@ class PositionEstimator:
         s = h @ p4 @ h.T + r
         k = np.vstack([(self.cov_m2 + self._cov_pc) @ np.linalg.inv(s), np.zeros((2, 2))])  # b not updated
         correction = k[:2] @ (z - self.position_ne)
-        before = self.position_ne
-        self.north_m += float(correction[0])
-        self.east_m += float(correction[1])
-        self._vo_track = self._vo_track + correction  # the VO track moves with the fix
+        self._apply_correction(correction)
         i_kh = np.eye(4) - k @ h
         p4 = i_kh @ p4 @ i_kh.T + k @ r @ k.T  # Joseph form (valid for any gain): symmetric PSD
         self.cov_m2 = 0.5 * (p4[:2, :2] + p4[:2, :2].T)
         self._cov_pc = p4[:2, 2:]
-        self._display_offset += before - self.position_ne
-        self.fixes_applied += 1
         return correction
 
     def _update_independent(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -242,15 +237,20 @@ class PositionEstimator:
         s = self.cov_m2 + r
         k = self.cov_m2 @ np.linalg.inv(s)
         correction = k @ (z - self.position_ne)
+        self._apply_correction(correction)
+        i_k = np.eye(2) - k
+        self.cov_m2 = i_k @ self.cov_m2 @ i_k.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
+        return correction
+
+    def _apply_correction(self, correction: np.ndarray) -> None:
+        """Move the state by a fix's correction; the VO track moves with it, the reported estimate
+        takes it over blend_tau_s."""
         before = self.position_ne
         self.north_m += float(correction[0])
         self.east_m += float(correction[1])
-        self._vo_track = self._vo_track + correction  # the VO track moves with the fix
-        i_k = np.eye(2) - k
-        self.cov_m2 = i_k @ self.cov_m2 @ i_k.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
+        self._vo_track = self._vo_track + correction
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
-        return correction
 
     def _set_common(self, var_m2: float) -> None:
         """A new level of the shared error (the height changed): keep its correlation with the position."""

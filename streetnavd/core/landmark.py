@@ -743,7 +743,7 @@ class LandmarkMatcher:
         except np.linalg.LinAlgError:
             d2 = float("inf")
         fix = {"north_m": north, "east_m": east, "cov_ne_m2": r_fix, "yaw_rad": psi, "innovation_ne_m": innov,
-               "common_var_m2": (alt_m * cfg.attitude_sigma_rad) ** 2, "mahalanobis2": d2, **scores, **info}
+               "common_var_m2": self._tilt_var_m2(alt_m), "mahalanobis2": d2, **scores, **info}
         if d2 > cfg.gate_chi2:
             return LandmarkFix(False, INNOVATION_GATE, **fix)
         return LandmarkFix(True, None, **fix)
@@ -754,9 +754,14 @@ class LandmarkMatcher:
         cfg = self.config
         off_e, off_s = centre_nu * self.gsd_t
         offset_m = math.hypot(off_e, off_s)
-        var = ((cfg.match_sigma_px * self.gsd_t) ** 2 + (alt_m * cfg.attitude_sigma_rad) ** 2
+        var = ((cfg.match_sigma_px * self.gsd_t) ** 2 + self._tilt_var_m2(alt_m)
                + (offset_m * cfg.scale_sigma) ** 2 + (offset_m * cfg.yaw_sigma_rad) ** 2)
         return self.waypoint_ne[0] + off_s, self.waypoint_ne[1] - off_e, np.eye(2) * var
+
+    def _tilt_var_m2(self, alt_m: float) -> float:
+        """The fix variance (per axis) that the autopilot's roll/pitch error makes: shared by the
+        fixes of these seconds (LandmarkFix.common_var_m2)."""
+        return (alt_m * self.config.attitude_sigma_rad) ** 2
 
     # ------------------------------------------------------------------------------------------
 
