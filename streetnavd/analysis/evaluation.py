@@ -34,6 +34,13 @@ class FrameRecord:
     #: The estimate the autopilot was sent for this frame: (north_m, east_m, (nn, ne, ee) m^2 with
     #: the error floor applied), or None.
     sent: tuple[float, float, tuple[float, float, float]] | None = None
+    #: Height above the ground (m): the navigator's (the baro corrected by what it learnt, which
+    #: sets VO's and the matcher's scale) and the truth under the nadir at the exposure.
+    agl_est_m: float | None = None
+    agl_true_m: float | None = None
+    #: An accepted fix's height above the landmark from its image scale, and the truth there (m).
+    fix_agl_m: float | None = None
+    fix_agl_true_m: float | None = None
 
 
 @dataclass
@@ -92,6 +99,9 @@ class Evaluator:
                         "rms_error_m": _r(float(np.sqrt(np.mean(climb**2)))) if climb.size else None,
                         "max_error_m": _r(float(climb.max())) if climb.size else None}
         out["fix_error_m"] = self.fix_errors()
+        ground = self.ground_height()
+        if ground is not None:
+            out["height_above_ground"] = ground
         consistency = self.consistency()
         if consistency is not None:
             out["consistency"] = consistency
@@ -139,6 +149,25 @@ class Evaluator:
                         "nees_per_dof_p50": _r(float(np.median(nees)) / 2.0),
                         "outside_99_share": _r(float(np.mean(nees > CHI2_2DOF_99)))}
         return out or None
+
+    def ground_height(self) -> dict | None:
+        """The height above the ground against truth: the navigator's over the mission (it scales
+        VO and the landmark search) and each accepted fix's from its image scale (Eq. 3, refined
+        by the correlation), or None without truth."""
+        mission = [r for r in self._mission() if r.agl_est_m is not None and r.agl_true_m is not None]
+        fixes = [r for r in self.records if r.fix_agl_m is not None and r.fix_agl_true_m is not None]
+        if not mission and not fixes:
+            return None
+        out: dict = {}
+        if mission:
+            e = np.array([r.agl_est_m - r.agl_true_m for r in mission])
+            out["estimate"] = {"frames": len(e), "rms_m": _r(float(np.sqrt(np.mean(e**2)))),
+                               "max_m": _r(float(np.abs(e).max())), "mean_m": _r(float(e.mean()))}
+        if fixes:
+            e = np.array([r.fix_agl_m - r.fix_agl_true_m for r in fixes])
+            out["fixes"] = {"count": len(e), "rms_m": _r(float(np.sqrt(np.mean(e**2)))),
+                            "max_m": _r(float(np.abs(e).max())), "mean_m": _r(float(e.mean()))}
+        return out
 
     def fix_errors(self) -> dict:
         """Accepted landmark fixes (the measurements, climb included) against truth at their frame.

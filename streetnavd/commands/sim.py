@@ -73,6 +73,10 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
                         "canopies, grass, worn markings), years (also buildings, resurfaced streets, a "
                         "non-true orthophoto), none (the very same image: flattering, for comparison). "
                         f"Default: {DEFAULT_MAP_GAP}")
+    g.add_argument("--terrain-relief-m", type=bounded_float(0.0, 60.0), default=None, metavar="X",
+                   help="a city on hills: streets up to X m above or below the take-off ground (smooth hills "
+                        "and a few steps); the barometer does not see it, the image scale does (default: a "
+                        "gentle relief of 2.5 m standard deviation)")
 
 
 def world_options(args: argparse.Namespace) -> dict:
@@ -149,7 +153,9 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "core_overrides": core, "estimate_message": args.estimate,
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
-            "shared_fix_error": args.shared_fix_error}
+            "shared_fix_error": args.shared_fix_error,
+            # A world option (add_world_arguments), but the ground is built with the flight, not the city.
+            "terrain_relief_m": args.terrain_relief_m}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -2,9 +2,10 @@
 
 A small Kalman filter on the horizontal position (north, east): VO increments are the process
 (the state moves by the measured increment and its covariance grows by the increment's), landmark
-fixes are absolute measurements. Two slow nuisance terms are learnt from the fixes because they
-make VO drift: the AHRS heading offset (a city's magnetic disturbance rotates every increment) and
-the barometer offset (it scales every increment: 1 m at 100 m is 1 % of the distance flown).
+fixes are absolute measurements. A slow nuisance term is learnt from the fixes because it makes
+VO drift: the AHRS heading offset (a city's magnetic disturbance rotates every increment). The
+other, the height above the ground against the barometer (it scales every increment: 1 m at
+100 m is 1 % of the distance flown), has its own filter: streetnavd.core.ground_height.
 
 What the autopilot receives is a *continuous* estimate (MAVLINK.md on reset_counter): a fix that
 moves the filter by a few metres reaches the autopilot spread over ``blend_tau_s``, so ArduPilot's
@@ -43,8 +44,6 @@ class EstimatorConfig:
     max_search_sigma_m: float = 6.0
     yaw_offset_gain: float = 0.3  # share of a fix's heading residual taken per fix
     max_yaw_offset_rad: float = math.radians(20.0)
-    baro_offset_gain: float = 0.2
-    max_baro_offset_m: float = 10.0
     blend_tau_s: float = 1.5
     #: VO positions are re-solved against a keyframe every frame: each carries its own noise of
     #: a few decimetres that does not accumulate. The state follows the VO track through a
@@ -90,7 +89,6 @@ class PositionEstimator:
         s2 = self.config.initial_sigma_m**2
         self.cov_m2 = np.diag([s2, s2])
         self.yaw_offset_rad = 0.0  # add to AHRS yaw to get true yaw
-        self.baro_offset_m = 0.0  # add to baro altitude to get the height above the ground plane
         self._display_offset = np.zeros(2)  # reported = state + offset, offset decays to 0
         self._last_t: float | None = None
         self.velocity_ne_m_s = np.zeros(2)
@@ -292,12 +290,6 @@ class PositionEstimator:
         """VO measured a change of the AHRS heading error: follow it (within the offset limit)."""
         lim = self.config.max_yaw_offset_rad
         self.yaw_offset_rad = max(-lim, min(lim, wrap_angle_rad(self.yaw_offset_rad + change_rad)))
-
-    def learn_altitude(self, alt_from_scale_m: float, baro_alt_m: float) -> None:
-        """A fix's scale (street width in pixels) teaches the barometer offset."""
-        residual = alt_from_scale_m - (baro_alt_m + self.baro_offset_m)
-        lim = self.config.max_baro_offset_m
-        self.baro_offset_m = max(-lim, min(lim, self.baro_offset_m + self.config.baro_offset_gain * residual))
 
     def reported_ne(self) -> np.ndarray:
         """The continuous estimate for the autopilot: the state plus a decaying correction offset."""

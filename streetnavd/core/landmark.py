@@ -112,7 +112,10 @@ class LandmarkConfig:
     frame_inset_px: float = 1.0  # the frame's outline is taken this far inside its edge pixels
     min_alt_m: float = 1.0  # a baro height below this is no input (the ground scale is alt / f)
     # Integrity checks.
-    scale_tol: float = 0.08  # |s_est / s_baro - 1|
+    scale_tol: float = 0.08  # |s_est / s_baro - 1|, with the height above the ground known
+    #: ... widened by this many of the height's standard deviations (match's ``alt_sigma_m``, from
+    #: streetnavd.core.ground_height): over hills the baro scale is only as good as that height.
+    scale_sigma_gate: float = 3.0
     # Also correlate at the baro scale when Eq. 3 is this far from it and its own peak is weak.
     second_scale_above: float = 0.02
     #: Calibrated on both a simulated and a real map gap, every gate open: tools/calibrate_gates.py
@@ -299,6 +302,7 @@ class FrameAlignment:
     borders: BorderResult | None = None
     h_lvl: np.ndarray | None = None
     gsd_baro: float = float("nan")
+    scale_tol: float = float("nan")  # |s / s_baro - 1| admitted (LandmarkConfig.scale_tol, widened)
     d_n: float = float("nan")  # waypoint minus predicted position, north (m)
     d_e: float = float("nan")
     radius_m: float = float("nan")  # search window radius
@@ -329,6 +333,7 @@ class _Window:
     r_px: int  # search radius, template px
     fill: float  # grey level given to what lies outside the frame
     gsd_baro: float  # the baro's ground scale, m per level-view px
+    scale_tol: float  # |s / gsd_baro - 1| admitted
     smooth: np.ndarray | None = None  # the frame pre-smoothed for half-resolution trials (once per frame)
 
 
@@ -405,7 +410,7 @@ class LandmarkMatcher:
     # ------------------------------------------------------------------------------------------
 
     def _prepare(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
-                 predicted_cov_ne_m2) -> FrameAlignment:
+                 predicted_cov_ne_m2, alt_sigma_m: float = 0.0) -> FrameAlignment:
         """Step 1: level the frame, place the prediction in it, check the template is in view."""
         cam, cfg = self.camera, self.config
         require_grey_frame(image, cam)
@@ -422,6 +427,7 @@ class LandmarkMatcher:
         cx, cy = cam.cx_px, cam.cy_px
         gsd_baro = alt_m / cam.fx_px
         fa.gsd_baro = gsd_baro
+        fa.scale_tol = math.hypot(cfg.scale_tol, cfg.scale_sigma_gate * max(0.0, alt_sigma_m) / alt_m)
         fa.h_lvl = h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
         valid_poly = frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px)
 
@@ -454,7 +460,11 @@ class LandmarkMatcher:
         mask = self._border_mask(roi.shape, fa.valid_poly, band.corners, x0, y0)
         shift_off = float(band.normal @ np.array([x0, y0]))
         offs = (band.offsets_px[0] - shift_off, band.offsets_px[1] - shift_off)
-        borders = extract_borders(roi, cfg.borders, direction_hint_rad=band.direction_rad,
+        # Kerbs at a width off the hint by what the height's uncertainty allows (and the usual tolerance).
+        b_cfg = cfg.borders
+        if fa.scale_tol > cfg.scale_tol:
+            b_cfg = dataclasses.replace(b_cfg, width_tol=b_cfg.width_tol + fa.scale_tol - cfg.scale_tol)
+        borders = extract_borders(roi, b_cfg, direction_hint_rad=band.direction_rad,
                                   width_hint_px=self.street_width_m / fa.gsd_baro,
                                   street_polarity=self.model.borders.polarity, expected_offsets_px=offs,
                                   offset_tol_px=band.offset_tol_px, mask=mask)
@@ -526,6 +536,7 @@ class LandmarkMatcher:
         predicted_north_m: float,
         predicted_east_m: float,
         predicted_cov_ne_m2: np.ndarray,
+        alt_sigma_m: float = 0.0,
     ) -> LandmarkFix:
         """One frame -> a vetted fix or a named rejection (see the module docstring).
 
@@ -537,10 +548,11 @@ class LandmarkMatcher:
         ``reuse_max_frames`` frames old. Every frame still passes all correlation checks. The
         prediction may be the raw AHRS yaw or an estimator's heading that already applies the fixes'
         yaw: when they differ the correlation picks (see ``reuse_second_yaw_above_rad``). Call
-        :meth:`reset` when a new approach to the landmark starts.
+        :meth:`reset` when a new approach to the landmark starts. ``alt_sigma_m``: how well
+        ``alt_m`` (the height above the ground) is known; the scale checks widen with it.
         """
         fix = self._match(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
-                          predicted_east_m, predicted_cov_ne_m2)
+                          predicted_east_m, predicted_cov_ne_m2, alt_sigma_m)
         yaw_aligned = fix.yaw_rad
         if fix.aligned_by in ("prediction", "heading_search"):
             if not fix.accepted and fix.reason in (OUTSIDE_SEARCH_WINDOW, PEAK_WEAK):
@@ -561,10 +573,10 @@ class LandmarkMatcher:
         return fix
 
     def _match(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
-               predicted_cov_ne_m2) -> LandmarkFix:
+               predicted_cov_ne_m2, alt_sigma_m: float = 0.0) -> LandmarkFix:
         """One frame through the pipeline of paper section 5.2, one method per step."""
         fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,  # predict, level
-                           predicted_east_m, predicted_cov_ne_m2)
+                           predicted_east_m, predicted_cov_ne_m2, alt_sigma_m)
         if fa.reason is not None:
             return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m)
         start = self._start_alignment(fa, yaw_rad_predicted)  # borders + Eq. 3 (or the last fix's alignment)
@@ -613,7 +625,7 @@ class LandmarkMatcher:
         info = {"psi_borders_rad": psi, "scale_m_px": s_est, "width_px": fa.alignment.width_px,
                 "alt_from_borders_m": s_est * f, "alt_from_scale_m": s_est * f, "search_radius_m": fa.radius_m,
                 "borders": fa.borders, "aligned_by": "borders"}
-        if abs(s_est / fa.gsd_baro - 1.0) > cfg.scale_tol:
+        if abs(s_est / fa.gsd_baro - 1.0) > fa.scale_tol:
             return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **info)
         return _Start(psi, s_est, False, info)
 
@@ -626,7 +638,7 @@ class LandmarkMatcher:
         """
         cfg, info = self.config, start.info
         win = _Window(fa.image, fa.h_lvl, np.array([fa.d_e, -fa.d_n]) / self.gsd_t,
-                      math.ceil(fa.radius_m / self.gsd_t), float(cv2.mean(fa.image)[0]), fa.gsd_baro)
+                      math.ceil(fa.radius_m / self.gsd_t), float(cv2.mean(fa.image)[0]), fa.gsd_baro, fa.scale_tol)
         psi = start.psi
         if info["aligned_by"] == "prediction" and cfg.prediction_yaw_search_rad > 0:
             psi, searched = self._search_heading(win, psi, start.s_est)
@@ -715,7 +727,7 @@ class LandmarkMatcher:
                 # Where is ambiguous, which way is not: the rotation the correlation settles on at
                 # the best peak is the heading (the look-alike place has the same street directions).
                 ok = (score_r >= cfg.heading_only_min_score
-                      and abs(s_r / win.gsd_baro - 1.0) <= cfg.scale_tol)
+                      and abs(s_r / win.gsd_baro - 1.0) <= win.scale_tol)
                 return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi_r if ok else psi, heading_only=ok,
                                    score=score_r, second_score=scores["second_score"], **info)
             psi, s_est, centre_nu, score = refined
@@ -734,7 +746,7 @@ class LandmarkMatcher:
         if scores["score"] < cfg.min_score:
             return LandmarkFix(False, PEAK_WEAK, yaw_rad=psi, **scores, **info)
         info["alt_from_scale_m"] = s_est * f
-        if abs(s_est / fa.gsd_baro - 1.0) > cfg.scale_tol:  # the correlation's scale disagrees with the baro
+        if abs(s_est / fa.gsd_baro - 1.0) > fa.scale_tol:  # the correlation's scale disagrees with the baro
             return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **scores, **info)
         north, east, r_fix = self._position(ranked.centre_nu, alt_m)
         innov = np.array([north - predicted_north_m, east - predicted_east_m])

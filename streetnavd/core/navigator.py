@@ -20,6 +20,7 @@ import numpy as np
 
 from streetnavd.core.estimator import VEHICLE_VELOCITY_TAU_S, EstimatorConfig, PositionEstimator
 from streetnavd.core.geometry import CameraModel, wrap_angle_rad
+from streetnavd.core.ground_height import GroundHeightConfig, GroundHeightFilter
 from streetnavd.core.guidance import (
     GuidanceParams,
     Setpoint,
@@ -65,9 +66,12 @@ class NavConfig:
     #: in view measure the heading (streetnavd.core.street_heading); this share per measurement.
     street_heading: bool = True
     street_heading_gain: float = 0.1
-    #: (Their width, known from the map, also gives the height above that street; learning the
-    #: baro offset from it at 0.05 per frame made the 20-seed evaluation worse, rms median 0.82 ->
-    #: 0.88 m, with map widths good to 1.5 %: not done.)
+    #: Their width, known from the map, also gives the height above that street (the paper's
+    #: image scale from the known street width, away from any landmark), fused with the baro by
+    #: streetnavd.core.ground_height. (Learnt at a fixed 0.05 per frame, before that filter, it
+    #: made the 20-seed evaluation worse on the gentle default relief: rms median 0.82 -> 0.88 m.)
+    street_height: bool = True
+    ground_height: GroundHeightConfig = field(default_factory=GroundHeightConfig)
     #: How a waypoint is passed: "thr2" (the paper: d < thr2, closed loop) or "closest_approach"
     #: (replay of a recorded flight, whose aircraft flew its own path: passed when d, having come
     #: within thr1, grows again by ``pass_hysteresis_m``).
@@ -107,7 +111,7 @@ class NavResult:
     waypoint_index: int  # index of the waypoint being flown to (len(waypoints) when complete)
     north_m: float
     east_m: float
-    down_m: float
+    down_m: float  # NED, of the origin: the baro height (the autopilot's, what altitude_m holds)
     yaw_rad: float
     cov_ne_m2: np.ndarray
     reported_north_m: float  # the continuous estimate for the autopilot
@@ -126,6 +130,9 @@ class NavResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     #: The estimate's horizontal velocity (NED, m/s; VO's, smoothed) or None: ODOMETRY carries it.
     velocity_ne_m_s: tuple[float, float] | None = None
+    #: The height above the ground under the camera (m): the baro corrected by the image scale
+    #: (streetnavd.core.ground_height); what VO and the landmark search are scaled by.
+    height_above_ground_m: float = math.nan
 
 
 @dataclass
@@ -210,6 +217,8 @@ class Navigator:
         self.guidance = GuidanceParams(cruise_speed_m_s=g.cruise_speed_m_s, min_speed_m_s=g.min_speed_m_s,
                                        thr1_m=g.thr1_m, thr2_m=g.thr2_m)
         self.estimator = PositionEstimator(mission.start_north_m, mission.start_east_m, self.config.estimator)
+        self.ground = GroundHeightFilter(self.config.ground_height)
+        self._ground_last: tuple[float, float, float] | None = None  # (t_s, north_m, east_m) of its last predict
         if vo is None:
             vo = VisualOdometry(camera)
         self.vo = vo
@@ -277,6 +286,7 @@ class Navigator:
         self._correct_attitude(frame)
         # Mode 1, on every frame: visual odometry carries the estimate between fixes.
         vo, health = self._odometry(frame)
+        self._ground_predict(frame)
         # After the last waypoint the vehicle hovers over it, and keeps matching its landmark.
         target = min(self.waypoint_index, len(self.mission.waypoints) - 1)
         # Mode 2 within thr1 of a landmark waypoint (or over the take-off point): an absolute fix.
@@ -295,7 +305,15 @@ class Navigator:
         """The AHRS yaw and the baro height with the offsets learnt so far."""
         est = self.estimator
         frame.yaw_rad = frame.yaw_ahrs_rad + est.yaw_offset_rad
-        frame.alt_m = frame.alt_baro_m + est.baro_offset_m
+        frame.alt_m = self.ground.height_above_ground_m(frame.alt_baro_m)
+
+    def _ground_predict(self, frame: _Frame) -> None:
+        """The ground under the vehicle may have changed with the distance flown since the last frame."""
+        est = self.estimator
+        if self._ground_last is not None:
+            t0, n0, e0 = self._ground_last
+            self.ground.predict(math.hypot(est.north_m - n0, est.east_m - e0), frame.t_s - t0)
+        self._ground_last = (frame.t_s, est.north_m, est.east_m)
 
     def _odometry(self, frame: _Frame) -> tuple[VoResult, str]:
         """VO's increment moves the estimate; without one, dead reckoning. Returns (VO result, health)."""
@@ -364,16 +382,29 @@ class Navigator:
         result reports the heading the frame was processed with).
         """
         at_start = lm.mode == MODE_LANDMARK and self.waypoint_index == 0 and not lm.fix_applied
-        if not ((lm.mode == MODE_VO or at_start) and self._street_meter is not None and self.config.learn_yaw
-                and self._street_meter.due()):
+        heading = (lm.mode == MODE_VO or at_start) and self.config.learn_yaw
+        # Near a landmark that gave no fix this frame the kerbs still measure the height (not the
+        # heading: the landmark's own alignment does that).
+        height = (self.config.street_height and self.config.learn_altitude
+                  and (lm.mode == MODE_VO or not lm.fix_applied))
+        if not ((heading or height) and self._street_meter is not None and self._street_meter.due()):
             return
         est = self.estimator
         sh = self._street_meter.measure(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
-                                        est.north_m, est.east_m, est.sigma_m)
+                                        est.north_m, est.east_m, est.sigma_m, self.ground.sigma_m)
         frame.diag["street_heading"] = sh.street if sh.ok else sh.reason
-        if sh.ok:
+        if sh.ok and height:
+            self._street_height(frame, sh.height_from_width_m)
+        if sh.ok and heading:
             self._learn_heading(sh.yaw_rad, frame.yaw_ahrs_rad, self.config.street_heading_gain)
             self.health.street_heading_frames += 1
+
+    def _street_height(self, frame: _Frame, height_m: float) -> None:
+        """A street's kerbs (mapped, or a landmark's found by Eq. 3) measured the height above it."""
+        h = self.ground.measure_street(height_m, frame.alt_baro_m)
+        frame.diag["street_height_m"] = round(height_m, 3)
+        if h is not None:
+            frame.diag["street_height_accepted"] = h.accepted
 
     def _advance(self, frame: _Frame, target: int, d_m: float) -> tuple[str | None, bool]:
         """Pass the waypoint when reached (thr2 or its capture line), unless the vehicle is to wait
@@ -413,12 +444,12 @@ class Navigator:
             # Flying on a dead-reckoned estimate would be flying blind: stop and hold (altitude
             # and yaw kept) until VO or a fix returns; the daemon may act on a long outage. Near a
             # landmark the fixes alone carry the position, and the flight goes on.
-            sp = hold_over(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m, est.north_m, est.east_m,
+            sp = hold_over(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m, est.north_m, est.east_m,
                            self._last_yaw, self.guidance)
             setpoint = Setpoint(0.0, 0.0, sp.vd_m_s, sp.yaw_rad)
         elif self.complete or waiting:
             wp = self.mission.waypoints[target]
-            sp = hold_over(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m, wp.north_m, wp.east_m,
+            sp = hold_over(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m, wp.north_m, wp.east_m,
                            self._last_yaw, self.guidance)
             vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
             setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad)
@@ -440,7 +471,7 @@ class Navigator:
         # orbits the waypoint (yawing through 360 deg, which also starves VO). Replay flies no
         # guidance, so there it does not matter.
         stop_there = last or (self.config.brake_at_waypoints and self.config.advance == "thr2")
-        sp = velocity_to_waypoint(est.north_m, est.east_m, frame.alt_m, self.mission.altitude_m,
+        sp = velocity_to_waypoint(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m,
                                   wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
         # Velocities are in the estimate's NED frame (the one the autopilot's position comes
         # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
@@ -456,12 +487,13 @@ class Navigator:
         rep = est.reported_ne()
         return NavResult(
             t_s=frame.t_s, mode=lm.mode, waypoint_index=self.waypoint_index,
-            north_m=est.north_m, east_m=est.east_m, down_m=-frame.alt_m, yaw_rad=frame.yaw_rad,
+            north_m=est.north_m, east_m=est.east_m, down_m=-frame.alt_baro_m, yaw_rad=frame.yaw_rad,
             cov_ne_m2=est.cov_m2.copy(), reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
             setpoint=setpoint, fix_applied=lm.fix_applied, mission_complete=self.complete,
             vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=lm.fix_reason, passed_waypoint=passed, health=health,
             flying=frame.fly, diagnostics=frame.diag,
             velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
+            height_above_ground_m=frame.alt_m,
         )
 
     def _vo_health(self, vo: VoResult, t_s: float) -> str:
@@ -580,7 +612,7 @@ class Navigator:
         est = self.estimator
         stats.attempts += 1
         fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
-                            est.north_m, est.east_m, est.fix_prediction_cov_m2)
+                            est.north_m, est.east_m, est.fix_prediction_cov_m2, self.ground.sigma_m)
         frame.diag["fix_score"] = fix.score
         if not fix.accepted:
             self._rejected_fix(frame, fix, stats, widen)
@@ -592,8 +624,10 @@ class Navigator:
         if math.isfinite(fix.yaw_rad):  # NaN: the heading was not measured (aligned by the prediction)
             self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad)
         if self.config.learn_altitude and math.isfinite(fix.alt_from_scale_m):
-            est.learn_altitude(fix.alt_from_scale_m, frame.alt_baro_m)
+            self.ground.measure(fix.alt_from_scale_m, frame.alt_baro_m, "fix")
         frame.diag["fix_north_m"], frame.diag["fix_east_m"] = fix.north_m, fix.east_m
+        frame.diag["fix_alt_from_scale_m"] = fix.alt_from_scale_m
+        frame.diag["fix_landmark_ne"] = matcher.waypoint_ne
         self._correct_attitude(frame)
         return True, None
 
@@ -601,6 +635,10 @@ class Navigator:
         """Count the rejection, widen the search after a miss, learn the heading of an ambiguous peak."""
         est = self.estimator
         stats.rejected[fix.reason] = stats.rejected.get(fix.reason, 0) + 1
+        if (fix.aligned_by == "borders" and math.isfinite(fix.alt_from_borders_m) and self.config.street_height
+                and self.config.learn_altitude):
+            # Eq. 3 found the landmark street's kerbs: their scale is a height, whatever the correlation said.
+            self._street_height(frame, fix.alt_from_borders_m)
         if widen and fix.reason in WIDEN_ON:
             est.widen_search()
         if fix.heading_only:

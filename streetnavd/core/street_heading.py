@@ -9,7 +9,9 @@ landmarks and drifts by tenths of a degree per keyframe (the ground is not flat,
 ground); at 100 m a degree over a 100 m leg is 1.7 m across the track. This measurement has no
 drift: a kerb's direction is good to about 0.1 deg (tests/unit/test_borders_rendered.py).
 
-It gives the heading only, not the position: which of the parallel kerbs of a grid is seen is
+The kerbs' distance apart, against the map's width, is also the image scale there: the height
+above that street (``height_from_width_m``, fused with the baro by
+streetnavd.core.ground_height). It gives no position: which of the parallel kerbs of a grid is seen is
 left to the landmark fixes. The street map is optional (mission ``streets``); a street the map
 does not hold, or kerbs that disagree with every mapped street near the estimate by more than
 the gate, give no measurement.
@@ -18,7 +20,7 @@ the gate, give no measurement.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -60,6 +62,9 @@ class StreetHeadingConfig:
     #: Two mapped segments closer than this in direction and in relative width are one candidate.
     same_direction_rad: float = math.radians(1.0)
     same_width_ratio: float = 0.1
+    #: The width gate (BorderConfig.width_tol) widens by this many of the height's standard
+    #: deviations (measure's ``alt_sigma_m``) relative to the height.
+    width_sigma_gate: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,8 @@ class StreetHeading:
     yaw_rad: float = float("nan")  # the vehicle heading the kerbs imply
     street: str | None = None
     residual_rad: float = float("nan")  # measured minus predicted heading
+    #: The height above the street from its kerbs' distance apart and the map's width (m).
+    height_from_width_m: float = float("nan")
 
 
 class StreetHeadingMeter:
@@ -89,7 +96,8 @@ class StreetHeadingMeter:
         return (self._frames - 1) % max(1, self.config.every_n_frames) == 0
 
     def measure(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad_predicted: float,
-                alt_m: float, north_m: float, east_m: float, sigma_m: float) -> StreetHeading:
+                alt_m: float, north_m: float, east_m: float, sigma_m: float,
+                alt_sigma_m: float = 0.0) -> StreetHeading:
         cam, cfg = self.camera, self.config
         if not (alt_m > cfg.min_alt_m and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
                 and math.isfinite(east_m)):
@@ -105,6 +113,8 @@ class StreetHeadingMeter:
         mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),
                                     cfg.frame_edge_mask_px)
         reason = NO_BORDERS
+        width_tol = cfg.borders.width_tol + cfg.width_sigma_gate * max(0.0, alt_sigma_m) / alt_m
+        b_cfg = cfg.borders if width_tol == cfg.borders.width_tol else replace(cfg.borders, width_tol=width_tol)
         for seg in cands[: cfg.max_candidates]:
             # Eq. 3 read backwards: a street of azimuth a runs at image angle a - yaw - 90 deg.
             theta = (seg.azimuth_rad - yaw_rad_predicted - math.pi / 2) % math.pi
@@ -115,12 +125,12 @@ class StreetHeadingMeter:
             c = float(n_f @ on_centre)
             half_w = 0.5 * seg.width_m / gsd
             tol = (3.0 * sigma_m + cfg.offset_margin_m) / gsd
-            borders = extract_borders(level, cfg.borders, direction_hint_rad=theta,
+            borders = extract_borders(level, b_cfg, direction_hint_rad=theta,
                                       width_hint_px=seg.width_m / gsd, street_polarity=1,
                                       expected_offsets_px=(c - half_w, c + half_w), offset_tol_px=tol, mask=mask)
             if not borders.ok:
                 continue
-            if abs(borders.width_px * gsd / seg.width_m - 1.0) > cfg.borders.width_tol:
+            if abs(borders.width_px * gsd / seg.width_m - 1.0) > width_tol:
                 reason = WIDTH_MISMATCH
                 continue
             # Eq. 3: the border slope against the street's azimuth is the heading, modulo pi.
@@ -129,7 +139,7 @@ class StreetHeadingMeter:
             if abs(residual) > cfg.gate_rad:
                 reason = OUTSIDE_GATE
                 continue
-            return StreetHeading(True, None, yaw, seg.name, residual)
+            return StreetHeading(True, None, yaw, seg.name, residual, seg.width_m * cam.fx_px / borders.width_px)
         return StreetHeading(False, reason)
 
     def _candidates(self, segs: list[StreetSegment]) -> list[StreetSegment]:

@@ -41,7 +41,7 @@ from streetnavd.sim.lens import (
 )
 from streetnavd.sim.render import Renderer, SensorEffects
 from streetnavd.sim.scenarios import Scenario
-from streetnavd.sim.terrain import terrain_for
+from streetnavd.sim.terrain import relief_for, terrain_for
 from streetnavd.sim.vehicle_wind import WindConfig
 
 log = get_logger("streetnavd.sim")
@@ -75,6 +75,10 @@ class SimOptions:
     #: Ground relief under the city (streetnavd.sim.terrain): the baro height is not the height
     #: above the ground. False: flat ground.
     terrain: bool = True
+    #: A city on hills (``sim --terrain-relief-m``, streetnavd.sim.terrain.relief_for): the ground
+    #: reaches this many metres above or below the take-off point, with a few steps. None: the
+    #: default gentle relief (2.5 m standard deviation).
+    terrain_relief_m: float | None = None
     motion_blur: bool = True
     start_align_sigma_deg: float = 1.5
     #: The camera renders with a model slightly off the calibrated one the navigator is given
@@ -175,8 +179,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
     effects = SensorEffects(motion_blur=opts.motion_blur)
-    m = scenario.mission
-    terrain = terrain_for(scenario.world.config.seed, (m.start_north_m, m.start_east_m)) if opts.terrain else None
+    terrain = _terrain(scenario, opts)
     renderer = Renderer(scenario.world, lens, effects=effects, seed=opts.seed + 101, terrain=terrain)
 
     def truth():
@@ -251,7 +254,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                        fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp),
                                        cov_ne_m2=(float(r.cov_ne_m2[0, 0]), float(r.cov_ne_m2[0, 1]),
                                                   float(r.cov_ne_m2[1, 1])),
-                                       sent=link.last_estimate_sent))
+                                       sent=link.last_estimate_sent,
+                                       **_ground_truth(r, pose_exp, terrain)))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
                     if r.passed_waypoint:
                         passed.append(r.passed_waypoint)
@@ -320,7 +324,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         autopilot={k: v for k, v in ap.counters().items() if v},
         signing=_signing_report(opts.signing_key, link, ap),
         learnt_yaw_offset_deg=round(math.degrees(nav.estimator.yaw_offset_rad), 3),
-        learnt_baro_offset_m=round(nav.estimator.baro_offset_m, 3),
+        learnt_baro_offset_m=round(nav.ground.offset_m, 3),
+        ground_height=nav.ground.report(),
         learnt_vo_scale_error=round(nav.estimator.vo_scale_error, 5),
         camera_calibration_error=calibration_error_report(camera, lens),
         lens_distortion=opts.lens_distortion,
@@ -337,6 +342,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         dynamics=opts.dynamics,
         map_gap=scenario.map_gap,
         compass_bias_deg=opts.compass_bias_deg,
+        **_terrain_report(scenario, opts, terrain),
         estimate_message=opts.estimate_message,
         estimate_error_floor_m=link.estimate_error_floor_m,
         # The camera's true tilt over the mission's frames: what the navigator was right at.
@@ -355,6 +361,52 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     # The path flown over the planned route: loops and orbits show here first.
     result.report["path_ratio"] = round(flown / mission.path_length_m, 3) if flown and mission.path_length_m else None
     return result
+
+
+def _terrain(scenario: Scenario, opts: SimOptions):
+    """The ground under the city: the default gentle relief, a city on hills, or flat (None)."""
+    if not opts.terrain:
+        return None
+    m, seed = scenario.mission, scenario.world.config.seed
+    start = (m.start_north_m, m.start_east_m)
+    if opts.terrain_relief_m is None:
+        return terrain_for(seed, start)
+    return relief_for(seed, start, opts.terrain_relief_m, _mission_box(m))
+
+
+#: The city on hills reaches its relief within this margin (m) of the mission's waypoints.
+RELIEF_MARGIN_M = 50.0
+
+
+def _mission_box(mission) -> tuple[float, float, float, float]:
+    """North min/max, east min/max of the start and waypoints, widened by RELIEF_MARGIN_M."""
+    n = [mission.start_north_m] + [w.north_m for w in mission.waypoints]
+    e = [mission.start_east_m] + [w.east_m for w in mission.waypoints]
+    return (min(n) - RELIEF_MARGIN_M, max(n) + RELIEF_MARGIN_M, min(e) - RELIEF_MARGIN_M, max(e) + RELIEF_MARGIN_M)
+
+
+def _terrain_report(scenario: Scenario, opts: SimOptions, terrain) -> dict:
+    """Report keys terrain_relief_m (the ground's largest height above or below the take-off point
+    within RELIEF_MARGIN_M of the mission, as built) and terrain (which relief)."""
+    if terrain is None:
+        return {"terrain_relief_m": 0.0, "terrain": "flat"}
+    n0, n1, e0, e1 = _mission_box(scenario.mission)
+    nn, ee = np.meshgrid(np.arange(n0, n1 + 1e-9, 10.0), np.arange(e0, e1 + 1e-9, 10.0))
+    top = float(np.abs(terrain.height_m(nn, ee)).max())
+    return {"terrain_relief_m": round(top, 2), "terrain": "default" if opts.terrain_relief_m is None else "hills"}
+
+
+def _ground_truth(r, pose, terrain) -> dict:
+    """FrameRecord's height-above-ground fields: the navigator's and the fix's against truth."""
+    def ground_m(north_m: float, east_m: float) -> float:
+        return 0.0 if terrain is None else float(terrain.height_m(north_m, east_m))
+
+    out = {"agl_est_m": r.height_above_ground_m, "agl_true_m": -pose.down_m - ground_m(pose.north_m, pose.east_m)}
+    d = r.diagnostics
+    if r.fix_applied and d.get("fix_alt_from_scale_m") is not None and math.isfinite(d["fix_alt_from_scale_m"]):
+        out["fix_agl_m"] = float(d["fix_alt_from_scale_m"])
+        out["fix_agl_true_m"] = -pose.down_m - ground_m(*d["fix_landmark_ne"])
+    return out
 
 
 def _dist_to_wp(mission, name: str, pose) -> float:

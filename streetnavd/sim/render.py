@@ -113,24 +113,32 @@ class Renderer:
 
     #: Samples per image side of the relief under the footprint (it is smooth: hills of ~150 m).
     RELIEF_GRID = 9
+    #: With steps in the ground (sim --terrain-relief-m): samples finer than a step's 2 m width at
+    #: 100 m, and a second fixed-point step (slopes of 10-60 % leave more than a few percent).
+    RELIEF_GRID_STEPS = 33
 
     def _on_relief(self, pose: Pose, a_col, a_row, col_ground, row_ground) -> tuple[np.ndarray, np.ndarray]:
         """Move each ray's ground point onto the relief (``pose`` is already at its height above
         the ground under the nadir): where the ground is ``dh`` higher than under the nadir the
         ray meets it ``dh`` earlier, so a footprint on a slope is seen as a slope, not as a flat
-        ground at the nadir's height. One fixed-point step: the slope is a few percent, so the
-        step left is a few percent of ``dh``."""
+        ground at the nadir's height. One fixed-point step on a smooth relief: the slope is a few
+        percent, so the step left is a few percent of ``dh``; two where the ground has steps."""
         raster = self.world.raster
-        g = self.RELIEF_GRID
+        steps = bool(getattr(self.terrain, "has_steps", False))
+        g = self.RELIEF_GRID_STEPS if steps else self.RELIEF_GRID
         h, w = col_ground.shape
-        cs = cv2.resize(col_ground, (g, g), interpolation=cv2.INTER_AREA)
-        rs = cv2.resize(row_ground, (g, g), interpolation=cv2.INTER_AREA)
-        north, east = raster.to_ned(cs, rs)
-        dh = self.terrain.height_m(north, east) - self.terrain.height_m(pose.north_m, pose.east_m)
-        dh = np.broadcast_to(np.asarray(dh, np.float32), (g, g)).copy()
-        dh_px = cv2.resize(dh, (w, h), interpolation=cv2.INTER_LINEAR)
-        cols = cv2.subtract(col_ground, cv2.multiply(a_col, dh_px))
-        return cols, cv2.subtract(row_ground, cv2.multiply(a_row, dh_px))
+        cols, rows = col_ground, row_ground
+        h0 = self.terrain.height_m(pose.north_m, pose.east_m)
+        for _ in range(2 if steps else 1):
+            cs = cv2.resize(cols, (g, g), interpolation=cv2.INTER_AREA)
+            rs = cv2.resize(rows, (g, g), interpolation=cv2.INTER_AREA)
+            north, east = raster.to_ned(cs, rs)
+            dh = self.terrain.height_m(north, east) - h0
+            dh = np.broadcast_to(np.asarray(dh, np.float32), (g, g)).copy()
+            dh_px = cv2.resize(dh, (w, h), interpolation=cv2.INTER_LINEAR)
+            cols = cv2.subtract(col_ground, cv2.multiply(a_col, dh_px))
+            rows = cv2.subtract(row_ground, cv2.multiply(a_row, dh_px))
+        return cols, rows
 
     def _sample_dm(self, a_col, a_row, col_ground, row_ground, z_m) -> np.ndarray:
         """Height map (decimetres) where each ray crosses the plane at height ``z_m`` (scalar or per pixel)."""

@@ -57,13 +57,11 @@ def test_reported_estimate_blends_a_jump_over_time():
     assert est.position_ne[0] == pytest.approx(0.0, abs=0.01)
 
 
-def test_yaw_and_baro_offsets_converge_to_the_truth():
+def test_the_yaw_offset_converges_to_the_truth():
     est = PositionEstimator(0.0, 0.0)
-    for _ in range(30):  # gains 0.3 and 0.2: 30 fixes leave under 1 % of the offsets
+    for _ in range(30):  # gain 0.3: 30 fixes leave under 1 % of the offset
         est.learn_yaw(measured_yaw_rad=1.0 + math.radians(4.0), ahrs_yaw_rad=1.0)
-        est.learn_altitude(alt_from_scale_m=100.0, baro_alt_m=101.5)
     assert math.degrees(est.yaw_offset_rad) == pytest.approx(4.0, abs=0.01)
-    assert est.baro_offset_m == pytest.approx(-1.5, abs=0.01)
 
 
 def test_dead_reckoning_on_the_command_follows_a_stop_ramp_as_the_vehicle_flies_it():
