@@ -116,6 +116,7 @@ class LandmarkConfig:
     #: ... widened by this many of the height's standard deviations (match's ``alt_sigma_m``, from
     #: streetnavd.core.ground_height): over hills the baro scale is only as good as that height.
     scale_sigma_gate: float = 3.0
+    max_scale_tol: float = 0.25  # however uncertain the height: a scale further off is no match
     # Also correlate at the baro scale when Eq. 3 is this far from it and its own peak is weak.
     second_scale_above: float = 0.02
     #: Calibrated on both a simulated and a real map gap, every gate open: tools/calibrate_gates.py
@@ -427,7 +428,8 @@ class LandmarkMatcher:
         cx, cy = cam.cx_px, cam.cy_px
         gsd_baro = alt_m / cam.fx_px
         fa.gsd_baro = gsd_baro
-        fa.scale_tol = math.hypot(cfg.scale_tol, cfg.scale_sigma_gate * max(0.0, alt_sigma_m) / alt_m)
+        fa.scale_tol = min(cfg.max_scale_tol,
+                           math.hypot(cfg.scale_tol, cfg.scale_sigma_gate * max(0.0, alt_sigma_m) / alt_m))
         fa.h_lvl = h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
         valid_poly = frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px)
 

@@ -65,6 +65,7 @@ class StreetHeadingConfig:
     #: The width gate (BorderConfig.width_tol) widens by this many of the height's standard
     #: deviations (measure's ``alt_sigma_m``) relative to the height.
     width_sigma_gate: float = 3.0
+    max_width_tol: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ class StreetHeadingMeter:
         mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),
                                     cfg.frame_edge_mask_px)
         reason = NO_BORDERS
-        width_tol = cfg.borders.width_tol + cfg.width_sigma_gate * max(0.0, alt_sigma_m) / alt_m
+        width_tol = min(cfg.max_width_tol, cfg.borders.width_tol + cfg.width_sigma_gate * max(0.0, alt_sigma_m) / alt_m)
         b_cfg = cfg.borders if width_tol == cfg.borders.width_tol else replace(cfg.borders, width_tol=width_tol)
         for seg in cands[: cfg.max_candidates]:
             # Eq. 3 read backwards: a street of azimuth a runs at image angle a - yaw - 90 deg.

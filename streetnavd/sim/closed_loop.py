@@ -357,6 +357,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera_latency_mismatch=core.latency_mismatch,
         yaw_source=core.yaw_source.report(),
     )
+    _focal_share(result.report, ev, camera, lens)
     flown = result.report.get("path_length_m")
     # The path flown over the planned route: loops and orbits show here first.
     result.report["path_ratio"] = round(flown / mission.path_length_m, 3) if flown and mission.path_length_m else None
@@ -394,6 +395,16 @@ def _terrain_report(scenario: Scenario, opts: SimOptions, terrain) -> dict:
     nn, ee = np.meshgrid(np.arange(n0, n1 + 1e-9, 10.0), np.arange(e0, e1 + 1e-9, 10.0))
     top = float(np.abs(terrain.height_m(nn, ee)).max())
     return {"terrain_relief_m": round(top, 2), "terrain": "default" if opts.terrain_relief_m is None else "hills"}
+
+
+def _focal_share(report: dict, ev: Evaluator, nominal: CameraModel, true: CameraModel) -> None:
+    """How much of the fixes' height error is the camera's focal-length error (simulator truth):
+    a scale gives f_model * s = the true height * f_model / f_true, whatever the matcher does."""
+    fixes = (report.get("height_above_ground") or {}).get("fixes")
+    heights = [r.fix_agl_true_m for r in ev.records if r.fix_agl_m is not None and r.fix_agl_true_m is not None]
+    if fixes and heights:
+        ratio = nominal.fx_px / true.fx_px - 1.0
+        fixes["focal_length_share_mean_m"] = round(float(np.mean(heights)) * ratio, 4)
 
 
 def _ground_truth(r, pose, terrain) -> dict:

@@ -41,6 +41,8 @@ class _Fix:
     score: float = 0.9
     heading_only: bool = False
     common_var_m2: float = 0.0  # LandmarkFix: the part of cov_ne_m2 the fixes share
+    aligned_by: str | None = None  # LandmarkFix: "borders" when Eq. 3 measured the kerbs (and their scale)
+    alt_from_borders_m: float = float("nan")
 
 
 class World:
@@ -78,8 +80,9 @@ class FakeVo:
 class FakeMatcher:
     def __init__(self, world: World, wp: Waypoint, rng: np.random.Generator, blind: bool = False):
         self.w, self.wp, self.rng, self.blind = world, wp, rng, blind
+        self.waypoint_ne = (wp.north_m, wp.east_m)
 
-    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov):
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0):
         if self.blind:
             return _Fix(False, reason="no_borders")
         if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
@@ -102,7 +105,7 @@ class AmbiguousMatcher(FakeMatcher):
         super().__init__(*args, **kw)
         self.yaw_error_rad = math.radians(yaw_error_deg)
 
-    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov):
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0):
         if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
             return _Fix(False, reason="outside_search_window")
         return _Fix(False, reason="peak_not_unique", heading_only=True,
