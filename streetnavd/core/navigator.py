@@ -312,7 +312,7 @@ class Navigator:
         est = self.estimator
         if self._ground_last is not None:
             t0, n0, e0 = self._ground_last
-            self.ground.predict(est.north_m - n0, est.east_m - e0, frame.t_s - t0)
+            self.ground.predict(math.hypot(est.north_m - n0, est.east_m - e0), frame.t_s - t0)
         self._ground_last = (frame.t_s, est.north_m, est.east_m)
 
     def _odometry(self, frame: _Frame) -> tuple[VoResult, str]:
@@ -624,9 +624,7 @@ class Navigator:
         if math.isfinite(fix.yaw_rad):  # NaN: the heading was not measured (aligned by the prediction)
             self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad)
         if self.config.learn_altitude and math.isfinite(fix.alt_from_scale_m):
-            # The scale is the landmark's ground's, where the waypoint is from the vehicle.
-            self.ground.measure(fix.alt_from_scale_m, frame.alt_baro_m, "fix",
-                                at_ne_m=(matcher.waypoint_ne[0] - fix.north_m, matcher.waypoint_ne[1] - fix.east_m))
+            self.ground.measure(fix.alt_from_scale_m, frame.alt_baro_m, "fix")
         frame.diag["fix_north_m"], frame.diag["fix_east_m"] = fix.north_m, fix.east_m
         frame.diag["fix_alt_from_scale_m"] = fix.alt_from_scale_m
         frame.diag["fix_landmark_ne"] = matcher.waypoint_ne

@@ -4,6 +4,8 @@ scale (landmark fixes, mapped streets' kerbs) and flies the mission on it."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -23,7 +25,7 @@ def test_the_route_crosses_real_relief(paper):
     m = paper.mission
     t = relief_for(0, (m.start_north_m, m.start_east_m), 20.0, _mission_box(m))
     pts = np.array([(m.start_north_m, m.start_east_m)] + [(w.north_m, w.east_m) for w in m.waypoints])
-    route = np.concatenate([a + np.linspace(0, 1, 40)[:, None] * (b - a) for a, b in zip(pts[:-1], pts[1:])])
+    route = np.concatenate([a + np.linspace(0, 1, 40)[:, None] * (b - a) for a, b in itertools.pairwise(pts)])
     h = t.height_m(route[:, 0], route[:, 1])
     assert float(h.max() - h.min()) > 15.0
 

@@ -19,45 +19,19 @@ def test_fixes_over_a_street_below_the_take_off_ground_teach_its_depth():
     put the height above the ground within 0.3 m of 112 m, and the variance says so."""
     rng = np.random.default_rng(1)
     f = GroundHeightFilter()
-    f.predict(150.0, 0.0, 30.0)
+    f.predict(flown_m=150.0, dt_s=30.0)
     for _ in range(20):
-        f.predict(0.5, 0.0, 0.05)
+        f.predict(flown_m=0.5, dt_s=0.05)
         assert f.measure(112.0 * (1 + rng.normal(0, 0.01)), 100.0, "fix").accepted
     assert f.height_above_ground_m(100.0) == pytest.approx(112.0, abs=0.3)
     assert f.sigma_m < 0.6
 
 
 def test_the_variance_grows_with_the_distance_flown_and_the_time():
-    """100 m north in 10 s: the slope's uncertainty times the distance, plus what the slope does
-    not say, plus the baro's drift."""
     c = GroundHeightConfig()
     f = GroundHeightFilter(c)
-    f.predict(100.0, 0.0, 10.0)
-    assert f.var_m2 == pytest.approx(c.start_var_m2 + (100.0 * c.start_slope_sigma) ** 2
-                                     + 100.0 * c.terrain_var_m2_per_m + 10.0 * c.baro_var_m2_per_s)
-
-
-def test_two_landmarks_on_a_hillside_teach_the_slope_and_the_height_follows_it():
-    """The ground rises 6 % to the north. Fixes over a landmark 10 m east of the nadir, then
-    further on: the filter learns the slope and predicts the height 40 m further within 0.6 m,
-    where a slope-free filter would be 2.4 m off."""
-    f = GroundHeightFilter()
-
-    def ground(n):
-        return 0.06 * n
-
-    north = 0.0
-    for leg in range(3):
-        for _ in range(10):
-            f.measure(100.0 - ground(north), 100.0, "fix", at_ne_m=(0.0, 10.0))
-        for _ in range(20):
-            f.predict(1.0, 0.0, 0.1)
-            north += 1.0
-    assert f.slope_ne[0] == pytest.approx(0.06, abs=0.01)
-    for _ in range(40):
-        f.predict(1.0, 0.0, 0.1)
-    north += 40.0
-    assert f.height_above_ground_m(100.0) == pytest.approx(100.0 - ground(north), abs=0.6)
+    f.predict(flown_m=100.0, dt_s=10.0)
+    assert f.var_m2 == pytest.approx(c.start_var_m2 + 100.0 * c.terrain_var_m2_per_m + 10.0 * c.baro_var_m2_per_s)
 
 
 def test_kerbs_are_fused_as_the_median_of_a_window_so_a_wrong_pair_does_not_pull():
@@ -65,7 +39,7 @@ def test_kerbs_are_fused_as_the_median_of_a_window_so_a_wrong_pair_does_not_pull
     median, exactly as if the five good ones alone had been seen; nothing before the window is full."""
     f, g = GroundHeightFilter(), GroundHeightFilter()
     for h in (f, g):
-        h.predict(30.0, 0.0, 5.0)  # sigma ~1.8 m: a 12 % outlier alone would pass the gate
+        h.predict(flown_m=30.0, dt_s=5.0)  # sigma ~1.8 m: a 12 % outlier alone would pass the gate
     heights = [95.0, 95.2, 83.6, 94.8, 95.1, 106.4, 95.0]
     results = [f.measure_street(h, 100.0) for h in heights]
     assert all(r is None for r in results[:-1])
@@ -94,7 +68,7 @@ def test_a_single_far_off_height_is_refused_but_a_real_step_is_taken_after_a_few
 
 def test_a_height_that_is_no_street_is_refused_however_uncertain():
     f = GroundHeightFilter()
-    f.p[0, 0] = 1e6
+    f.var_m2 = 1e6
     assert not f.measure(250.0, 100.0, "fix").accepted  # 150 m off at 100 m: max_offset_share
     assert not f.measure(math.nan, 100.0, "fix").accepted
     assert f.measure_street(-5.0, 100.0) is None
