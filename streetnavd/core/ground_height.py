@@ -22,10 +22,14 @@ with its variance, as a one-state Kalman filter:
   is: 5-13 % of them more than 5 % off in the simulator, p50 within 1 %), so they are fused as the
   median of ``street_window`` consecutive ones, flown within ``street_window_m``.
 
-A measurement more than ``gate_sigma`` standard deviations off is refused (a wrong kerb pair is
-12 % off at most: ``BorderConfig.width_tol``) and the variance grows by ``refused_var_m2``, so that
-a real step in the ground (a terrace, an embankment) is taken after a few refusals instead of
-being refused for ever. Pure: no I/O, no clock.
+A measurement more than ``gate_sigma`` standard deviations off is refused. A refused fix grows
+the variance by ``refused_var_m2``, so that a real step in the ground (a terrace, an embankment)
+is taken after a few refusals instead of being refused for ever. Kerbs never do that, and are
+refused beyond ``street_max_rel`` of the height however uncertain it is: their failure is a
+wrong pair (a kerb and a line of parked cars, a narrower street beside the mapped one), 10-20 %
+off and the same frame after frame along a street (seed 13 of the default relief: a street
+measured 15 % low for 8 s was taken once the refusals had widened the gate, and put the height
+14 m off). Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ class GroundHeightConfig:
     street_rel_sigma: float = 0.02
     street_window: int = 7
     street_window_m: float = 20.0
+    street_max_rel: float = 0.08
     #: Refuse a measurement this many standard deviations (of its innovation) off ...
     gate_sigma: float = 3.5
     #: ... and grow the variance by this much (m^2) when one is refused.
@@ -120,8 +125,12 @@ class GroundHeightFilter:
         innovation = height_from_scale_m - (baro_alt_m + self.offset_m)
         s_m2 = self.var_m2 + r_m2
         limit = c.max_offset_share * max(baro_alt_m, height_from_scale_m)
+        if kind == "street" and abs(innovation) > c.street_max_rel * height_from_scale_m:
+            self.refused[kind] += 1
+            return HeightMeasurement(False, innovation, math.sqrt(s_m2))
         if innovation**2 > c.gate_sigma**2 * s_m2 or abs(self.offset_m + innovation) > limit:
-            self.var_m2 += c.refused_var_m2
+            if kind == "fix":
+                self.var_m2 += c.refused_var_m2
             self.refused[kind] += 1
             return HeightMeasurement(False, innovation, math.sqrt(s_m2))
         gain = self.var_m2 / s_m2

@@ -63,8 +63,10 @@ class StreetHeadingConfig:
     same_direction_rad: float = math.radians(1.0)
     same_width_ratio: float = 0.1
     #: The width gate (BorderConfig.width_tol) widens by this many of the height's standard
-    #: deviations (measure's ``alt_sigma_m``) relative to the height.
-    width_sigma_gate: float = 3.0
+    #: deviations (measure's ``alt_sigma_m``) relative to the height. 0 (the default): kerbs 12 %
+    #: off the predicted width are another pair, not a measurement (a widened gate let a wrong
+    #: pair 15 % off in along a whole street; streetnavd.core.ground_height).
+    width_sigma_gate: float = 0.0
     max_width_tol: float = 0.25
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -294,3 +295,25 @@ def test_a_landmark_that_never_matches_is_passed_after_the_wait_and_counted():
     assert nav.config.landmark_wait_s <= h["landmark_wait_s"] < nav.config.landmark_wait_s + 5.0
     assert nav.landmark_stats[1].accepted == 0 and nav.landmark_stats[1].rejected["no_borders"] > 0
     assert all(s.accepted > 0 for i, s in enumerate(nav.landmark_stats) if i != 1)
+
+
+class LowGroundMatcher(FakeMatcher):
+    """The landmarks' streets lie 12 m below the take-off ground: the fixes' scale says 112 m."""
+
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0):
+        fix = super().match(image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m)
+        return dataclasses.replace(fix, alt_from_scale_m=112.0) if fix.accepted else fix
+
+
+def test_the_height_above_the_ground_is_learnt_from_the_fixes_and_the_baro_height_is_held():
+    """Baro 100 m over streets 12 m low: the fixes' scale teaches the height above the ground
+    (what VO and the matcher are scaled by; NavResult.height_above_ground_m), while the vehicle
+    keeps the mission's height above the origin as the baro measures it (no climb command:
+    mission altitude_m is above the origin, FORMATS.md) and reports that height as its down."""
+    nav, log, _ = _fly(use_landmarks=True, matcher=lambda w, rng: (lambda wp: LowGroundMatcher(w, wp, rng)))
+    assert nav.complete
+    last = log[-1][0]
+    assert last.height_above_ground_m == pytest.approx(112.0, abs=0.5)
+    assert nav.ground.offset_m == pytest.approx(12.0, abs=0.5)
+    assert last.down_m == pytest.approx(-100.0)
+    assert max(abs(r.setpoint.vd_m_s) for r, _ in log) < 1e-9
