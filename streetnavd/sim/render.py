@@ -8,6 +8,9 @@ refines the bracket by bisection.
 
 Photometric effects of a real sensor follow: slow exposure (gain and offset) wander, vignetting,
 shot and read noise, optional motion blur; lens distortion comes from the camera model's rays.
+
+A rolling shutter (``row_poses``): each image row is seen from the pose the vehicle had when that
+row was exposed, so a camera turning during the readout shears and bends straight lines.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from streetnavd.core.geometry import CameraModel, Pose
+from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, Pose, rotations_ned_from_body
 from streetnavd.sim.city import World
 
 
@@ -35,6 +38,10 @@ class SensorEffects:
     vignetting: float = 0.12  # relative fall-off at the image corner
     exposure_time_s: float = 0.004  # for motion blur
     motion_blur: bool = False
+    #: Motion blur also from the camera turning during the exposure (the attitude rates given to
+    #: :meth:`Renderer.render`): the flow at the image centre, so uniform over the frame (a yaw
+    #: rate's blur, zero at the centre, is left out: 0.4 px at the corner at 30 deg/s).
+    rotation_blur: bool = False
 
     @classmethod
     def none(cls) -> SensorEffects:
@@ -83,24 +90,39 @@ class Renderer:
 
     # ---- geometry -------------------------------------------------------------------------------
 
-    def surface_points(self, pose: Pose) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Where each pixel's ray meets the city: (col0, row0, height_m, is_wall) in level-0 raster pixels."""
+    def surface_points(self, pose: Pose, row_poses: np.ndarray | None = None,
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Where each pixel's ray meets the city: (col0, row0, height_m, is_wall) in level-0 raster pixels.
+
+        ``row_poses`` (H, 6: north, east, down, roll, pitch, yaw per image row): a rolling shutter,
+        each row's rays from its own pose; ``pose`` then only places the relief (its nadir's ground)."""
         raster = self.world.raster
         grid = (self.camera.height_px, self.camera.width_px)
-        d_n, d_e, dz = cv2.split(cv2.transform(self._rays, pose.r_ned_from_cam().astype(np.float32)))
+        if row_poses is None:
+            d_n, d_e, dz = cv2.split(cv2.transform(self._rays, pose.r_ned_from_cam().astype(np.float32)))
+        else:
+            r_cam = (rotations_ned_from_body(row_poses[:, 3:6]) @ R_BODY_FROM_CAM).astype(np.float32)
+            d = np.einsum("hij,hwj->ihw", r_cam, self._rays)
+            d_n, d_e, dz = (np.ascontiguousarray(d[i]) for i in range(3))
         if float(dz.min()) <= 1e-6:
             raise ValueError("camera sees the horizon: down-looking renderer needs every ray below it")
-        alt_m = float(-pose.down_m)
         # Point on the plane at height z: X(z) = C + d_xy * (alt - z) / d_z, in raster pixels:
         # col(z) = col_ground - a_col * z with col_ground = col(C) + a_col * alt (same for rows).
         a_col = cv2.divide(d_e, dz, scale=1.0 / raster.gsd_m_px)
         a_row = cv2.divide(d_n, dz, scale=-1.0 / raster.gsd_m_px)
-        c0, r0 = raster.to_pixel(pose.north_m, pose.east_m)
-        col_ground = cv2.scaleAdd(a_col, alt_m, np.full(grid, c0, np.float32))
-        row_ground = cv2.scaleAdd(a_row, alt_m, np.full(grid, r0, np.float32))
+        if row_poses is None:
+            alt_m = float(-pose.down_m)
+            c0, r0 = raster.to_pixel(pose.north_m, pose.east_m)
+            col_ground = cv2.scaleAdd(a_col, alt_m, np.full(grid, c0, np.float32))
+            row_ground = cv2.scaleAdd(a_row, alt_m, np.full(grid, r0, np.float32))
+        else:
+            c0, r0 = raster.to_pixel(row_poses[:, 0], row_poses[:, 1])
+            alt = (-row_poses[:, 2]).astype(np.float32)[:, None]
+            col_ground = (a_col * alt + c0.astype(np.float32)[:, None]).astype(np.float32)
+            row_ground = (a_row * alt + r0.astype(np.float32)[:, None]).astype(np.float32)
         if self.terrain is not None:
             col_ground, row_ground = self._on_relief(pose, a_col, a_row, col_ground, row_ground)
-        top_m = self._max_height_in_view(col_ground, row_ground, a_col, a_row)
+        top_m = self._max_height_in_view(col_ground, row_ground, a_col, a_row, every_row=row_poses is not None)
         if top_m <= 0.05:
             return col_ground, row_ground, np.zeros(grid, np.float32), np.zeros(grid, bool)
         if min(grid) < 64 or not self.COARSE_MARCH:
@@ -219,11 +241,22 @@ class Renderer:
         is_wall = cv2.bitwise_and(cv2.bitwise_not(ok_max), unresolved) > 0
         return z_hit, is_wall
 
-    def _max_height_in_view(self, col_ground, row_ground, a_col, a_row) -> float:
-        """Upper bound of surface heights under the view, from the coarse block maxima."""
-        corners = [(0, 0), (0, -1), (-1, 0), (-1, -1)]
-        cols = [float(col_ground[i, j] - a_col[i, j] * z) for i, j in corners for z in (0.0, 26.0)]
-        rows = [float(row_ground[i, j] - a_row[i, j] * z) for i, j in corners for z in (0.0, 26.0)]
+    def _max_height_in_view(self, col_ground, row_ground, a_col, a_row, every_row: bool = False) -> float:
+        """Upper bound of surface heights under the view, from the coarse block maxima.
+
+        A row of pixels sees a straight segment of each horizontal plane, so the footprint lies
+        within the hull of the rows' end pixels: the four corners when the rows share one pose,
+        every row's two ends (``every_row``) under a rolling shutter."""
+        if every_row:
+            ends = (slice(None), [0, -1])
+            cols = [float(np.min(col_ground[ends] - a_col[ends] * z)) for z in (0.0, 26.0)]
+            cols += [float(np.max(col_ground[ends] - a_col[ends] * z)) for z in (0.0, 26.0)]
+            rows = [float(np.min(row_ground[ends] - a_row[ends] * z)) for z in (0.0, 26.0)]
+            rows += [float(np.max(row_ground[ends] - a_row[ends] * z)) for z in (0.0, 26.0)]
+        else:
+            corners = [(0, 0), (0, -1), (-1, 0), (-1, -1)]
+            cols = [float(col_ground[i, j] - a_col[i, j] * z) for i, j in corners for z in (0.0, 26.0)]
+            rows = [float(row_ground[i, j] - a_row[i, j] * z) for i, j in corners for z in (0.0, 26.0)]
         b = self._block_px
         bc0 = max(0, int(min(cols) // b))
         bc1 = min(self._block_max_m.shape[1], int(max(cols) // b) + 1)
@@ -241,12 +274,29 @@ class Renderer:
         t_s: float | None = None,
         velocity_ned_m_s: tuple[float, float, float] | None = None,
         clean: bool = False,
+        row_poses: np.ndarray | None = None,
+        attitude_rates_rad_s: tuple[float, float, float] | None = None,
     ) -> np.ndarray:
-        """A uint8 grey frame (H, W) seen from the true ``pose`` at time ``t_s``."""
-        if self.terrain is not None:
-            pose = dataclasses.replace(pose, down_m=pose.down_m + self.terrain.height_m(pose.north_m, pose.east_m))
+        """A uint8 grey frame (H, W) seen from the true ``pose`` at time ``t_s``.
+
+        ``row_poses`` (H, 6: north, east, down, roll, pitch, yaw): a rolling shutter, image row
+        ``v`` seen from ``row_poses[v]`` (``pose`` is the frame's own, for the image scale and
+        the motion blur). ``attitude_rates_rad_s`` (roll, pitch, yaw rates): for
+        ``SensorEffects.rotation_blur``."""
         cam = self.camera
-        cols0, rows0, _z, is_wall = self.surface_points(pose)
+        if row_poses is not None:
+            row_poses = np.array(row_poses, np.float64)
+            if row_poses.shape != (cam.height_px, 6):
+                raise ValueError(f"row_poses: one pose per image row, (H, 6) = ({cam.height_px}, 6), "
+                                 f"got {row_poses.shape}")
+        if self.terrain is not None:
+            ground_m = self.terrain.height_m(pose.north_m, pose.east_m)
+            pose = dataclasses.replace(pose, down_m=pose.down_m + ground_m)
+            if row_poses is not None:
+                # The same shift for every row: the relief is then measured from this one ground,
+                # which is exact for any reference (the rays meet the relief where they did).
+                row_poses[:, 2] += ground_m
+        cols0, rows0, _z, is_wall = self.surface_points(pose, row_poses)
         gsd_cam = max(1e-3, (-pose.down_m) / cam.fx_px)
         level = max(0, math.floor(math.log2(max(1.0, gsd_cam / self.world.raster.gsd_m_px) + 1e-9)))
         img_src = self.world.gray_level(level)
@@ -260,9 +310,9 @@ class Renderer:
             img[is_wall] = img[is_wall] * 0.55 + 18.0
         if clean:
             return np.clip(img + 0.5, 0, 255).astype(np.uint8)
-        return self._sensor(img, pose, t_s, velocity_ned_m_s)
+        return self._sensor(img, pose, t_s, velocity_ned_m_s, attitude_rates_rad_s)
 
-    def _sensor(self, img: np.ndarray, pose: Pose, t_s, velocity_ned_m_s) -> np.ndarray:
+    def _sensor(self, img: np.ndarray, pose: Pose, t_s, velocity_ned_m_s, attitude_rates_rad_s=None) -> np.ndarray:
         fx = self.effects
         rng = self.rng
         if t_s is not None and fx.exposure_wander > 0:
@@ -273,7 +323,7 @@ class Renderer:
             self._gain = a * self._gain + q * fx.exposure_wander * rng.standard_normal()
             self._offset = a * self._offset + q * fx.offset_wander_dn * rng.standard_normal()
         if fx.motion_blur and velocity_ned_m_s is not None:
-            img = self._motion_blur(img, pose, velocity_ned_m_s)
+            img = self._motion_blur(img, pose, velocity_ned_m_s, attitude_rates_rad_s)
         img = img * ((1.0 + self._gain) * self._vignette) + self._offset
         if fx.shot_noise_gain > 0 or fx.read_noise_dn > 0:
             var = cv2.max(img, 0.0) * np.float32(fx.shot_noise_gain) + np.float32(fx.read_noise_dn**2)
@@ -282,12 +332,25 @@ class Renderer:
             img += cv2.sqrt(var) * noise
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    def _motion_blur(self, img: np.ndarray, pose: Pose, velocity_ned_m_s) -> np.ndarray:
+    def rotation_flow_px(self, pose: Pose, attitude_rates_rad_s) -> tuple[float, float]:
+        """How far (u, v pixels) the scene at the image centre moves during the exposure when the
+        attitude turns at ``attitude_rates_rad_s`` (roll, pitch, yaw rates, rad/s): the ray that
+        leaves the principal point at the exposure's start, seen in the camera at its end."""
+        half = 0.5 * self.effects.exposure_time_s * np.asarray(attitude_rates_rad_s, np.float64)
+        att = np.array([pose.roll_rad, pose.pitch_rad, pose.yaw_rad])
+        r_a, r_b = rotations_ned_from_body(np.stack([att - half, att + half])) @ R_BODY_FROM_CAM
+        x, y, z = r_b.T @ (r_a @ np.array([0.0, 0.0, 1.0]))
+        return self.camera.fx_px * x / z, self.camera.fy_px * y / z
+
+    def _motion_blur(self, img: np.ndarray, pose: Pose, velocity_ned_m_s, attitude_rates_rad_s=None) -> np.ndarray:
         # Ground motion during the exposure, in image pixels (camera x = body y, camera y = -body x).
         v_body = pose.r_ned_from_body().T @ np.asarray(velocity_ned_m_s, dtype=np.float64)
         gsd = max(1e-3, (-pose.down_m) / self.camera.fx_px)
         du = -v_body[1] * self.effects.exposure_time_s / gsd
         dv = v_body[0] * self.effects.exposure_time_s / gsd
+        if self.effects.rotation_blur and attitude_rates_rad_s is not None:
+            du_rot, dv_rot = self.rotation_flow_px(pose, attitude_rates_rad_s)
+            du, dv = du + du_rot, dv + dv_rot
         length = math.hypot(du, dv)
         if length < 0.5:
             return img
