@@ -121,6 +121,13 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--lens-distortion", action="store_true",
                    help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
                         "calibration and undistorts with it (default: a distortion-free lens)")
+    g.add_argument("--rolling-shutter-ms", type=bounded_float(0.0, 100.0), default=0.0, metavar="X",
+                   help="a rolling shutter: the rows are exposed one after another over X ms, row 0 first, each "
+                        "seen from the vehicle's true pose at its time; the frame's exposure time is the centre "
+                        "row's (default 0: a global shutter)")
+    g.add_argument("--rotation-blur", action="store_true",
+                   help="motion blur from the camera's turning during the 4 ms exposure too, not only from its "
+                        "travel (the flow at the image centre)")
     g.add_argument("--shared-fix-error", action="store_true",
                    help="the estimator carries the error a landmark's fixes share (the autopilot's tilt times "
                         "the height) as a consider state: an honest covariance after fixes (report key "
@@ -154,6 +161,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
+            "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,
             # A world option (add_world_arguments), but the ground is built with the flight, not the city.
             "terrain_relief_m": args.terrain_relief_m}
 

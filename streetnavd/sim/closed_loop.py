@@ -87,6 +87,12 @@ class SimOptions:
     #: A distorting lens (streetnavd.sim.lens.LensDistortionConfig, drawn per seed): the navigator is
     #: given its calibration (and undistorts with it), the renderer draws through the true lens.
     lens_distortion: bool = False
+    #: A rolling shutter (s from the first row's exposure to the last's; 0: a global shutter): each
+    #: row is rendered from the truth at its own time, the frame's exposure is its centre row
+    #: (SimCameraSource). Report key ``rolling_shutter_ms``.
+    rolling_shutter_s: float = 0.0
+    #: Motion blur from the camera's turning during the exposure too (SensorEffects.rotation_blur).
+    rotation_blur: bool = False
     #: The estimator carries the error the fixes share (EstimatorConfig.model_shared_fix_error).
     shared_fix_error: bool = False
     #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
@@ -178,7 +184,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         **({"estimator": EstimatorConfig(model_shared_fix_error=True)} if opts.shared_fix_error else {})))
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
-    effects = SensorEffects(motion_blur=opts.motion_blur)
+    effects = SensorEffects(motion_blur=opts.motion_blur, rotation_blur=opts.rotation_blur)
     terrain = _terrain(scenario, opts)
     renderer = Renderer(scenario.world, lens, effects=effects, seed=opts.seed + 101, terrain=terrain)
 
@@ -190,7 +196,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     if latency_s is None:
         latency_s = float(np.random.default_rng([opts.seed, 9002]).uniform(*opts.camera_latency_range_s))
     sim_cam = cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz, latency_s=latency_s,
-                                    jitter_s=opts.camera_latency_jitter_s if latency_s > 0 else 0.0, seed=opts.seed)
+                                    jitter_s=opts.camera_latency_jitter_s if latency_s > 0 else 0.0, seed=opts.seed,
+                                    rolling_shutter_s=opts.rolling_shutter_s)
     if opts.camera_faults:
         from streetnavd.sim.camera_faults import FaultyCameraSource
 
@@ -330,6 +337,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera_calibration_error=calibration_error_report(camera, lens),
         lens_distortion=opts.lens_distortion,
         shared_fix_error=opts.shared_fix_error,
+        rolling_shutter_ms=round(opts.rolling_shutter_s * 1e3, 3),
+        rotation_blur=opts.rotation_blur,
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),

@@ -221,10 +221,10 @@ class _RenderedCamera:
         self._index = 0
         self.errors = 0
 
-    def _frame(self, pose, t_s: float, vel) -> Frame | None:
+    def _frame(self, pose, t_s: float, vel, **render_kw) -> Frame | None:
         if -pose.down_m < self.MIN_ALT_M:
             return None
-        img = self.renderer.render(pose, t_s=t_s, velocity_ned_m_s=vel)
+        img = self.renderer.render(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw)
         frame = Frame(img, t_s, self._index)
         self._index += 1
         return frame
@@ -245,23 +245,45 @@ class SimCameraSource(_RenderedCamera):
     pipeline's, reach the caller ``latency_s`` later (plus up to ``jitter_s``), stamped with
     their arrival time as :class:`OpenCvSource` stamps them. The exposure's time and true pose
     stay here (:meth:`exposure_of`, for the simulator's evaluation), not in the frame.
+
+    ``rolling_shutter_s`` > 0: the rows are exposed one after another, row 0 first, over that
+    long; the exposure's time (and its true pose) is the middle of the readout, the image's
+    centre row, and the latency is counted from there (a frame arrives at least half a readout
+    after it, when its last row is read). Each row is rendered from the truth at its own time,
+    interpolated in the truth seen at every call (the simulator's 10 ms ticks), so a frame is
+    rendered once its last row's time has passed. ``rotation_blur``: the attitude rates over
+    the exposure go to the renderer (SensorEffects.rotation_blur), from the same history.
     """
 
+    #: Truth kept for the readout (s) beyond the rolling shutter's own span.
+    HISTORY_MARGIN_S = 0.1
+
     def __init__(self, renderer, truth: Callable[[], tuple], fps: float = 20.0, latency_s: float = 0.0,
-                 jitter_s: float = 0.0, seed: int = 0):
+                 jitter_s: float = 0.0, seed: int = 0, rolling_shutter_s: float = 0.0):
         super().__init__(renderer)
+        if rolling_shutter_s < 0.0:
+            raise ValueError("rolling_shutter_s must be >= 0")
         self.truth = truth
         self.period_s = 1.0 / fps
         self.latency_s = latency_s
         self.jitter_s = jitter_s
+        self.rolling_shutter_s = float(rolling_shutter_s)
         self._rng = np.random.default_rng([seed, 4242])
         self._next_t: float | None = None
         self._in_flight: deque[tuple[float, Frame, float, object]] = deque()  # (arrival, frame, exposure, pose)
         self._last_exposure: tuple[int, float, object] | None = None  # (index, time, pose)
+        effects = getattr(renderer, "effects", None)
+        self._rotation_blur = bool(getattr(effects, "rotation_blur", False) and getattr(effects, "motion_blur", False))
+        self._exposure_time_s = float(getattr(effects, "exposure_time_s", 0.0))
+        self._history: deque[tuple[float, tuple[float, ...]]] = deque()  # (t, n, e, d, roll, pitch, yaw)
+        self._pending: deque[tuple[float, object, object, float]] = deque()  # (exposure, pose, vel, delay)
 
     def latest(self) -> Frame | None:
         t_s, pose, vel = self.truth()
+        if self.rolling_shutter_s > 0.0 or self._rotation_blur:
+            self._remember(t_s, pose)
         self._expose(t_s, pose, vel)
+        self._read_out(t_s)
         newest = None
         while self._in_flight and self._in_flight[0][0] <= t_s + 1e-9:
             newest = self._in_flight.popleft()  # the newest arrived frame wins, as in LatestSlot
@@ -279,6 +301,8 @@ class SimCameraSource(_RenderedCamera):
     def _expose(self, t_s: float, pose, vel) -> None:
         if -pose.down_m < self.MIN_ALT_M:
             return
+        if self.rolling_shutter_s > 0.0 and self._history[0][0] > t_s - 0.5 * self.rolling_shutter_s + 1e-9:
+            return  # the first rows' truth is not known yet: the camera starts after half a readout
         if self._next_t is None:
             self._next_t = t_s
         if t_s + 1e-9 < self._next_t:
@@ -286,10 +310,61 @@ class SimCameraSource(_RenderedCamera):
         self._next_t += self.period_s
         if self._next_t < t_s:  # fell behind: skip, as a real camera would not queue
             self._next_t = t_s + self.period_s
-        frame = self._frame(pose, t_s, vel)
+        if self.rolling_shutter_s > 0.0:
+            delay = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0)
+            self._pending.append((t_s, pose, vel, delay))  # rendered when its last row is exposed
+            return
+        frame = self._frame(pose, t_s, vel, **self._rates_kw(t_s))
         if frame is not None:
             delay = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0)
             self._in_flight.append((t_s + delay, frame, t_s, pose))
+
+    def _read_out(self, t_s: float) -> None:
+        """Render the rolling-shutter frames whose last row has been exposed by ``t_s``."""
+        half = 0.5 * self.rolling_shutter_s
+        while self._pending and self._pending[0][0] + half <= t_s + 1e-9:
+            t_exp, pose, vel, delay = self._pending.popleft()
+            frame = self._frame(pose, t_exp, vel, row_poses=self.row_poses(t_exp), **self._rates_kw(t_exp))
+            if frame is not None:
+                self._in_flight.append((t_exp + max(delay, half), frame, t_exp, pose))
+
+    def _remember(self, t_s: float, pose) -> None:
+        if self._history and t_s <= self._history[-1][0] + 1e-12:
+            return  # called twice in one tick
+        self._history.append((t_s, (pose.north_m, pose.east_m, pose.down_m, pose.roll_rad, pose.pitch_rad,
+                                    pose.yaw_rad)))
+        keep_s = self.rolling_shutter_s + self._exposure_time_s + self.HISTORY_MARGIN_S
+        while len(self._history) > 2 and self._history[1][0] < t_s - keep_s:
+            self._history.popleft()
+
+    def poses_at(self, times_s: np.ndarray) -> np.ndarray:
+        """The truth (n, 6: north, east, down, roll, pitch, yaw) at ``times_s``, interpolated
+        linearly in the remembered truth (held at its ends); yaw unwrapped across +-pi."""
+        ts = np.array([h[0] for h in self._history])
+        states = np.array([h[1] for h in self._history], np.float64)
+        states[:, 5] = np.unwrap(states[:, 5])
+        return np.stack([np.interp(times_s, ts, states[:, k]) for k in range(6)], axis=1)
+
+    def row_times(self, t_exp: float) -> np.ndarray:
+        """When each image row was exposed: row 0 first, the centre row at ``t_exp``."""
+        h = self.renderer.camera.height_px
+        return t_exp + (np.arange(h) - (h - 1) / 2.0) * (self.rolling_shutter_s / max(1, h - 1))
+
+    def row_poses(self, t_exp: float) -> np.ndarray:
+        """The true pose of every image row (H, 6) for the frame exposed (centre row) at ``t_exp``."""
+        return self.poses_at(self.row_times(t_exp))
+
+    def _rates_kw(self, t_exp: float) -> dict:
+        """The attitude rates over the exposure for the rotation blur: the truth's change across
+        it, or across the last tick when the exposure's end is not yet known (global shutter)."""
+        if not self._rotation_blur or len(self._history) < 2:
+            return {}
+        half = 0.5 * self._exposure_time_s
+        t_hi = min(t_exp + half, self._history[-1][0])
+        t_lo = min(t_exp - half, t_hi - 0.01)
+        a, b = self.poses_at(np.array([t_lo, t_hi]))
+        rates = (b[3:6] - a[3:6]) / (t_hi - t_lo)
+        return {"attitude_rates_rad_s": tuple(float(r) for r in rates)}
 
 
 class SimStateCameraSource(_RenderedCamera):
