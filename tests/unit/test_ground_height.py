@@ -9,7 +9,7 @@ import pytest
 
 from streetnavd.core.geometry import CameraModel, Pose
 from streetnavd.core.ground_height import GroundHeightConfig, GroundHeightFilter
-from streetnavd.core.street_heading import StreetHeadingMeter
+from streetnavd.core.street_heading import StreetHeadingConfig, StreetHeadingMeter
 from streetnavd.core.street_map import StreetMap
 from streetnavd.sim.render import Renderer
 
@@ -75,28 +75,35 @@ def test_a_height_that_is_no_street_is_refused_however_uncertain():
 
 
 def test_the_kerbs_of_a_mapped_street_measure_the_height_above_it(world0):
-    """Rendered frames 100 m above the streets, the baro saying 86 m (the streets 14 m below the
-    take-off ground): the kerbs' width against the map's gives the true height to a few percent
-    (p50), where the baro is 14 % off; the width gate widens with the height's uncertainty."""
+    """Rendered frames 100 m above the streets: the kerbs' width against the map's gives the
+    height to a few percent. With the baro saying 86 m (the streets 14 m below the take-off
+    ground) the shipped width gate (12 %) finds few kerbs: a pair that far off the predicted
+    width is taken for another pair (ground_height's failure mode); a gate widened by the
+    height's uncertainty (``width_sigma_gate``) finds them and measures the true height."""
     street_map = StreetMap.from_data(world0.metadata())
     cam = CameraModel.default(300, 300)
-    meter = StreetHeadingMeter(cam, street_map)
+    shipped = StreetHeadingMeter(cam, street_map)
+    widened = StreetHeadingMeter(cam, street_map, StreetHeadingConfig(width_sigma_gate=3.0))
     rend = Renderer(world0, cam, seed=5)
     rng = np.random.default_rng(5)
-    rel, tight = [], 0
+    rel = {"known": [], "low": [], "low_widened": []}
     for k in range(40):
         pose = Pose(rng.uniform(-200, 200), rng.uniform(-200, 200), -100.0, math.radians(rng.normal(0, 2)),
                     math.radians(rng.normal(0, 2)), rng.uniform(-math.pi, math.pi))
         img = rend.render(pose, t_s=0.1 * k)
-        args = (img, pose.roll_rad, pose.pitch_rad, pose.yaw_rad, 86.0, pose.north_m, pose.east_m, 1.0)
-        r = meter.measure(*args, alt_sigma_m=6.0)
-        if r.ok:
-            rel.append(r.height_from_width_m / 100.0 - 1.0)
-        tight += meter.measure(*args, alt_sigma_m=0.0).ok
-    rel = np.array(rel)
-    print(f"\n{len(rel)} of 40 frames measured; height error p50 {100 * np.median(rel):.2f} %, "
-          f"|e| p90 {100 * np.percentile(np.abs(rel), 90):.2f} %; with the height taken as sure: {tight}")
-    assert len(rel) >= 15
-    assert abs(np.median(rel)) < 0.02
-    assert np.percentile(np.abs(rel), 90) < 0.06
-    assert tight < len(rel) // 3  # 14 % off the prediction: outside the usual width gate (12 %)
+        for key, meter, baro in (("known", shipped, 100.0), ("low", shipped, 86.0), ("low_widened", widened, 86.0)):
+            r = meter.measure(img, pose.roll_rad, pose.pitch_rad, pose.yaw_rad, baro, pose.north_m, pose.east_m,
+                              1.0, alt_sigma_m=0.0 if key == "known" else 6.0)
+            if r.ok:
+                rel[key].append(r.height_from_width_m / 100.0 - 1.0)
+    for key, v in rel.items():
+        v = np.array(v)
+        print(f"\n{key}: {len(v)} of 40 frames measured"
+              + (f", height error p50 {100 * np.median(v):.2f} %, |e| p90 {100 * np.percentile(np.abs(v), 90):.2f} %"
+                 if len(v) else ""))
+    for key in ("known", "low_widened"):
+        v = np.array(rel[key])
+        assert len(v) >= 15
+        assert abs(np.median(v)) < 0.02
+        assert np.percentile(np.abs(v), 90) < 0.06
+    assert len(rel["low"]) < len(rel["low_widened"]) // 3

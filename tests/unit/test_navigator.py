@@ -7,9 +7,9 @@ removing drift, offsets learnt, completion.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
