@@ -96,8 +96,8 @@ def test_the_kerbs_of_a_mapped_street_measure_the_height_above_it(world0):
                               1.0, alt_sigma_m=0.0 if key == "known" else 6.0)
             if r.ok:
                 rel[key].append(r.height_from_width_m / 100.0 - 1.0)
-    for key, v in rel.items():
-        v = np.array(v)
+    for key, values in rel.items():
+        v = np.array(values)
         print(f"\n{key}: {len(v)} of 40 frames measured"
               + (f", height error p50 {100 * np.median(v):.2f} %, |e| p90 {100 * np.percentile(np.abs(v), 90):.2f} %"
                  if len(v) else ""))
