@@ -54,6 +54,35 @@ def rotations_ned_from_body(rpy_rad: np.ndarray) -> np.ndarray:
                          np.cos(rpy[:, 2]), np.sin(rpy[:, 2]))
 
 
+#: Below this angle (rad) :func:`rotations_from_vectors` uses the series of sin(t) / t, (1 - cos t) / t^2.
+_SMALL_ANGLE_RAD = 1e-6
+
+
+def rotations_from_vectors(rotvecs_rad: np.ndarray) -> np.ndarray:
+    """Rotation vectors (n, 3) -> rotation matrices (n, 3, 3), exp([phi]x) (Rodrigues)."""
+    phi = np.asarray(rotvecs_rad, dtype=np.float64).reshape(-1, 3)
+    theta2 = np.einsum("ij,ij->i", phi, phi)
+    theta = np.sqrt(theta2)
+    small = theta < _SMALL_ANGLE_RAD
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)  # sin(t) / t
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))  # (1 - cos t) / t^2
+    k = np.zeros((len(phi), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+
+
+def body_rates_from_euler_rates(roll_rad: float, pitch_rad: float, roll_rate_rad_s: float, pitch_rate_rad_s: float,
+                                yaw_rate_rad_s: float) -> tuple[float, float, float]:
+    """ZYX Euler angle rates -> body rates (p, q, r: about the FRD body axes, what gyros measure)."""
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
+    return (roll_rate_rad_s - sp * yaw_rate_rad_s,
+            cr * pitch_rate_rad_s + sr * cp * yaw_rate_rad_s,
+            -sr * pitch_rate_rad_s + cr * cp * yaw_rate_rad_s)
+
+
 def rotation_2d(angle_rad: float) -> np.ndarray:
     """Image-plane rotation by ``angle_rad`` in the (x right, y down) sense: clockwise on screen."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
@@ -126,6 +155,11 @@ class CameraModel:
     cx_px: float
     cy_px: float
     dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    #: A rolling shutter: seconds from the first row's exposure to the last's, row 0 first; the
+    #: frame's time is the centre row's, (H - 1) / 2 (:meth:`row_time_offsets_s`). 0: a global
+    #: shutter. Only VO models it (given the body rates, streetnavd.core.vo); the rest of the
+    #: method takes every row at the frame's time.
+    readout_s: float = 0.0
     _rays_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     #: Default focal length: 0.2 m per pixel at 100 m, i.e. a 33.4 deg field of view at 300 px.
@@ -149,6 +183,12 @@ class CameraModel:
             cy_px=(height_px - 1) / 2.0,
             dist=tuple(float(d) for d in dist),  # type: ignore[arg-type]
         )
+
+    def row_time_offsets_s(self, rows_px: np.ndarray) -> np.ndarray:
+        """When pixels of image row ``rows_px`` were exposed, relative to the frame's time (the
+        centre row's): (v - (H - 1) / 2) readout / (H - 1); zeros for a global shutter."""
+        rows = np.asarray(rows_px, dtype=np.float64)
+        return (rows - 0.5 * (self.height_px - 1)) * (self.readout_s / max(1, self.height_px - 1))
 
     @property
     def hfov_deg(self) -> float:

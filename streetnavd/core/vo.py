@@ -32,6 +32,14 @@ What is done differently, and why:
   over ground with nothing on it the increments come out ~0.4 % short (a two-sided cut has no such
   bias but leaves the roofs: +0.77 % over the same city; tests/unit/test_vo_scale.py). Over a city
   the two nearly cancel; the estimator learns what is left from the fixes.
+* **A rolling shutter** (``CameraModel.readout_s`` > 0, the body rates given to :meth:`step`):
+  the rows are exposed one after another, and under vibration the camera turns by tenths of a
+  degree during the readout (1.7 m on the ground at 100 m for 0.5 deg), while a single rotation
+  per frame was assumed everywhere. Each point then gets the rotation of its row's time, the
+  frame's rotation carried on by the body rates to first order (:meth:`_row_rotations`): in the
+  keyframe's back-projection, the LK prediction and the position solve (whose two equations per
+  point then have their own rotation rows; the above-ground cut and the ground slope use them
+  as they are). Without rates, or with readout 0: one rotation per frame, the code as before.
 
 Per frame: the NED increment, its covariance, inlier and tracked counts, and a named reason when
 there is no increment: ``first_frame`` (no earlier frame to compare with), ``too_little_texture``
@@ -50,7 +58,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_about_down, rotation_ned_from_body
+from streetnavd.core.geometry import (
+    R_BODY_FROM_CAM,
+    CameraModel,
+    rotation_about_down,
+    rotation_ned_from_body,
+    rotations_from_vectors,
+)
 from streetnavd.core.vision_geometry import require_grey_frame
 
 FIRST_FRAME = "first_frame"
@@ -78,6 +92,9 @@ MIN_HYPOTHESIS_DET = 1e-12
 MAX_CONDITION = 1e12
 #: A horizontal increment shorter than this (m) has no direction for the along/across errors.
 MIN_INCREMENT_M = 1e-9
+#: Dimensions of the rotations of a rolling-shutter frame, one per point (n, 3, 3); a global
+#: shutter's single rotation is (3, 3).
+PER_POINT_NDIM = 3
 
 
 @dataclass(frozen=True)
@@ -194,6 +211,7 @@ class VisualOdometry:
         self._vel_ok = False
         self._yaw_corr = 0.0  # heading correction of the AHRS since the keyframe (solve_yaw)
         self._keyframe = 0
+        self._row_turn: np.ndarray | None = None  # this frame's camera turn per s of row time (rolling shutter)
 
     # ---- geometry -------------------------------------------------------------------------------
 
@@ -205,8 +223,32 @@ class VisualOdometry:
         return self.camera.normalized_from_pixels(uv)
 
     def _project(self, ground: np.ndarray, c: np.ndarray, r_ned_from_cam: np.ndarray) -> np.ndarray:
+        if r_ned_from_cam.ndim == PER_POINT_NDIM:  # one rotation per point (rolling shutter)
+            return self.camera.project_cam(np.einsum("nji,nj->ni", r_ned_from_cam, ground - c))
         p_cam = (ground - c) @ r_ned_from_cam  # rows: R^T (X - C)
         return self.camera.project_cam(p_cam)
+
+    def _set_row_turn(self, body_rates_rad_s: tuple[float, float, float] | None) -> None:
+        """This frame's body rates, in the camera frame, for :meth:`_row_rotations`; None without
+        a rolling shutter or without rates (one rotation per frame)."""
+        self._row_turn = None
+        if self.camera.readout_s > 0.0 and body_rates_rad_s is not None:
+            w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
+            if np.isfinite(w).all():
+                self._row_turn = R_BODY_FROM_CAM.T @ w
+
+    def _row_rotations(self, r_ned_from_cam: np.ndarray, rows_px: np.ndarray) -> np.ndarray:
+        """The camera rotation of points seen at image rows ``rows_px``: (n, 3, 3), or the frame's
+        own (3, 3) for a global shutter.
+
+        Row v was exposed dt = camera.row_time_offsets_s(v) after the frame's time, when the
+        body had turned on by the body rates w (dR_ned_from_body / dt = R [w]x): R_ned_from_cam(dt)
+        = R_ned_from_body exp([w dt]x) R_BODY_FROM_CAM = R_ned_from_cam exp([R_BODY_FROM_CAM^T w dt]x),
+        the rates held over the readout (first order in the attitude's change)."""
+        if self._row_turn is None:
+            return r_ned_from_cam
+        dt = self.camera.row_time_offsets_s(np.asarray(rows_px).reshape(-1))
+        return r_ned_from_cam @ rotations_from_vectors(dt[:, None] * self._row_turn[None, :])
 
     # ---- keyframes ------------------------------------------------------------------------------
 
@@ -241,7 +283,11 @@ class VisualOdometry:
             self._ground = np.zeros((0, 3))
             return False
         xy = self._normalized(pts)
-        rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ r_ned_from_cam.T
+        r_pts = self._row_rotations(r_ned_from_cam, pts[:, 1])
+        if r_pts.ndim == PER_POINT_NDIM:
+            rays = np.einsum("nij,nj->ni", r_pts, np.concatenate([xy, np.ones((len(xy), 1))], axis=1))
+        else:
+            rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ r_ned_from_cam.T
         down = rays[:, 2]
         ok = down > MIN_DEPTH
         pts, rays, down = pts[ok], rays[ok], down[ok]
@@ -259,9 +305,14 @@ class VisualOdometry:
     # ---- position solve -------------------------------------------------------------------------
 
     def _equations(self, ground: np.ndarray, xy: np.ndarray, r_cam_from_ned: np.ndarray):
-        r1, r2, r3 = r_cam_from_ned
-        a1 = r1[None, :] - xy[:, 0:1] * r3[None, :]
-        a2 = r2[None, :] - xy[:, 1:2] * r3[None, :]
+        if r_cam_from_ned.ndim == PER_POINT_NDIM:  # one rotation per point (rolling shutter)
+            r1, r2, r3 = r_cam_from_ned[:, 0], r_cam_from_ned[:, 1], r_cam_from_ned[:, 2]
+            a1 = r1 - xy[:, 0:1] * r3
+            a2 = r2 - xy[:, 1:2] * r3
+        else:
+            r1, r2, r3 = r_cam_from_ned
+            a1 = r1[None, :] - xy[:, 0:1] * r3[None, :]
+            a2 = r2[None, :] - xy[:, 1:2] * r3[None, :]
         b1 = np.einsum("ij,ij->i", a1, ground)
         b2 = np.einsum("ij,ij->i", a2, ground)
         return a1, a2, b1, b2
@@ -275,6 +326,9 @@ class VisualOdometry:
         The pinhole constraint of a ground point X seen at normalized (x, y) is linear in
         C' = Rz(-delta) C and delta after linearizing Rz(-delta) X ~ X + delta w, w = (X_e, -X_n, 0):
         ``(r1 - x r3) . (X + delta w - C') = 0`` and the same with (r2 - y r3).
+
+        ``r_ned_from_cam``: the camera rotation, (3, 3), or one per point, (n, 3, 3) (a rolling
+        shutter, :meth:`_row_rotations`: each point's rows r1, r2, r3 are its own).
 
         Returns (c, delta, inlier mask, cov of c, rms_px) or None when the geometry is degenerate.
         """
@@ -305,21 +359,23 @@ class VisualOdometry:
     def _pinhole_system(self, ground, xy, r_ned_from_cam, c_guess, yaw_guess_rad) -> _System:
         """The two pinhole equations per point (see :meth:`_solve`) and the prediction as unknowns."""
         n = len(ground)
-        r_cam = r_ned_from_cam.T
+        per_point = r_ned_from_cam.ndim == PER_POINT_NDIM
+        r_cam = np.swapaxes(r_ned_from_cam, -1, -2) if per_point else r_ned_from_cam.T
         a1, a2, b1, b2 = self._equations(ground, xy, r_cam)
-        r3 = r3_of(r_cam)
+        r3 = r_cam[:, 2] if per_point else r3_of(r_cam)
         if self.config.solve_yaw:
             w = np.stack([ground[:, 1], -ground[:, 0], np.zeros(n)], axis=1)
             a1 = np.concatenate([a1, -np.einsum("ij,ij->i", a1, w)[:, None]], axis=1)
             a2 = np.concatenate([a2, -np.einsum("ij,ij->i", a2, w)[:, None]], axis=1)
-            w_depth = w @ r3
+            w_depth = np.einsum("ij,ij->i", w, r3) if per_point else w @ r3
             cg, sg = math.cos(yaw_guess_rad), math.sin(yaw_guess_rad)
             u_guess = np.array([cg * c_guess[0] + sg * c_guess[1], -sg * c_guess[0] + cg * c_guess[1],
                                 c_guess[2], yaw_guess_rad])
         else:
             w_depth = np.zeros(n)
             u_guess = c_guess
-        return _System(a1, a2, b1, b2, ground @ r3, r3, w_depth, u_guess, a1.shape[1])
+        ground_depth = np.einsum("ij,ij->i", ground, r3) if per_point else ground @ r3
+        return _System(a1, a2, b1, b2, ground_depth, r3, w_depth, u_guess, a1.shape[1])
 
     def _ransac(self, sys_: _System) -> tuple[np.ndarray, np.ndarray] | None:
         """The hypothesis (a pair of points, or the prediction) with the most inliers, and those."""
@@ -435,10 +491,15 @@ class VisualOdometry:
     # ---- the step -------------------------------------------------------------------------------
 
     def step(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad: float, alt_m: float,
-             t_s: float) -> VoResult:
-        """Process one frame taken at ``t_s`` with the autopilot's attitude and barometric altitude."""
+             t_s: float, body_rates_rad_s: tuple[float, float, float] | None = None) -> VoResult:
+        """Process one frame taken at ``t_s`` with the autopilot's attitude and barometric altitude.
+
+        ``body_rates_rad_s``: the body rates (p, q, r: FRD, the gyros) at ``t_s``; with a rolling
+        shutter (``camera.readout_s`` > 0) each point gets the rotation of its row's time (see the
+        module docstring). None, or a global shutter: one rotation for the whole frame."""
         cfg = self.config
         require_grey_frame(image, self.camera)
+        self._set_row_turn(body_rates_rad_s)
         if not (math.isfinite(alt_m) and alt_m >= cfg.min_alt_m and math.isfinite(t_s)
                 and all(math.isfinite(a) for a in (roll_rad, pitch_rad, yaw_rad))):
             self._prev_img = None
@@ -465,7 +526,7 @@ class VisualOdometry:
         if tracked < cfg.min_tracked:
             return self._fail(TRACKING_LOST, image, nxt[ok], r_k, alt_m, t_s, tracked, 0, dt)
         ground, pts, pts_kf = self._ground[ok], nxt[ok], self._pts_kf[ok]
-        sol = self._solve(ground, self._normalized(pts), r_k, c_pred, self._yaw_corr)
+        sol = self._solve(ground, self._normalized(pts), self._row_rotations(r_k, pts[:, 1]), c_pred, self._yaw_corr)
         if sol is None:
             return self._fail(PNP_FAILED, image, pts, r_k, alt_m, t_s, tracked, 0, dt)
         c, _yaw_corr, inl, _cov_c, _rms_px = sol
@@ -482,7 +543,15 @@ class VisualOdometry:
         """Pyramidal Lucas-Kanade from where the keyframe's ground points should appear now (the
         attitude and the predicted position): (positions in this frame, tracked mask)."""
         cfg, cam = self.config, self.camera
-        guess = self._project(self._ground, c_pred, rotation_about_down(self._yaw_corr) @ r_k).astype(np.float32)
+        r_pred = rotation_about_down(self._yaw_corr) @ r_k
+        if self._row_turn is None:
+            guess = self._project(self._ground, c_pred, r_pred).astype(np.float32)
+        else:
+            # Each point's rotation at the row it is predicted at: from its row in the last frame,
+            # then once more from the row of that prediction.
+            guess = self._project(self._ground, c_pred, self._row_rotations(r_pred, self._pts[:, 1]))
+            rows = np.where(np.isfinite(guess[:, 1]), guess[:, 1], self._pts[:, 1])
+            guess = self._project(self._ground, c_pred, self._row_rotations(r_pred, rows)).astype(np.float32)
         bad_guess = ~np.isfinite(guess).all(axis=1)
         guess[bad_guess] = self._pts[bad_guess]
         nxt, status, err = cv2.calcOpticalFlowPyrLK(
@@ -583,7 +652,7 @@ class _System:
     b1: np.ndarray  # (n,)
     b2: np.ndarray
     ground_depth: np.ndarray  # (n,) r3 . X: depth of each point from a camera at the origin
-    r3: np.ndarray  # the optical axis in NED
+    r3: np.ndarray  # the optical axis in NED, (3,), or each point's, (n, 3) (rolling shutter)
     w_depth: np.ndarray  # (n,) d(depth)/d(delta)
     u_guess: np.ndarray  # the prediction, as unknowns
     m: int  # unknowns: 3 (position), 4 (+ heading), 6 (+ ground slope)
@@ -591,7 +660,10 @@ class _System:
 
     def depth(self, u: np.ndarray) -> np.ndarray:
         """Depth of every point for unknowns ``u`` ((m,) or (g, m)): (n,) or (g, n)."""
-        d = self.ground_depth - np.asarray(u[..., :3] @ self.r3)[..., None]
+        if self.r3.ndim == PER_POINT_NDIM - 1:  # one optical axis per point (rolling shutter)
+            d = self.ground_depth - u[..., :3] @ self.r3.T
+        else:
+            d = self.ground_depth - np.asarray(u[..., :3] @ self.r3)[..., None]
         if u.shape[-1] >= UNKNOWNS_WITH_HEADING:
             d = d + u[..., 3:4] * self.w_depth
         return d
