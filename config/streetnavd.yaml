@@ -32,6 +32,8 @@ camera:
                                      # starting value: with estimate_latency the daemon measures it
   estimate_latency: true             # measure the camera latency from the images (vibration against the
                                      # attitude); used once its std is under 8 ms
+  rolling_shutter_ms: 0              # the sensor's readout, first row to last (row 0 first; data sheet);
+                                     # VO then turns each row's points by the gyro rates. 0: global shutter
 
 mission: null                        # mission file; null: state_dir/mission.yaml
 

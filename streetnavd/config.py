@@ -18,6 +18,7 @@ camera:
   fps: 20
   calibration: /etc/streetnavd/camera.yaml   # width/height/fx/fy/cx/cy[/dist] (FORMATS.md section 3)
   sim_seed: 0                      # sim: the synthetic city to render (truth comes as SIM_STATE)
+  rolling_shutter_ms: 0            # first row's exposure to the last's (row 0 first); 0: a global shutter
 mission: /var/lib/streetnavd/mission.yaml
 flight:
   auto_takeoff: false              # arm and take off by itself (only when you mean it)
@@ -93,6 +94,10 @@ class CameraConfig:
     #: ``estimate_latency`` the daemon measures it from the images (core/time_offset.py).
     latency_ms: float = 0.0
     estimate_latency: bool = True
+    #: A rolling shutter: ms from the first row's exposure to the last's, row 0 first (the
+    #: sensor's readout; CameraModel.readout_s). VO then turns each row's points by the gyro
+    #: rates. 0: a global shutter.
+    rolling_shutter_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -207,7 +212,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     cam = CameraConfig()
     if "camera" in top:
         c = chk.mapping(top["camera"], "camera", set(), {"source", "device", "folder", "fps", "calibration",
-                                                         "sim_seed", "latency_ms", "estimate_latency"})
+                                                         "sim_seed", "latency_ms", "estimate_latency",
+                                                         "rolling_shutter_ms"})
         if c is not None:
             vals = {}
             if "source" in c and (s := chk.string(c["source"], "camera.source", choices=CAMERA_SOURCES)):
@@ -232,6 +238,9 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
             if "estimate_latency" in c and (b := chk.boolean(c["estimate_latency"],
                                                              "camera.estimate_latency")) is not None:
                 vals["estimate_latency"] = b
+            if "rolling_shutter_ms" in c and (v := chk.number(c["rolling_shutter_ms"], "camera.rolling_shutter_ms",
+                                                              minimum=0.0, maximum=100.0)) is not None:
+                vals["rolling_shutter_ms"] = float(v)
             cam = CameraConfig(**vals)
             if cam.source == "folder" and cam.folder is None:
                 chk.error("camera.folder", "is required with camera.source: folder")

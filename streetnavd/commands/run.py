@@ -290,15 +290,19 @@ async def _serve(daemon, control) -> None:
 
 
 def camera_model_of(cfg):
-    """The calibrated camera model the config names (the default one for the simulated camera)."""
+    """The calibrated camera model the config names (the default one for the simulated camera),
+    with its rolling shutter (``camera.rolling_shutter_ms``)."""
+    from dataclasses import replace
+
     from streetnavd.core.geometry import CameraModel
     from streetnavd.errors import InputError
     from streetnavd.logs.recording import read_camera_yaml
 
+    readout_s = cfg.camera.rolling_shutter_ms / 1000.0
     if cfg.camera.calibration is not None:
-        return read_camera_yaml(cfg.camera.calibration)
+        return replace(read_camera_yaml(cfg.camera.calibration), readout_s=readout_s)
     if cfg.camera.source == "sim":
-        return CameraModel.default()
+        return replace(CameraModel.default(), readout_s=readout_s)
     raise InputError(f"{cfg.source}: camera.calibration is required for camera.source {cfg.camera.source}")
 
 

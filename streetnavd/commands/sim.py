@@ -124,7 +124,10 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--rolling-shutter-ms", type=bounded_float(0.0, 100.0), default=0.0, metavar="X",
                    help="a rolling shutter: the rows are exposed one after another over X ms, row 0 first, each "
                         "seen from the vehicle's true pose at its time; the frame's exposure time is the centre "
-                        "row's (default 0: a global shutter)")
+                        "row's (default 0: a global shutter); the navigator is told X and VO models it with "
+                        "the gyro rates")
+    g.add_argument("--no-rolling-shutter-model", action="store_true",
+                   help="with --rolling-shutter-ms: the navigator is not told, and assumes a global shutter")
     g.add_argument("--rotation-blur", action="store_true",
                    help="motion blur from the camera's turning during the 4 ms exposure too, not only from its "
                         "travel (the flow at the image centre)")
@@ -162,6 +165,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
             "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,
+            "rolling_shutter_model": not args.no_rolling_shutter_model,
             # A world option (add_world_arguments), but the ground is built with the flight, not the city.
             "terrain_relief_m": args.terrain_relief_m}
 

@@ -179,6 +179,7 @@ class _Frame:
     alt_baro_m: float
     t_s: float
     fly: bool
+    body_rates_rad_s: tuple[float, float, float] | None = None
     yaw_rad: float = math.nan
     alt_m: float = math.nan
     diag: dict[str, Any] = field(default_factory=dict)
@@ -277,12 +278,13 @@ class Navigator:
         return wp.north_m, wp.east_m
 
     def step(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad: float, alt_m: float,
-             t_s: float, fly: bool = True) -> NavResult:
+             t_s: float, fly: bool = True, body_rates_rad_s: tuple[float, float, float] | None = None) -> NavResult:
         """One frame. ``fly=False`` (climbing to the mission height): estimate only, the setpoint
         is a hold and no waypoint is matched or passed; VO already carries the position, so the
-        drift of the climb is known when the mission starts."""
+        drift of the climb is known when the mission starts. ``body_rates_rad_s``: the gyros'
+        (p, q, r) at ``t_s``, for VO's rolling-shutter model (``camera.readout_s`` > 0)."""
         self.frames += 1
-        frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly)
+        frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly, body_rates_rad_s)
         self._correct_attitude(frame)
         # Mode 1, on every frame: visual odometry carries the estimate between fixes.
         vo, health = self._odometry(frame)
@@ -318,7 +320,11 @@ class Navigator:
     def _odometry(self, frame: _Frame) -> tuple[VoResult, str]:
         """VO's increment moves the estimate; without one, dead reckoning. Returns (VO result, health)."""
         est, t_s = self.estimator, frame.t_s
-        vo = self.vo.step(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m, t_s)
+        if frame.body_rates_rad_s is None:
+            vo = self.vo.step(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m, t_s)
+        else:
+            vo = self.vo.step(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m, t_s,
+                              body_rates_rad_s=frame.body_rates_rad_s)
         health = self._vo_health(vo, t_s)
         if vo.ok:
             est.predict_vo(vo.delta_ned_m, vo.cov_ned_m2, t_s)

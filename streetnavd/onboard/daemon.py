@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from streetnavd.core.geometry import CameraModel
+from streetnavd.core.geometry import CameraModel, body_rates_from_euler_rates
 from streetnavd.core.guidance import Setpoint
 from streetnavd.core.mission import Mission
 from streetnavd.core.navigator import NavResult, start_heading_offset_rad
@@ -564,11 +564,19 @@ class DaemonCore:
         self._last_nav_exposure_s = t_exp
         self.last_inputs = (att.roll_rad, att.pitch_rad, att.yaw_rad, alt)
         args = (frame.image, att.roll_rad, att.pitch_rad, att.yaw_rad, alt, t_exp)
+        # A rolling shutter (camera.rolling_shutter_ms): VO turns each row's points by the gyros'
+        # rates at the exposure (ATTITUDE's rollspeed/pitchspeed/yawspeed, interpolated as the attitude).
+        kw = {}
+        if getattr(getattr(self.navigator, "camera", None), "readout_s", 0.0) > 0.0:
+            kw["body_rates_rad_s"] = body_rates_from_euler_rates(att.roll_rad, att.pitch_rad, att.roll_rate_rad_s,
+                                                                 att.pitch_rate_rad_s, att.yaw_rate_rad_s)
         # On stale telemetry VO alone goes on (fly=False: no fix, no waypoint): read on a frozen
         # attitude, the camera's rotation comes out as motion, but the increments telescope, so
         # the error is the attitude's change since the freeze and goes when fresh samples come.
         # Such a result is never sent (publish); a fix on it would stay wrong.
-        return self.navigator.step(*args) if flying_mission and not stale else self.navigator.step(*args, fly=False)
+        if flying_mission and not stale:
+            return self.navigator.step(*args, **kw)
+        return self.navigator.step(*args, fly=False, **kw)
 
     def _telemetry_stale(self, frame_s: float, exposure_s: float) -> bool:
         newest = getattr(self.link, "attitude_newest_s", lambda: None)()

@@ -91,6 +91,10 @@ class SimOptions:
     #: row is rendered from the truth at its own time, the frame's exposure is its centre row
     #: (SimCameraSource). Report key ``rolling_shutter_ms``.
     rolling_shutter_s: float = 0.0
+    #: With a rolling shutter: the navigator is told its readout (CameraModel.readout_s) and VO
+    #: models it with the gyro rates. False: the navigator assumes a global shutter (report key
+    #: ``rolling_shutter_model``, present with a rolling shutter).
+    rolling_shutter_model: bool = True
     #: Motion blur from the camera's turning during the exposure too (SensorEffects.rotation_blur).
     rotation_blur: bool = False
     #: The estimator carries the error the fixes share (EstimatorConfig.model_shared_fix_error).
@@ -148,6 +152,10 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera = with_lens_distortion(camera, LensDistortionConfig(), np.random.default_rng([opts.seed, 9002]))
     lens = (true_camera(camera, CalibrationErrorConfig(), np.random.default_rng([opts.seed, 9001]))
             if opts.calibration_error else camera)
+    if opts.rolling_shutter_s > 0.0 and opts.rolling_shutter_model:
+        # The navigator is told the readout, as by a calibrated camera's data sheet (and given the
+        # gyro rates with every frame, streetnavd.onboard.daemon).
+        camera = dataclasses.replace(camera, readout_s=opts.rolling_shutter_s)
     clock = ManualClock()
     # The vehicle is set down facing the mission's start heading, as well as a person can align it.
     align_err_rad = math.radians(float(np.random.default_rng(opts.seed + 7).normal(0.0, opts.start_align_sigma_deg)))
@@ -338,6 +346,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         lens_distortion=opts.lens_distortion,
         shared_fix_error=opts.shared_fix_error,
         rolling_shutter_ms=round(opts.rolling_shutter_s * 1e3, 3),
+        **({"rolling_shutter_model": opts.rolling_shutter_model} if opts.rolling_shutter_s > 0.0 else {}),
         rotation_blur=opts.rotation_blur,
         camera_latency_true_ms=round(latency_s * 1e3, 2),
         estimate_delay=core.delay_check.report(),

@@ -3,11 +3,14 @@ a measured latency, and never gets a frame that goes back in time."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import math
 
 import numpy as np
 
 from streetnavd.core.geometry import CameraModel
+from streetnavd.onboard.attitude_history import AttitudeSample, euler_rates
 from streetnavd.onboard.camera.sources import Frame
 from tests.unit.test_safety_core import H, Nav, RecordingLink, W, _flying
 
@@ -87,3 +90,39 @@ def test_a_frame_that_would_go_back_in_time_is_skipped():
     assert core.counters.frames_out_of_order == 2  # 0.55 - 0.12 and 0.60 - 0.12 are before 0.50
     assert all(b > a for a, b in itertools.pairwise(times))
     assert times[10] == 0.05 * 13 - 0.12
+
+
+class RatesNav(Nav):
+    """Keeps the body rates each step was given (``camera.readout_s`` says whether it wants them)."""
+
+    def __init__(self, readout_s: float):
+        super().__init__()
+        self.camera = dataclasses.replace(CameraModel.default(W, H), readout_s=readout_s)
+        self.rates = []
+
+    def step(self, image, roll, pitch, yaw, alt, t, fly=True, **kw):
+        self.rates.append(kw.get("body_rates_rad_s", "not given"))
+        return super().step(image, roll, pitch, yaw, alt, t, fly)
+
+
+class TurningLink(LevelLink):
+    """Rolled 10 deg and pitched 5, the attitude history's Euler rates (what AttitudeHistory keeps)."""
+
+    ROLL, PITCH = math.radians(10.0), math.radians(5.0)
+    P, Q, R = 0.3, -0.2, 0.1  # the gyros, rad/s
+
+    def attitude_at(self, t):
+        rates = euler_rates(self.ROLL, self.PITCH, self.P, self.Q, self.R)
+        return AttitudeSample(t, self.ROLL, self.PITCH, 0.7, *rates)
+
+
+def test_with_a_rolling_shutter_the_navigator_gets_the_gyro_rates_at_the_exposure():
+    core, _ = _flying(RatesNav(0.02), TurningLink(), camera_latency_s=0.05, estimate_camera_latency=False)
+    _frames(core, 5)
+    assert len(core.navigator.rates) == 5
+    for got in core.navigator.rates:
+        assert np.allclose(got, (TurningLink.P, TurningLink.Q, TurningLink.R), atol=1e-12)
+    # A global shutter: no rates, the navigator's call as before.
+    core, _ = _flying(RatesNav(0.0), TurningLink(), camera_latency_s=0.05, estimate_camera_latency=False)
+    _frames(core, 5)
+    assert core.navigator.rates == ["not given"] * 5

@@ -36,6 +36,19 @@ def test_camera_latency_keys(tmp_path):
     assert default.camera.latency_ms == 0.0 and default.camera.estimate_latency is True
 
 
+def test_the_rolling_shutter_is_the_camera_models_readout(tmp_path):
+    from streetnavd.commands.run import camera_model_of
+
+    cfg = load_config(_write(tmp_path, "camera: {source: sim, rolling_shutter_ms: 18.5}\n"))
+    assert cfg.camera.rolling_shutter_ms == 18.5
+    assert camera_model_of(cfg).readout_s == pytest.approx(0.0185)
+    (tmp_path / "camera.yaml").write_text("{width: 320, height: 240, fx: 400, fy: 400, cx: 160, cy: 120}\n")
+    cfg = load_config(_write(tmp_path, "camera: {calibration: camera.yaml, rolling_shutter_ms: 30}\n"))
+    assert camera_model_of(cfg).readout_s == pytest.approx(0.030) and camera_model_of(cfg).height_px == 240
+    default = load_config(_write(tmp_path, "camera: {source: sim}\n"))
+    assert default.camera.rolling_shutter_ms == 0.0 and camera_model_of(default).readout_s == 0.0
+
+
 @pytest.mark.parametrize(("text", "field", "message"), [
     ("mavlink: {url: 'udp://1.2.3.4:5'}\n", "mavlink.url", "SCHEME:HOST:PORT"),
     ("mavlink: {url: 'serial:/dev/ttyS0'}\n", "mavlink.url", "serial:DEVICE:BAUD"),
@@ -47,6 +60,7 @@ def test_camera_latency_keys(tmp_path):
     ("camera: {source: folder}\n", "camera.folder", "is required"),
     ("camera: {latency_ms: 900}\n", "camera.latency_ms", "at most 250"),
     ("camera: {estimate_latency: 1}\n", "camera.estimate_latency", "true or false"),
+    ("camera: {rolling_shutter_ms: -2}\n", "camera.rolling_shutter_ms", "at least 0"),
     ("flight: {auto_takeoff: 'yes'}\n", "flight.auto_takeoff", "true or false"),
     ("flight: {camera_fail_action: crash}\n", "flight.camera_fail_action", "must be one of"),
     ("logging: {level: loud}\n", "logging.level", "must be one of"),
