@@ -39,7 +39,10 @@ What is done differently, and why:
   frame's rotation carried on by the body rates to first order (:meth:`_row_rotations`): in the
   keyframe's back-projection, the LK prediction and the position solve (whose two equations per
   point then have their own rotation rows; the above-ground cut and the ground slope use them
-  as they are). Without rates, or with readout 0: one rotation per frame, the code as before.
+  as they are). The camera also travels during the readout: each point's camera is the frame's
+  moved by the last measured velocity over its row's time (:meth:`_row_shifts`; without it the
+  increments come out v X / ((H - 1) GSD) too long, 0.3 % at 10 m/s, 20 ms, 0.2 m/px). Without
+  rates, or with readout 0: one rotation and one camera per frame, the code as before.
 
 Per frame: the NED increment, its covariance, inlier and tracked counts, and a named reason when
 there is no increment: ``first_frame`` (no earlier frame to compare with), ``too_little_texture``
@@ -212,6 +215,7 @@ class VisualOdometry:
         self._yaw_corr = 0.0  # heading correction of the AHRS since the keyframe (solve_yaw)
         self._keyframe = 0
         self._row_turn: np.ndarray | None = None  # this frame's camera turn per s of row time (rolling shutter)
+        self._kf_shifted = False  # the keyframe was back-projected with the rows' travel (_row_shifts)
 
     # ---- geometry -------------------------------------------------------------------------------
 
@@ -236,6 +240,15 @@ class VisualOdometry:
             w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
             if np.isfinite(w).all():
                 self._row_turn = R_BODY_FROM_CAM.T @ w
+
+    def _row_shifts(self, rows_px: np.ndarray) -> np.ndarray | None:
+        """Where the camera was, from the frame's position, when rows ``rows_px`` were exposed:
+        (n, 3), moved by the last measured velocity; None for a global shutter (as
+        :meth:`_row_rotations`) and through a keyframe started without a measured velocity (its
+        points were back-projected from the frame's position: a shift now would not match them)."""
+        if self._row_turn is None or not self._kf_shifted:
+            return None
+        return self.camera.row_time_offsets_s(np.asarray(rows_px).reshape(-1))[:, None] * self._vel[None, :]
 
     def _row_rotations(self, r_ned_from_cam: np.ndarray, rows_px: np.ndarray) -> np.ndarray:
         """The camera rotation of points seen at image rows ``rows_px``: (n, 3, 3), or the frame's
@@ -291,8 +304,14 @@ class VisualOdometry:
         down = rays[:, 2]
         ok = down > MIN_DEPTH
         pts, rays, down = pts[ok], rays[ok], down[ok]
-        t = alt_m / down
-        self._ground = np.array([0.0, 0.0, -alt_m]) + rays * t[:, None]
+        self._kf_shifted = self._vel_ok
+        shifts = self._row_shifts(pts[:, 1])
+        if shifts is None:
+            t = alt_m / down
+            self._ground = np.array([0.0, 0.0, -alt_m]) + rays * t[:, None]
+        else:  # each ray from where the camera was at its row's time
+            t = (alt_m - shifts[:, 2]) / down
+            self._ground = np.array([0.0, 0.0, -alt_m]) + shifts + rays * t[:, None]
         self._pts = pts
         self._pts_kf = pts.copy()
         self._n_kf = len(pts)
@@ -526,7 +545,11 @@ class VisualOdometry:
         if tracked < cfg.min_tracked:
             return self._fail(TRACKING_LOST, image, nxt[ok], r_k, alt_m, t_s, tracked, 0, dt)
         ground, pts, pts_kf = self._ground[ok], nxt[ok], self._pts_kf[ok]
-        sol = self._solve(ground, self._normalized(pts), self._row_rotations(r_k, pts[:, 1]), c_pred, self._yaw_corr)
+        # (A rolling shutter: each point's camera is the frame's moved by its row's shift, the same
+        # as the point moved back by it for a camera that stays where the frame's is.)
+        shifts = self._row_shifts(pts[:, 1])
+        sol = self._solve(ground if shifts is None else ground - shifts, self._normalized(pts),
+                          self._row_rotations(r_k, pts[:, 1]), c_pred, self._yaw_corr)
         if sol is None:
             return self._fail(PNP_FAILED, image, pts, r_k, alt_m, t_s, tracked, 0, dt)
         c, _yaw_corr, inl, _cov_c, _rms_px = sol
@@ -547,11 +570,15 @@ class VisualOdometry:
         if self._row_turn is None:
             guess = self._project(self._ground, c_pred, r_pred).astype(np.float32)
         else:
-            # Each point's rotation at the row it is predicted at: from its row in the last frame,
+            # Each point's camera at the row it is predicted at: from its row in the last frame,
             # then once more from the row of that prediction.
-            guess = self._project(self._ground, c_pred, self._row_rotations(r_pred, self._pts[:, 1]))
-            rows = np.where(np.isfinite(guess[:, 1]), guess[:, 1], self._pts[:, 1])
-            guess = self._project(self._ground, c_pred, self._row_rotations(r_pred, rows)).astype(np.float32)
+            rows = self._pts[:, 1]
+            for _ in range(2):
+                shifts = self._row_shifts(rows)
+                guess = self._project(self._ground if shifts is None else self._ground - shifts, c_pred,
+                                      self._row_rotations(r_pred, rows))
+                rows = np.where(np.isfinite(guess[:, 1]), guess[:, 1], self._pts[:, 1])
+            guess = guess.astype(np.float32)
         bad_guess = ~np.isfinite(guess).all(axis=1)
         guess[bad_guess] = self._pts[bad_guess]
         nxt, status, err = cv2.calcOpticalFlowPyrLK(

@@ -117,7 +117,7 @@ def test_vo_with_the_shutter_model_measures_the_increments_of_a_wobbling_camera(
     cam, fr = frames
     rs_cam = dataclasses.replace(cam, readout_s=READOUT_S)
     errs, failed = _fly(rs_cam, fr, with_rates=True)
-    # Measured: 19 of 19 increments (0.5 m each), error median 15 mm, max 39 mm: what VO gives
+    # Measured: 19 of 19 increments (0.5 m each), error median 14 mm, max 46 mm: what VO gives
     # on the same path with a global shutter (median 18, max 48 mm: the roofs' parallax).
     assert failed == 0 and len(errs) == N_FRAMES - 1
     assert np.median(errs) < 0.03 and errs.max() < 0.07
@@ -130,3 +130,45 @@ def test_vo_with_the_shutter_model_measures_the_increments_of_a_wobbling_camera(
     # A global-shutter camera model given the rates ignores them: the same as without.
     errs_global, failed_global = _fly(cam, fr, with_rates=True)
     assert failed_global == failed_off and np.array_equal(errs_global, errs_off)
+
+
+def _straight(world0, rolling: bool):
+    """60 frames flying straight (10 m/s at yaw 0.4, level: no turn), rows from their own time."""
+    cam = CameraModel.default(300, 300)
+    rend = Renderer(world0, cam, effects=SensorEffects.none(), terrain=None)
+    offsets = (np.arange(cam.height_px) - (cam.height_px - 1) / 2.0) * READOUT_S / (cam.height_px - 1)
+    d = np.array([math.cos(0.4), math.sin(0.4)])
+
+    def pose(t):
+        return np.array([-100.0 + SPEED_M_S * t * d[0], 30.0 + SPEED_M_S * t * d[1], -ALT_M, 0.0, 0.0, 0.4])
+
+    frames = []
+    for k in range(60):
+        t = k / FPS
+        rows = np.stack([pose(t + dt) for dt in offsets]) if rolling else None
+        frames.append((t, rend.render(Pose(*pose(t)), row_poses=rows, clean=True)))
+    return cam, frames, float(np.linalg.norm(pose(59 / FPS)[:2] - pose(0.0)[:2])), d
+
+
+def _length_error(cam, frames, truth_m, d) -> float:
+    vo = VisualOdometry(cam)
+    total = np.zeros(3)
+    for t, img in frames:
+        r = vo.step(img, 0.0, 0.0, 0.4, ALT_M, t, body_rates_rad_s=(0.0, 0.0, 0.0))
+        assert r.ok or r.reason == "first_frame"
+        total += r.delta_ned_m
+    return float(total[:2] @ d / truth_m - 1.0)
+
+
+def test_the_cameras_travel_during_the_readout_is_no_longer_read_as_a_longer_path(world0):
+    # Rows exposed later see the ground from further on: one camera per frame makes the path
+    # v X / ((H - 1) GSD) too long (0.33 % at 10 m/s, 20 ms, 0.2 m/px); each row's camera moved
+    # by the measured velocity does not. Measured over 29.5 m: global shutter -0.20 %; rolling
+    # shutter without the model +0.20 %, with it -0.14 %.
+    cam, global_frames, truth_m, d = _straight(world0, rolling=False)
+    _cam, rolling_frames, _truth, _d = _straight(world0, rolling=True)
+    rs_cam = dataclasses.replace(cam, readout_s=READOUT_S)
+    base = _length_error(cam, global_frames, truth_m, d)
+    assert abs(base) < 0.004
+    assert _length_error(cam, rolling_frames, truth_m, d) - base > 0.0025
+    assert abs(_length_error(rs_cam, rolling_frames, truth_m, d) - base) < 0.001
