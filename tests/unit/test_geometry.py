@@ -10,6 +10,7 @@ import pytest
 from streetnavd.core.geometry import (
     CameraModel,
     Pose,
+    body_rates_from_euler_rates,
     euler_from_rotation,
     pixels_to_ground,
     project_ned,
@@ -73,3 +74,19 @@ def test_wrap_angle():
     assert wrap_angle_rad(3 * math.pi) == pytest.approx(math.pi)
     assert wrap_angle_rad(-math.pi) == pytest.approx(math.pi)
     assert wrap_angle_rad(-0.5) == pytest.approx(-0.5)
+
+
+def test_body_rates_are_the_turn_of_the_body_frame():
+    # [w]x = R^T dR/dt for R = rotation_ned_from_body of Euler angles moving at the given rates.
+    rpy, rates, h = np.array([0.3, -0.2, 2.5]), np.array([0.7, -0.4, 0.25]), 1e-6
+    r0 = rotation_ned_from_body(*(rpy - h * rates))
+    r1 = rotation_ned_from_body(*(rpy + h * rates))
+    k = rotation_ned_from_body(*rpy).T @ (r1 - r0) / (2 * h)
+    want = (k[2, 1], k[0, 2], k[1, 0])
+    assert body_rates_from_euler_rates(rpy[0], rpy[1], *rates) == pytest.approx(want, abs=1e-6)
+    assert np.allclose(k, -k.T, atol=1e-6)
+    # The camera's row times: row 0 first, the centre row at the frame's time.
+    cam = CameraModel.default(300, 200)
+    assert np.allclose(cam.row_time_offsets_s(np.array([0.0, 99.5, 199.0])), 0.0)
+    rs = CameraModel(300, 200, 500.0, 500.0, 149.5, 99.5, readout_s=0.02)
+    assert rs.row_time_offsets_s(np.array([0.0, 99.5, 199.0])) == pytest.approx([-0.01, 0.0, 0.01])
