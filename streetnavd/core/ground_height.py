@@ -42,16 +42,18 @@ from dataclasses import dataclass
 class GroundHeightConfig:
     #: Variance at take-off (m^2): the vehicle stands on the ground the baro was zeroed on.
     start_var_m2: float = 0.25
-    #: Growth per metre flown (m^2/m): 0.1 is 1 m over 10 m, 3.2 m over 100 m (slopes of a few
-    #: percent, steps of metres: streetnavd.sim.terrain.relief_for).
-    terrain_var_m2_per_m: float = 0.1
+    #: Growth per metre flown (m^2/m): 0.02 is 1.4 m over 100 m. 0.1 (3.2 m over 100 m, the
+    #: slopes of --terrain-relief-m 20) let the kerbs' per-street bias in on the gentle default
+    #: relief (seed 10: 0.95 -> 2.05 m rms); 0.02 with kerbs at 4 %: 1.12 m there, and seeds 1
+    #: and 5 at relief 20 at 1.57 / 1.21 m (1.53 / 1.05 with 0.1 and 2 %).
+    terrain_var_m2_per_m: float = 0.02
     #: Growth per second (m^2/s): the baro's drift and wander (sim/sensors.BaroErrorConfig).
     baro_var_m2_per_s: float = 0.005
     #: Relative errors (1 sigma) of a height from a scale: a landmark fix's (the correlation's
     #: scale against the template's ground resolution, and the camera's focal length) and a
     #: mapped street's kerbs (the map's width 1-2 % off, the kerbs' distance to a few tenths of a px).
     fix_rel_sigma: float = 0.012
-    street_rel_sigma: float = 0.02
+    street_rel_sigma: float = 0.04
     street_window: int = 7
     street_window_m: float = 20.0
     street_max_rel: float = 0.08

@@ -20,9 +20,13 @@ def test_fixes_over_a_street_below_the_take_off_ground_teach_its_depth():
     rng = np.random.default_rng(1)
     f = GroundHeightFilter()
     f.predict(flown_m=150.0, dt_s=30.0)
-    for _ in range(20):
+    accepted = 0
+    for _ in range(30):
         f.predict(flown_m=0.5, dt_s=0.05)
-        assert f.measure(112.0 * (1 + rng.normal(0, 0.01)), 100.0, "fix").accepted
+        accepted += f.measure(112.0 * (1 + rng.normal(0, 0.01)), 100.0, "fix").accepted
+    # 12 m is more than the gate allows after 150 m (sigma 1.8 m): the first few are refused,
+    # each refusal widens the gate, then the fixes are taken.
+    assert 15 <= accepted < 30
     assert f.height_above_ground_m(100.0) == pytest.approx(112.0, abs=0.3)
     assert f.sigma_m < 0.6
 
@@ -35,18 +39,22 @@ def test_the_variance_grows_with_the_distance_flown_and_the_time():
 
 
 def test_kerbs_are_fused_as_the_median_of_a_window_so_a_wrong_pair_does_not_pull():
-    """Seven street heights, two of them a wrong kerb pair 12 % off: what is fused is their
+    """Seven street heights, two of them a wrong kerb pair 7 % off: what is fused is their
     median, exactly as if the five good ones alone had been seen; nothing before the window is full."""
     f, g = GroundHeightFilter(), GroundHeightFilter()
     for h in (f, g):
         h.predict(flown_m=30.0, dt_s=5.0)  # sigma ~1.8 m: a 12 % outlier alone would pass the gate
-    heights = [95.0, 95.2, 83.6, 94.8, 95.1, 106.4, 95.0]
+    heights = [95.0, 95.2, 88.0, 94.8, 95.1, 88.4, 95.0]
     results = [f.measure_street(h, 100.0) for h in heights]
     assert all(r is None for r in results[:-1])
     assert results[-1] is not None and results[-1].accepted
     assert g.measure(95.0, 100.0, "street").accepted
     assert f.offset_m == pytest.approx(g.offset_m, abs=1e-12)
-    assert f.height_above_ground_m(100.0) < 98.0  # half way from 100 to 95 m in one window
+    assert f.offset_m < 0.0  # toward 95 m
+    mean = GroundHeightFilter()
+    mean.predict(30.0, 5.0)
+    assert mean.measure(float(np.mean(heights)), 100.0, "street").accepted  # averaging: 93.1 m
+    assert mean.offset_m < f.offset_m
 
 
 def test_a_single_far_off_height_is_refused_but_a_real_step_is_taken_after_a_few():
