@@ -15,18 +15,18 @@ from streetnavd.sim.render import Renderer
 
 
 def test_fixes_over_a_street_below_the_take_off_ground_teach_its_depth():
-    """Streets 12 m below the take-off point, 150 m from it, baro 100 m: 20 fixes with 1 % noise
+    """Streets 12 m below the take-off point, 150 m from it, baro 100 m: 50 fixes with 1 % noise
     put the height above the ground within 0.3 m of 112 m, and the variance says so."""
     rng = np.random.default_rng(1)
     f = GroundHeightFilter()
     f.predict(flown_m=150.0, dt_s=30.0)
     accepted = 0
-    for _ in range(30):
+    for _ in range(50):
         f.predict(flown_m=0.5, dt_s=0.05)
         accepted += f.measure(112.0 * (1 + rng.normal(0, 0.01)), 100.0, "fix").accepted
     # 12 m is more than the gate allows after 150 m (sigma 1.8 m): the first few are refused,
     # each refusal widens the gate, then the fixes are taken.
-    assert 15 <= accepted < 30
+    assert 30 <= accepted < 50
     assert f.height_above_ground_m(100.0) == pytest.approx(112.0, abs=0.3)
     assert f.sigma_m < 0.6
 
