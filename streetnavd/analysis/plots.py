@@ -188,3 +188,88 @@ def figures(out_dir: Path, truth: Series, estimate: Series, vo_only: Series | No
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+@dataclass
+class CovarianceSeries:
+    """The horizontal error of one run against the covariance that came with it, per frame."""
+
+    t_s: np.ndarray
+    error_ne_m: np.ndarray  # (n, 2): estimate - truth
+    cov_m2: np.ndarray  # (n, 3): (nn, ne, ee)
+    label: str
+
+    def sigma_ne_m(self) -> np.ndarray:
+        return np.sqrt(np.maximum(self.cov_m2[:, [0, 2]], 0.0))
+
+    def nees(self) -> np.ndarray:
+        """e^T P^-1 e per frame (2 degrees of freedom)."""
+        pnn, pne, pee = self.cov_m2.T
+        det = pnn * pee - pne**2
+        en, ee = self.error_ne_m.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (pee * en**2 - 2.0 * pne * en * ee + pnn * ee**2) / det
+
+
+def covariance_series(records: Iterable, *, sent: bool) -> CovarianceSeries | None:
+    """The mission's frames (climb excluded) with the navigator's covariance (``sent`` False) or
+    the one sent to the autopilot in VISION_POSITION_ESTIMATE (error floor applied), or None."""
+    rows = []
+    for r in records:
+        if r.climb or r.truth_ne is None:
+            continue
+        if sent and r.sent is not None:
+            rows.append((r.t_s, r.sent[0] - r.truth_ne[0], r.sent[1] - r.truth_ne[1], *r.sent[2]))
+        elif not sent and r.cov_ne_m2 is not None:
+            rows.append((r.t_s, r.est_ne[0] - r.truth_ne[0], r.est_ne[1] - r.truth_ne[1], *r.cov_ne_m2))
+    if not rows:
+        return None
+    a = np.array(rows, dtype=np.float64)
+    label = "sent to the autopilot" if sent else "navigator"
+    return CovarianceSeries(a[:, 0], a[:, 1:3], a[:, 3:6], label)
+
+
+def covariance_figure(out_dir: Path, navigator: CovarianceSeries, sent: CovarianceSeries | None = None,
+                      title: str = "", fix_t_s: np.ndarray | None = None) -> Path:
+    """fig11_covariance.png: each axis's true error against +-3 sigma of the navigator's covariance
+    and of the one sent to the autopilot, and the NEES per degree of freedom over time (1 is
+    honest; the 99 % line is where an honest filter leaves 1 % of frames above)."""
+    plt = _plt()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for k, (ax, axis) in enumerate(zip(axes[:2], ("x (north)", "y (east)"), strict=True)):
+        ax.plot(navigator.t_s, navigator.error_ne_m[:, k], color="k", lw=1.0, label="true error (estimate - truth)")
+        s = 3.0 * navigator.sigma_ne_m()[:, k]
+        ax.fill_between(navigator.t_s, -s, s, color="tab:blue", alpha=0.25, lw=0, label="navigator +-3 sigma")
+        if sent is not None:
+            ss = 3.0 * sent.sigma_ne_m()[:, k]
+            ax.plot(sent.t_s, ss, color="tab:red", lw=0.8, label="sent +-3 sigma (error floor)")
+            ax.plot(sent.t_s, -ss, color="tab:red", lw=0.8)
+        if fix_t_s is not None and len(fix_t_s):
+            ax.plot(fix_t_s, np.zeros_like(fix_t_s), "|", color="tab:green", ms=6, label="accepted fix")
+        ax.set_ylabel(f"{axis} error, m")
+        ax.grid(True, alpha=0.3)
+        lim = 1.3 * max(float(np.abs(navigator.error_ne_m[:, k]).max()), float(np.percentile(s, 95)))
+        ax.set_ylim(-lim, lim)
+    axes[0].legend(fontsize="small", ncol=2, loc="upper left")
+    ax = axes[2]
+    for series, color in ((navigator, "tab:blue"), (sent, "tab:red")):
+        if series is None:
+            continue
+        n = series.nees() / 2.0
+        ax.semilogy(series.t_s, np.clip(n, 1e-4, None), color=color, lw=0.8,
+                    label=f"{series.label}: NEES/dof mean {float(np.nanmean(n)):.2f}, "
+                          f"{100.0 * float(np.mean(n * 2.0 > -2.0 * np.log(0.01))):.1f} % outside 99 %")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="honest (1)")
+    ax.axhline(-np.log(0.01), color="gray", lw=0.8, ls=":", label="99 % ellipse")
+    ax.set_ylabel("NEES per dof")
+    ax.set_xlabel("time, s")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize="small")
+    axes[0].set_title(f"{title} covariance against the true error".strip())
+    fig.tight_layout()
+    p = out_dir / "fig11_covariance.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

@@ -47,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-rate-hz", type=positive_float, default=20.0, help="camera rate (default: 20)")
     parser.add_argument("--report", type=output_file, default=None, metavar="FILE", help="write the JSON report")
     parser.add_argument("--plots", type=output_dir, default=None, metavar="DIR",
-                        help="write Figures 7-10 (also flies the VO-only baseline for comparison)")
+                        help="write Figures 7-10 (also flies the VO-only baseline for comparison) and "
+                             "fig11_covariance.png (the error against the covariance, navigator and sent)")
     parser.add_argument("--record", type=output_dir, default=None, metavar="DIR",
                         help="write the recorded-flight format")
     parser.add_argument("--log-dir", type=output_dir, default=None, metavar="DIR", help="write track.csv + diagnostics")
@@ -264,7 +265,14 @@ def _plots(args, scenario, res, opts) -> None:
 
     import numpy as np
 
-    from streetnavd.analysis.plots import Series, figures, run_errors, waypoints_without_fix
+    from streetnavd.analysis.plots import (
+        Series,
+        covariance_figure,
+        covariance_series,
+        figures,
+        run_errors,
+        waypoints_without_fix,
+    )
     from streetnavd.sim.closed_loop import run_simulation
 
     def believed(result, label):
@@ -297,6 +305,10 @@ def _plots(args, scenario, res, opts) -> None:
     paths = figures(args.plots, truth, est, vo, [(w.north_m, w.east_m) for w in scenario.mission.waypoints],
                     title=f"{args.scenario} seed {args.seed}", vo_truth=vo_truth, fixes=fixes,
                     no_fix_waypoints=missed)
+    nav_cov = covariance_series(res.evaluator.records, sent=False)
+    if nav_cov is not None:
+        paths.append(covariance_figure(args.plots, nav_cov, covariance_series(res.evaluator.records, sent=True),
+                                       title=f"{args.scenario} seed {args.seed}", fix_t_s=fixes.t_s))
     print("plots: " + ", ".join(str(p) for p in paths))
 
 

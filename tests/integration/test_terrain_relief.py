@@ -31,10 +31,13 @@ def test_the_route_crosses_real_relief(paper):
 
 
 def test_the_mission_is_flown_on_the_height_measured_from_the_scale(hills):
-    """Measured (seed 0, map gap none, relief 20 m): rms 1.0 m, max 2.2 m; the accepted fixes'
-    heights against the true height above their landmark rms 1.0 m, of which 0.9 m is the camera's
-    focal-length error (0.9 % at 100 m, which every image scale shares); the navigator's height
-    above the ground under the nadir rms 1.4 m. The baro alone is up to 17 m off."""
+    """Measured (seed 0, map gap season, relief 20 m): rms 1.09 m, max 2.33 m; the accepted fixes'
+    heights against the true height above their landmark rms 1.22 m (mean +1.15 m), of which 0.96 m
+    is the camera's focal-length error (seed 0 draws +0.96 %, twice the lens model's 0.5 % std):
+    every image scale shares it, no scale measurement can see it, and it cancels in position
+    (metres per pixel = h_scale / f_assumed = l_m / l_p). What is left once it is out: 0.45 m rms.
+    The navigator's height above the ground under the nadir rms 1.6 m; the baro alone is up to
+    17 m off."""
     rep = hills.report
     assert rep["mission_complete"] is True
     assert rep["terrain"] == "hills" and rep["terrain_relief_m"] == pytest.approx(20.0, abs=0.01)
@@ -47,7 +50,8 @@ def test_the_mission_is_flown_on_the_height_measured_from_the_scale(hills):
     fixes = np.array([(r.fix_agl_m, r.fix_agl_true_m) for r in hills.evaluator.records if r.fix_agl_m is not None])
     assert len(fixes) > 100
     fix_err = fixes[:, 0] - fixes[:, 1]
-    assert float(np.sqrt(np.mean(fix_err**2))) < 1.2
     focal = rep["height_above_ground"]["fixes"]["focal_length_share_mean_m"]
-    assert float(np.sqrt(np.mean((fix_err - focal) ** 2))) < 0.8  # what is left once the calibration is out
+    assert 0.8 < focal < 1.1  # the lens seed 0 draws: the bound below is only meaningful with it
+    assert float(np.sqrt(np.mean(fix_err**2))) < 1.3
+    assert float(np.sqrt(np.mean((fix_err - focal) ** 2))) < 0.6  # what is left once the calibration is out
     assert rep["rms_error_m"] < 1.5 and rep["max_error_m"] < 3.0

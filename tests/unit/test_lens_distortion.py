@@ -58,3 +58,35 @@ def test_without_distortion_the_frame_is_passed_through_untouched():
     cam = CameraModel.default()
     img = _straight_lines_image(cam)
     assert FrameUndistorter(cam)(img) is img
+
+
+
+@pytest.mark.parametrize("k1", [-0.1, -0.3])
+def test_a_distorted_render_undistorted_by_the_navigator_places_ground_points_on_the_pinhole_render(world0, k1):
+    """Issue 19 item 3: the simulated city rendered through the lens and undistorted with its
+    calibration (the navigator's FrameUndistorter) sees, at each pixel, the ground point the
+    pinhole render sees there. The renderer's own ray-city intersections are carried through the
+    undistortion as the frame's grey levels are (bilinear), so this is the frame's geometry without
+    the grey levels' aliasing. Measured (300x300, f 500 px, 100 m; k1 -0.1 / -0.3): median 0.012 /
+    0.013 px, worst 0.023 / 0.025 px over the 85 % of the frame that is ground; the recorded
+    frame's ground points are up to 3.6 / 12.5 px off."""
+    from streetnavd.core.geometry import Pose
+    from streetnavd.sim.render import Renderer
+
+    pinhole = CameraModel.default()
+    lens = CameraModel.default(dist=(k1, 0.02, 3e-4, -2e-4, 0.0))
+    pose = Pose(30.0, -20.0, -100.0, 0.0, 0.0, 0.4)
+    col_p, row_p, z_p, _ = Renderer(world0, pinhole).surface_points(pose)
+    col_d, row_d, z_d, _ = Renderer(world0, lens).surface_points(pose)
+    und = FrameUndistorter(lens)
+    col_u, row_u = und(col_d), und(row_d)
+    z_u = und(z_d.astype(np.float32))  # nonzero where any of the four samples hit a roof or wall
+    inner = np.zeros(z_p.shape, bool)
+    inner[3:-3, 3:-3] = True
+    ground = inner & (z_p == 0.0) & (z_u == 0.0)
+    px_per_raster_px = world0.raster.gsd_m_px * pinhole.fx_px / 100.0
+    err_px = np.hypot(col_u - col_p, row_u - row_p)[ground] * px_per_raster_px
+    bent_px = np.hypot(col_d - col_p, row_d - row_p)[ground] * px_per_raster_px
+    assert ground.mean() > 0.3  # most of the frame is checked, not a few pixels
+    assert float(bent_px.max()) > 3.0  # the lens really moves the ground points
+    assert float(np.median(err_px)) < 0.05 and float(err_px.max()) < 0.3

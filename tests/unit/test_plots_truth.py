@@ -95,3 +95,47 @@ def test_the_figures_draw_both_truths_the_fixes_and_the_missed_waypoints(tmp_pat
     np.testing.assert_allclose(vo_err[1], 0.1 * vo.t_s, atol=1e-9)
     np.testing.assert_allclose(fig10["streetnavd: horizontal"][1], 0.5, atol=1e-9)
     np.testing.assert_allclose(fig10["accepted fixes (2): their error"][1], [np.hypot(0.2, 0.3), np.hypot(0.1, 0.2)])
+
+
+def test_the_covariance_figure_draws_the_sent_sigma_and_the_nees_the_evaluator_reports(tmp_path):
+    """fig11: the true error against +-3 sigma of each covariance; its NEES is the report's."""
+    pytest.importorskip("matplotlib", reason="the figures need matplotlib (pip install 'streetnavd[plots]')")
+    import matplotlib.pyplot as plt
+
+    from streetnavd.analysis import plots
+    from streetnavd.analysis.evaluation import Evaluator, FrameRecord
+
+    rng = np.random.default_rng(3)
+    ev = Evaluator(landmark_points_ne=[], thr1_m=10.0)
+    for i in range(200):
+        truth = (float(i), 0.0)
+        err = rng.normal(0.0, [1.0, 0.5])  # an honest navigator: sigma 1 m north, 0.5 m east
+        est = (truth[0] + err[0], truth[1] + err[1])
+        ev.add(FrameRecord(t_s=0.05 * i, est_ne=est, truth_ne=truth, mode="vo", fix=False, frame_ms=1.0,
+                           cov_ne_m2=(1.0, 0.0, 0.25), sent=(est[0], est[1], (16.0, 0.0, 16.0))))
+    ev.add(FrameRecord(t_s=-1.0, est_ne=(0.0, 0.0), truth_ne=(0.0, 0.0), mode="vo", fix=False, frame_ms=1.0,
+                       climb=True, cov_ne_m2=(1.0, 0.0, 1.0)))  # the climb is not the mission's
+    nav = plots.covariance_series(ev.records, sent=False)
+    sent = plots.covariance_series(ev.records, sent=True)
+    assert len(nav.t_s) == 200 and len(sent.t_s) == 200
+    report = ev.consistency()
+    assert float(np.mean(nav.nees())) / 2.0 == pytest.approx(report["navigator"]["nees_per_dof"], abs=1e-3)
+    assert float(np.mean(sent.nees())) / 2.0 == pytest.approx(report["sent"]["nees_per_dof"], abs=1e-3)
+    assert 0.7 < report["navigator"]["nees_per_dof"] < 1.3  # honest by construction
+    drawn: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    savefig = plt.Figure.savefig
+
+    def capture(fig, path, *a, **k):
+        drawn.update({ln.get_label(): (np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata()))
+                      for ax in fig.axes[:1] for ln in ax.get_lines()})
+        return savefig(fig, path, *a, **k)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(plt.Figure, "savefig", capture)
+    try:
+        path = plots.covariance_figure(tmp_path, nav, sent, title="t", fix_t_s=np.array([1.0]))
+    finally:
+        mp.undo()
+    assert path.name == "fig11_covariance.png" and path.stat().st_size > 5000
+    np.testing.assert_allclose(drawn["sent +-3 sigma (error floor)"][1], 12.0)  # 3 * sqrt(16)
+    np.testing.assert_allclose(drawn["true error (estimate - truth)"][1], nav.error_ne_m[:, 0])
