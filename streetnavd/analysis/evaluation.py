@@ -31,6 +31,8 @@ class FrameRecord:
     tilt_ne: tuple[float, float] | None = None
     #: The navigator's horizontal covariance of ``est_ne`` (m^2): (nn, ne, ee).
     cov_ne_m2: tuple[float, float, float] | None = None
+    #: The estimator's tuned covariance that sets its gains (m^2): (nn, ne, ee).
+    gain_cov_ne_m2: tuple[float, float, float] | None = None
     #: The estimate the autopilot was sent for this frame: (north_m, east_m, (nn, ne, ee) m^2 with
     #: the error floor applied), or None.
     sent: tuple[float, float, tuple[float, float, float]] | None = None
@@ -139,6 +141,7 @@ class Evaluator:
         """
         mission = [r for r in self._mission() if r.truth_ne is not None]
         pairs = {"navigator": [(r.est_ne, r.truth_ne, r.cov_ne_m2) for r in mission if r.cov_ne_m2 is not None],
+                 "gains": [(r.est_ne, r.truth_ne, r.gain_cov_ne_m2) for r in mission if r.gain_cov_ne_m2 is not None],
                  "sent": [((r.sent[0], r.sent[1]), r.truth_ne, r.sent[2]) for r in mission if r.sent is not None]}
         out: dict = {}
         for key, rows in pairs.items():

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from streetnavd.core.error_covariance import ErrorCovariance, ErrorModel
 from streetnavd.core.geometry import wrap_angle_rad
 
 #: The vehicle's velocity response to a velocity command, as a first-order lag (s): ArduCopter
@@ -77,6 +78,9 @@ class EstimatorConfig:
     #: 0 %) but pessimistic on VO legs, and the flights came out no better (rms median 0.978 ->
     #: 1.002 m, max median 2.140 -> 2.219 m; docs/evaluation.md session 11). ``sim --shared-fix-error``.
     model_shared_fix_error: bool = False
+    #: The truth model of the error covariance reported and sent (core/error_covariance.py): the
+    #: covariance of the error these gains leave, not the tuned one that sets them.
+    error_model: ErrorModel = field(default_factory=ErrorModel)
 
 
 @dataclass
@@ -107,6 +111,8 @@ class PositionEstimator:
         # apart from the position): its variance and its cross-covariance with the position error.
         self._common_m2 = 0.0  # per axis, isotropic
         self._cov_pc = np.zeros((2, 2))
+        #: The error covariance for the gains used (what is reported): see error_cov_m2.
+        self.error = ErrorCovariance(s2, self.config.error_model)
 
     @property
     def position_ne(self) -> np.ndarray:
@@ -127,6 +133,14 @@ class PositionEstimator:
             raise ValueError(f"variance must be positive, got {variance_m2}")
         grow = max(0.0, v - float(min(self.cov_m2[0, 0], self.cov_m2[1, 1])))
         self.cov_m2 = self.cov_m2 + np.eye(2) * grow
+        self.error.widen(v)
+
+    @property
+    def error_cov_m2(self) -> np.ndarray:
+        """The covariance of the position error that the gains used leave, against the error
+        model (EstimatorConfig.error_model): what the estimate is reported and sent with.
+        ``cov_m2`` is the tuned one that sets the gains and the landmark search."""
+        return self.error.cov_m2
 
     def predict_vo(self, delta_ne_m: np.ndarray, cov_ne_m2: np.ndarray, t_s: float) -> None:
         """Process step from a VO increment (already in NED with the corrected yaw)."""
@@ -152,6 +166,7 @@ class PositionEstimator:
         dist = float(np.hypot(step[0], step[1]))
         floor = self.config.vo_noise_m2_per_m * dist
         self.cov_m2 = self.cov_m2 + np.asarray(cov_ne_m2, dtype=np.float64)[:2, :2] + np.eye(2) * floor
+        self.error.vo_step(cov_ne_m2, dist)
         self._decay_display(dt)
 
     def predict_dead_reckoning(self, t_s: float, velocity_scale: float = 1.0,
@@ -179,6 +194,7 @@ class PositionEstimator:
         self._vo_track = self._vo_track + d
         self._since_fix_clean = False
         self.cov_m2 = self.cov_m2 + np.eye(2) * self.config.dead_reckoning_noise_m2_s * dt
+        self.error.coast(dt)
         self._remember(t_s, d)
         self._decay_display(dt)
 
@@ -211,7 +227,7 @@ class PositionEstimator:
         z = np.array([north_m, east_m])
         r_all = np.asarray(cov_ne_m2, dtype=np.float64)
         if not self.config.model_shared_fix_error:
-            return self._update_independent(z, r_all)
+            return self._update_independent(z, r_all, common_var_m2)
         c = float(min(max(0.0, common_var_m2), float(np.min(np.diag(r_all)))))
         self._set_common(c)
         r = r_all - np.eye(2) * c  # the fix's own noise, independent from fix to fix
@@ -223,19 +239,22 @@ class PositionEstimator:
         k = np.vstack([(self.cov_m2 + self._cov_pc) @ np.linalg.inv(s), np.zeros((2, 2))])  # b not updated
         correction = k[:2] @ (z - self.position_ne)
         self._apply_correction(correction)
+        self.error.fix(k[:2], r_all, common_var_m2)
         i_kh = np.eye(4) - k @ h
         p4 = i_kh @ p4 @ i_kh.T + k @ r @ k.T  # Joseph form (valid for any gain): symmetric PSD
         self.cov_m2 = 0.5 * (p4[:2, :2] + p4[:2, :2].T)
         self._cov_pc = p4[:2, 2:]
         return correction
 
-    def _update_independent(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The plain Kalman update: every fix's error independent of the last one's."""
+    def _update_independent(self, z: np.ndarray, r: np.ndarray, common_var_m2: float) -> np.ndarray:
+        """The plain Kalman update: every fix's error independent of the last one's (the error
+        covariance still knows they share ``common_var_m2``)."""
         self._learn_scale(z - self.position_ne)
         s = self.cov_m2 + r
         k = self.cov_m2 @ np.linalg.inv(s)
         correction = k @ (z - self.position_ne)
         self._apply_correction(correction)
+        self.error.fix(k, r, common_var_m2)
         i_k = np.eye(2) - k
         self.cov_m2 = i_k @ self.cov_m2 @ i_k.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
         return correction
@@ -302,6 +321,7 @@ class PositionEstimator:
     def _dt(self, t_s: float) -> float:
         dt = 0.0 if self._last_t is None else max(0.0, t_s - self._last_t)
         self._last_t = t_s
+        self.error.elapse(dt)
         if dt > 0 and self._common_m2 > 0:
             # The shared error moves on (Gauss-Markov, fix_common_tau_s): what the position error
             # has in common with the next fix's fades.

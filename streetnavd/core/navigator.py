@@ -113,6 +113,8 @@ class NavResult:
     east_m: float
     down_m: float  # NED, of the origin: the baro height (the autopilot's, what altitude_m holds)
     yaw_rad: float
+    #: The estimate's error covariance (m^2, north/east): what it is reported and sent with
+    #: (PositionEstimator.error_cov_m2, for the gains used against the error model).
     cov_ne_m2: np.ndarray
     reported_north_m: float  # the continuous estimate for the autopilot
     reported_east_m: float
@@ -123,6 +125,8 @@ class NavResult:
     vo_reason: str | None
     fix_reason: str | None
     passed_waypoint: str | None = None  # name of a waypoint passed on this frame
+    #: The estimator's tuned covariance, which sets its gains and the landmark search (m^2).
+    gain_cov_ne_m2: np.ndarray | None = None
     #: "ok", "vo_degraded" (VO failed on this frame: dead reckoning) or "vo_lost" (failed for
     #: longer than vo_lost_after_s: holding). See Navigator.health_report for the counts.
     health: str = "ok"
@@ -494,7 +498,8 @@ class Navigator:
         return NavResult(
             t_s=frame.t_s, mode=lm.mode, waypoint_index=self.waypoint_index,
             north_m=est.north_m, east_m=est.east_m, down_m=-frame.alt_baro_m, yaw_rad=frame.yaw_rad,
-            cov_ne_m2=est.cov_m2.copy(), reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
+            cov_ne_m2=est.error_cov_m2, gain_cov_ne_m2=est.cov_m2.copy(),
+            reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
             setpoint=setpoint, fix_applied=lm.fix_applied, mission_complete=self.complete,
             vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=lm.fix_reason, passed_waypoint=passed, health=health,
             flying=frame.fly, diagnostics=frame.diag,

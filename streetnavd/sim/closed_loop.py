@@ -269,6 +269,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                        fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp),
                                        cov_ne_m2=(float(r.cov_ne_m2[0, 0]), float(r.cov_ne_m2[0, 1]),
                                                   float(r.cov_ne_m2[1, 1])),
+                                       gain_cov_ne_m2=_cov3(r.gain_cov_ne_m2),
                                        sent=link.last_estimate_sent,
                                        **_ground_truth(r, pose_exp, terrain)))
                     result.truth_track.append((t, tr.pose.north_m, tr.pose.east_m))
@@ -413,6 +414,11 @@ def _terrain_report(scenario: Scenario, opts: SimOptions, terrain) -> dict:
     nn, ee = np.meshgrid(np.arange(n0, n1 + 1e-9, 10.0), np.arange(e0, e1 + 1e-9, 10.0))
     top = float(np.abs(terrain.height_m(nn, ee)).max())
     return {"terrain_relief_m": round(top, 2), "terrain": "default" if opts.terrain_relief_m is None else "hills"}
+
+
+def _cov3(cov_m2) -> tuple[float, float, float] | None:
+    """A 2x2 covariance as (nn, ne, ee), or None."""
+    return None if cov_m2 is None else (float(cov_m2[0, 0]), float(cov_m2[0, 1]), float(cov_m2[1, 1]))
 
 
 def _focal_share(report: dict, ev: Evaluator, nominal: CameraModel, true: CameraModel) -> None:

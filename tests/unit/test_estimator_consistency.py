@@ -120,3 +120,88 @@ def test_off_by_default_the_update_is_the_plain_one():
         a.update_fix(0.0, 0.0, np.eye(2) * 1.0, common_var_m2=0.8)
     assert a.cov_m2[0, 0] == pytest.approx(1.0 / (1.0 / 9.0 + 5.0))  # five independent looks
     assert np.array_equal(a.fix_prediction_cov_m2, a.cov_m2)
+
+
+CHI2_99 = -2.0 * math.log(0.01)  # the 2-D 99 % ellipse
+
+
+def _flight_nees(trials: int = 300, legs: int = 4) -> tuple[float, float, float, float]:
+    """Monte-Carlo flights against the error model: VO legs (each increment's own noise plus a
+    random walk per metre), then bursts of fixes sharing a Gauss-Markov error (the matcher's
+    common variance) and one that stays for the flight (drawn per flight). The estimator keeps
+    its tuned gains (fixes fused as independent). Returns the mean NEES per dof of the error
+    covariance and of the gain covariance over every frame, and the shares of frames outside the
+    99 % ellipse of each."""
+    from streetnavd.core.error_covariance import ErrorModel
+
+    model = ErrorModel()
+    rng = np.random.default_rng(21)
+    dt, speed = 0.05, 5.0
+    tau = model.fix_common_tau_s
+    a = math.exp(-dt / tau)
+    vo_own = 0.01**2  # per increment, per axis
+    nees_err, nees_gain, outside = [], [], []
+
+    def sample(est: PositionEstimator, truth: np.ndarray) -> None:
+        e = est.position_ne - truth
+        n_err = float(e @ np.linalg.solve(est.error_cov_m2, e))
+        nees_err.append(n_err / 2.0)
+        n_gain = float(e @ np.linalg.solve(est.cov_m2, e))
+        nees_gain.append(n_gain / 2.0)
+        outside.append((n_err > CHI2_99, n_gain > CHI2_99))
+
+    for _ in range(trials):
+        est = PositionEstimator(0.0, 0.0, EstimatorConfig(initial_sigma_m=0.5))
+        truth = rng.normal(0.0, 0.5, 2)
+        shared = rng.normal(0.0, COMMON_SIGMA_M, 2)
+        constant = rng.normal(0.0, COMMON_SIGMA_M * math.sqrt(model.constant_scale), 2)  # for the flight
+        t = 0.0
+        for leg in range(legs):
+            heading = rng.uniform(0, 2 * math.pi)
+            step = speed * dt * np.array([math.cos(heading), math.sin(heading)])
+            for _k in range(120):  # 6 s, 30 m of VO
+                truth = truth + step
+                q = vo_own + model.vo_noise_m2_per_m * speed * dt
+                meas = step + rng.normal(0.0, math.sqrt(q), 2)
+                t += dt
+                shared = a * shared + rng.normal(0.0, COMMON_SIGMA_M * math.sqrt(1 - a * a), 2)
+                est.predict_vo(np.array([*meas, 0.0]), np.eye(3) * vo_own, t_s=t)
+                sample(est, truth)
+            for _k in range(20 if leg < legs - 1 else 0):  # a burst over a hovering vehicle
+                t += dt
+                shared = a * shared + rng.normal(0.0, COMMON_SIGMA_M * math.sqrt(1 - a * a), 2)
+                est.predict_vo(np.zeros(3), np.eye(3) * vo_own, t_s=t)
+                z = truth + shared + constant + rng.normal(0.0, OWN_SIGMA_M, 2)
+                est.update_fix(float(z[0]), float(z[1]), np.eye(2) * (COMMON_SIGMA_M**2 + OWN_SIGMA_M**2),
+                               COMMON_SIGMA_M**2)
+                sample(est, truth)
+    out = np.array(outside, dtype=float).mean(axis=0)
+    return float(np.mean(nees_err)), float(np.mean(nees_gain)), float(out[0]), float(out[1])
+
+
+def test_the_error_covariance_is_honest_for_the_gains_the_estimator_uses():
+    """The tuned estimator fuses a burst as independent (its own covariance then claims a fifth of
+    the error); the error covariance beside it, propagated with the same gains against the error
+    model (core/error_covariance.py), matches the Monte-Carlo error, a part of which stays for the
+    flight. Measured over every frame of 300 flights: NEES/dof 1.04, 0.95 % outside the 99 %
+    ellipse; the tuned covariance: NEES/dof 3.14, 13 % of the frames outside its ellipse."""
+    nees_err, nees_gain, out_err, out_gain = _flight_nees()
+    assert nees_err == pytest.approx(1.0, abs=0.15)
+    assert 0.003 < out_err < 0.03
+    assert nees_gain > 2.0 and out_gain > 0.05
+
+
+def test_the_error_covariance_leaves_the_estimate_alone():
+    """Carrying it changes no gain: the same fixes give the same corrections and the same tuned covariance."""
+    from streetnavd.core.error_covariance import ErrorModel
+
+    a = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0))
+    other = ErrorModel(vo_noise_m2_per_m=1.0)
+    b = PositionEstimator(10.0, 0.0, EstimatorConfig(initial_sigma_m=3.0, error_model=other))
+    for k in range(30):
+        for est in (a, b):
+            est.predict_vo(np.array([0.2, 0.1, 0.0]), np.eye(3) * 1e-4, t_s=0.05 * k)
+            est.update_fix(0.2 * k, 0.1 * k, np.eye(2) * 0.5, common_var_m2=0.3)
+    assert a.position_ne == pytest.approx(b.position_ne)
+    assert a.cov_m2 == pytest.approx(b.cov_m2)
+    assert not np.allclose(a.error_cov_m2, b.error_cov_m2)
