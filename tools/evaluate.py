@@ -38,10 +38,25 @@ def parse_seeds(text: str) -> list[int]:
 
 def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True,
         vehicle: dict | None = None, world: dict | None = None) -> dict:
-    tag = "landmarks" if use_landmarks else "vo_only"
-    path = Path(out_dir) / f"seed{seed:02d}-{tag}.json"
-    if resume and path.is_file():  # a finished run of an interrupted evaluation is kept
-        return json.loads(path.read_text())
+    """One flight of ``seed`` (with or without landmarks); its report is written to ``out_dir``."""
+    return fly_seed(seed, (use_landmarks,), out_dir, resume, ahrs_tilt_bias, vehicle, world)[use_landmarks]
+
+
+def fly_seed(seed: int, variants: tuple[bool, ...], out_dir: str, resume: bool = False, ahrs_tilt_bias: bool = True,
+             vehicle: dict | None = None, world: dict | None = None) -> dict[bool, dict]:
+    """The flights of ``seed``, one per ``variants`` entry (use_landmarks), over one built scenario:
+    the world is loaded and the landmark sites rated once per seed, not once per flight (a flight
+    only reads the scenario, so each report is the one a flight of its own would give)."""
+    reports: dict[bool, dict] = {}
+    todo = []
+    for use_landmarks in variants:
+        path = _report_path(out_dir, seed, use_landmarks)
+        if resume and path.is_file():  # a finished run of an interrupted evaluation is kept
+            reports[use_landmarks] = json.loads(path.read_text())
+        else:
+            todo.append((use_landmarks, path))
+    if not todo:
+        return reports
     from streetnavd.log import configure_logging
 
     configure_logging("warning", json=True)
@@ -49,10 +64,17 @@ def fly(seed: int, use_landmarks: bool, out_dir: str, resume: bool = False, ahrs
     from streetnavd.sim.scenarios import build_scenario
 
     scenario = build_scenario("paper", seed, **(world or {}))
-    res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks, ahrs_tilt_bias=ahrs_tilt_bias,
-                                              **(vehicle or {})))
-    path.write_text(json.dumps(res.report, indent=2) + "\n")
-    return res.report
+    for use_landmarks, path in todo:
+        res = run_simulation(scenario, SimOptions(seed=seed, use_landmarks=use_landmarks,
+                                                  ahrs_tilt_bias=ahrs_tilt_bias, **(vehicle or {})))
+        path.write_text(json.dumps(res.report, indent=2) + "\n")
+        reports[use_landmarks] = res.report
+    return reports
+
+
+def _report_path(out_dir: str, seed: int, use_landmarks: bool) -> Path:
+    tag = "landmarks" if use_landmarks else "vo_only"
+    return Path(out_dir) / f"seed{seed:02d}-{tag}.json"
 
 
 def main() -> int:
@@ -75,19 +97,20 @@ def main() -> int:
     seeds = parse_seeds(args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    jobs = [(s, lm) for s in seeds for lm in ((True,) if args.no_vo_only else (True, False))]
+    variants = (True,) if args.no_vo_only else (True, False)
+    # One job per seed: its flights share the built scenario (the VO-only baseline reuses the world).
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {job: pool.submit(fly, job[0], job[1], str(args.out), args.resume, not args.no_ahrs_tilt_bias,
-                                    vehicle, world) for job in jobs}
+        futures = {s: pool.submit(fly_seed, s, variants, str(args.out), args.resume, not args.no_ahrs_tilt_bias,
+                                  vehicle, world) for s in seeds}
         results = {}
-        for job, fut in futures.items():
-            results[job] = fut.result()
-            r = results[job]
-            print(f"seed {job[0]:2d} {'landmarks' if job[1] else 'vo-only  '}: complete={r['mission_complete']} "
-                  f"rms={r['rms_error_m']} max={r['max_error_m']} near={r['rms_error_near_landmarks_m']} "
-                  f"fixes={r['landmark_fixes_accepted']}/{r['landmark_fixes_rejected']} "
-                  f"path={r.get('path_ratio')}x wall={r['sim_wall_s']}s",
-                  flush=True)
+        for s, fut in futures.items():
+            for lm, r in fut.result().items():
+                results[(s, lm)] = r
+                print(f"seed {s:2d} {'landmarks' if lm else 'vo-only  '}: complete={r['mission_complete']} "
+                      f"rms={r['rms_error_m']} max={r['max_error_m']} near={r['rms_error_near_landmarks_m']} "
+                      f"fixes={r['landmark_fixes_accepted']}/{r['landmark_fixes_rejected']} "
+                      f"path={r.get('path_ratio')}x wall={r['sim_wall_s']}s",
+                      flush=True)
     rows = []
     for s in seeds:
         lm, vo = results[(s, True)], results.get((s, False), {})
