@@ -95,32 +95,41 @@ def choose_paper_path(
     if len(good) < n_waypoints:
         raise InputError(f"world has only {len(good)} usable landmark sites; need {n_waypoints}")
     pos = np.array([[s.intersection.north_m, s.intersection.east_m] for s in good])
+    # Distances from the start (row -1) and between sites, computed once rather than in every attempt.
+    froms = (*pos, np.zeros(2))
+    rel_m = np.array([pos - p for p in froms])
+    dist_m = np.array([np.linalg.norm(pos - p, axis=1) for p in froms])
+    dist_floor_m = np.maximum(dist_m, 1e-9)
+    min_cos = math.cos(math.radians(120))
+    in_leg = (dist_m >= leg_m[0]) & (dist_m <= leg_m[1])
+    apart = dist_m[:-1] > 30.0
     best: tuple[float, list[int]] | None = None
     tol_m = 10.0
     for _attempt in range(4000):
         path: list[int] = []
-        cur = np.zeros(2)
+        at = -1  # the row of dist_m of where the path is: the start, then its last site
         heading = None
         length = 0.0
         for k in range(n_waypoints):
-            d = np.linalg.norm(pos - cur, axis=1)
+            cur = pos[at] if path else np.zeros(2)
+            d = dist_m[at]
             left = n_waypoints - k - 1  # legs after this one
-            ok = (d >= leg_m[0]) & (d <= leg_m[1])
+            ok = in_leg[at].copy()
             # Keep the target length reachable with the legs that remain.
             ok &= (length + d + left * leg_m[0] <= target_length_m + tol_m)
             ok &= (length + d + left * leg_m[1] >= target_length_m - tol_m)
             for j in path:
-                ok &= np.linalg.norm(pos - pos[j], axis=1) > 30.0
+                ok &= apart[j]
             if heading is not None:
-                cosang = ((pos - cur) @ heading) / np.maximum(d, 1e-9)
-                ok &= cosang > math.cos(math.radians(120))
+                cosang = (rel_m[at] @ heading) / dist_floor_m[at]
+                ok &= cosang > min_cos
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 break
             j = int(rng.choice(idx))
             heading = (pos[j] - cur) / d[j]
             length += float(d[j])
-            cur = pos[j]
+            at = j
             path.append(j)
         if len(path) < n_waypoints:
             continue
