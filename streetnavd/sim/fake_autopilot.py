@@ -927,27 +927,35 @@ class FakeAutopilot(AutopilotMessageHandlers):
         )
 
     def _sensor_bits(self, e: EkfSnapshot) -> tuple[int, int, int]:
-        base = (SysSensor.GYRO | SysSensor.ACCEL | SysSensor.MAG | SysSensor.ABSOLUTE_PRESSURE | SysSensor.AHRS
-                | SysSensor.ANGULAR_RATE_CONTROL | SysSensor.ATTITUDE_STABILIZATION | SysSensor.YAW_POSITION
-                | SysSensor.Z_ALTITUDE_CONTROL | SysSensor.XY_POSITION_CONTROL | SysSensor.MOTOR_OUTPUTS
-                | SysSensor.PREARM_CHECK)
-        present = enabled = health = base
+        present = enabled = health = _SENSORS_BASE
         # No fence: ArduPilot still reports the fence bit healthy (MAVProxy says "fence breach" otherwise).
-        health |= SysSensor.GEOFENCE
+        health |= _SENSOR_GEOFENCE
         if self.gps_enabled:
-            present |= SysSensor.GPS
-            enabled |= SysSensor.GPS
-            health |= SysSensor.GPS
+            present |= _SENSOR_GPS
+            enabled |= _SENSOR_GPS
+            health |= _SENSOR_GPS
         if int(self.params.get("VISO_TYPE")) != 0:
-            present |= SysSensor.VISION_POSITION
-            enabled |= SysSensor.VISION_POSITION
+            present |= _SENSOR_VISION
+            enabled |= _SENSOR_VISION
             if e.ext_nav_healthy:
-                health |= SysSensor.VISION_POSITION
+                health |= _SENSOR_VISION
         if self._prearm_failures():
-            health &= ~SysSensor.PREARM_CHECK
+            health &= _SENSOR_NOT_PREARM
         if not e.horizontal_valid:
-            health &= ~SysSensor.XY_POSITION_CONTROL
-        return int(present), int(enabled), int(health)
+            health &= _SENSOR_NOT_XY_CONTROL
+        return present, enabled, health
+
+
+#: SYS_STATUS bits as plain ints (built once: IntFlag arithmetic at every message costs).
+_SENSORS_BASE = int(SysSensor.GYRO | SysSensor.ACCEL | SysSensor.MAG | SysSensor.ABSOLUTE_PRESSURE | SysSensor.AHRS
+                    | SysSensor.ANGULAR_RATE_CONTROL | SysSensor.ATTITUDE_STABILIZATION | SysSensor.YAW_POSITION
+                    | SysSensor.Z_ALTITUDE_CONTROL | SysSensor.XY_POSITION_CONTROL | SysSensor.MOTOR_OUTPUTS
+                    | SysSensor.PREARM_CHECK)
+_SENSOR_GEOFENCE = int(SysSensor.GEOFENCE)
+_SENSOR_GPS = int(SysSensor.GPS)
+_SENSOR_VISION = int(SysSensor.VISION_POSITION)
+_SENSOR_NOT_PREARM = int(~SysSensor.PREARM_CHECK)
+_SENSOR_NOT_XY_CONTROL = int(~SysSensor.XY_POSITION_CONTROL)
 
 
 def specific_force_body_m_s2(roll_rad: float, pitch_rad: float, yaw_rad: float,
