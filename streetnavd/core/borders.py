@@ -741,7 +741,34 @@ def _gradient_radon(pts: tuple[np.ndarray, ...], th: float, rmax: float, bin_px:
 def _best_band(prof: np.ndarray, ks: np.ndarray, polarity: int) -> tuple[float, int, int]:
     """The strongest pair of opposite-sign ridges of a profile ``k`` bins apart, ``k`` in ``ks``:
     (strength, first bin, k). Both borders must be there with opposite signs (a darker or a brighter
-    carriageway); the pair's strength is the sum of the two ridges' magnitudes."""
+    carriageway); the pair's strength is the sum of the two ridges' magnitudes.
+
+    All ``k`` at once when they are consecutive: row ``i`` holds the pairs ``ks[i]`` bins apart
+    (the profile padded with zeros, which make no pair); the first largest row and bin win, as the
+    loop over ``ks`` keeping the first strictly larger one (:func:`_best_band_loop`) chooses."""
+    nk = len(ks)
+    if nk <= 1 or int(ks[-1]) >= len(prof) or int(ks[0]) < 1 or not np.array_equal(np.diff(ks), np.ones(nk - 1)):
+        return _best_band_loop(prof, ks, polarity)
+    k0 = int(ks[0])
+    n = len(prof) - k0  # the pairs of the nearest k; farther ones have fewer (padding)
+    padded = np.concatenate([prof, np.zeros(nk - 1, prof.dtype)])
+    p2 = np.lib.stride_tricks.as_strided(padded[k0:], shape=(nk, n), strides=(padded.strides[0],) * 2,
+                                         writeable=False)
+    p1 = prof[:n]
+    if polarity > 0:
+        pair = np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0)
+    elif polarity < 0:
+        pair = np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0)
+    else:
+        pair = np.maximum(np.where((p2 > 0) & (p1 < 0), p2 - p1, 0.0), np.where((p1 > 0) & (p2 < 0), p1 - p2, 0.0))
+    best_j = np.argmax(pair, axis=1)
+    best = pair[np.arange(nk), best_j]
+    i = int(np.argmax(best))
+    return float(best[i]), int(best_j[i]), int(ks[i])
+
+
+def _best_band_loop(prof: np.ndarray, ks: np.ndarray, polarity: int) -> tuple[float, int, int]:
+    """:func:`_best_band` one ``k`` at a time (the reference, and for ``ks`` that are not consecutive)."""
     top, arg = -1.0, (0, 0)
     for k in ks:
         p1, p2 = prof[:-k], prof[k:]

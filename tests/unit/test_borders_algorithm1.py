@@ -173,3 +173,19 @@ def test_eq3_psi_is_the_yaw_and_the_180_deg_ambiguity_follows_the_prediction(yaw
     assert al.width_px == pytest.approx(60.0)
     assert al.scale_m_px == pytest.approx(12.0 / 60.0)  # s_est = l_m / l_p
     assert al.template_scale == pytest.approx(1.0)
+
+
+def test_best_band_all_widths_at_once_as_one_at_a_time():
+    """_best_band (every k at once) chooses what the loop over k does, ties and empty pairs included."""
+    from streetnavd.core.borders import _best_band, _best_band_loop
+
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        nb = int(rng.integers(20, 600))
+        prof = rng.normal(0.0, 1.0, nb) * (rng.random(nb) < rng.random())
+        if trial % 3 == 0:
+            prof = np.round(prof, 1)  # ties
+        k0 = int(rng.integers(1, 15))
+        ks = np.arange(k0, k0 + int(rng.integers(1, 12)))
+        for polarity in (1, -1, 0):
+            assert _best_band(prof, ks, polarity) == _best_band_loop(prof, ks, polarity)
