@@ -54,22 +54,40 @@ class BootClockMap:
     def __init__(self, window: int = 250):
         self._window = window
         self._offsets: deque[float] = deque(maxlen=window)
+        # The window's minimum kept as it slides (no scan of the window per message): the
+        # offsets that can still become the minimum, (number, offset) with increasing offsets.
+        self._minima: deque[tuple[int, float]] = deque()
+        self._n = 0  # offsets observed since the last clear
         self._last_boot_s: float | None = None
 
     def observe(self, recv_s: float, boot_s: float) -> None:
         if self._last_boot_s is not None and boot_s + 1.0 < self._last_boot_s:
             self._offsets.clear()  # the autopilot rebooted: a new boot clock
+            self._minima.clear()
             self._last_boot_s = boot_s
         else:
             self._last_boot_s = boot_s if self._last_boot_s is None else max(self._last_boot_s, boot_s)
-        self._offsets.append(recv_s - boot_s)
+        offset = recv_s - boot_s
+        self._offsets.append(offset)
+        minima = self._minima
+        if not math.isnan(offset):  # (a NaN is never the minimum unless it is the window's oldest: to_local)
+            while minima and minima[-1][1] > offset:
+                minima.pop()
+            minima.append((self._n, offset))
+        self._n += 1
+        while minima and minima[0][0] < self._n - len(self._offsets):
+            minima.popleft()
 
     @property
     def ready(self) -> bool:
         return len(self._offsets) > 0
 
     def to_local(self, boot_s: float) -> float:
-        return boot_s + min(self._offsets)
+        """``boot_s`` plus the least offset of the window (its oldest on a tie, as min() gives)."""
+        first = self._offsets[0]
+        if math.isnan(first) or not self._minima:
+            return boot_s + min(self._offsets)
+        return boot_s + self._minima[0][1]
 
 
 class AttitudeHistory:

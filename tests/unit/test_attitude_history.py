@@ -96,3 +96,22 @@ def test_extrapolation_is_bounded():
     assert hist.at(5.0).roll_rad == pytest.approx(0.1)  # 0.1 s at 1 rad/s, not 5 s
     assert hist.at(-1.0).roll_rad == 0.0
     assert AttitudeHistory().at(0.0) is None
+
+
+def test_boot_clock_map_offset_is_the_window_minimum():
+    """The sliding minimum is min() of the last ``window`` offsets, through a reboot and NaNs."""
+    rng = np.random.default_rng(3)
+    for window in (1, 3, 250):
+        clock, kept = BootClockMap(window), []
+        boot = 0.0
+        for i in range(1500):
+            boot = boot - 5.0 if i == 700 else boot + 0.02
+            if i == 700:
+                kept = []
+            offset = float("nan") if i % 97 == 5 else float(rng.choice([3.0, 3.001, 3.0005]) + rng.random() * 1e-3)
+            recv = boot + offset
+            clock.observe(recv, boot)
+            kept = [*kept, recv - boot][-window:]
+            expected = boot + min(kept)
+            got = clock.to_local(boot)
+            assert got == expected or (math.isnan(got) and math.isnan(expected))
