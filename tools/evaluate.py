@@ -57,6 +57,9 @@ def fly_seed(seed: int, variants: tuple[bool, ...], out_dir: str, resume: bool =
             todo.append((use_landmarks, path))
     if not todo:
         return reports
+    from streetnavd.sim.closed_loop import keep_freed_memory
+
+    keep_freed_memory()  # before the world is built: the heap then keeps what the flights free
     from streetnavd.log import configure_logging
 
     configure_logging("warning", json=True)

@@ -143,9 +143,28 @@ class SimResult:
     mission_complete: bool = False
 
 
+def keep_freed_memory() -> bool:
+    """Have glibc's malloc keep freed memory for reuse in this process (True if it could be told).
+
+    By default glibc hands the top of the heap back to the system as soon as more than a few MB
+    are free there, and maps large blocks afresh: the renderer's frame-sized arrays (a few hundred
+    KB each, dozens per frame) were then page-faulted in again frame after frame (over 100 000
+    minor faults a flight, a second and more of system time). No effect on any result."""
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    ok = mallopt(m_mmap_threshold, 32 << 20)  # blocks under 32 MB from the heap (glibc's most)
+    return bool(mallopt(m_trim_threshold, 512 << 20)) and bool(ok)  # and hand back only past 512 MB free
+
+
 def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimResult:
     t_wall = time.perf_counter()
     cv2.setNumThreads(1)
+    keep_freed_memory()
     mission = scenario.mission
     camera = CameraModel.default(*opts.camera_size)  # the calibrated model: what the navigator knows
     if opts.lens_distortion:

@@ -127,11 +127,10 @@ class Renderer:
             return col_ground, row_ground, np.zeros(grid, np.float32), np.zeros(grid, bool)
         if min(grid) < 64 or not self.COARSE_MARCH:
             z_hit, is_wall = self._march(a_col, a_row, col_ground, row_ground, top_m)
-        else:
-            z_hit, is_wall = self._coarse_march_then_refine(a_col, a_row, col_ground, row_ground, top_m)
-        cols = cv2.subtract(col_ground, cv2.multiply(a_col, z_hit))
-        rows = cv2.subtract(row_ground, cv2.multiply(a_row, z_hit))
-        return cols, rows, z_hit, is_wall
+            cols = cv2.subtract(col_ground, cv2.multiply(a_col, z_hit))
+            rows = cv2.subtract(row_ground, cv2.multiply(a_row, z_hit))
+            return cols, rows, z_hit, is_wall
+        return self._coarse_march_then_refine(a_col, a_row, col_ground, row_ground, top_m)
 
     #: Samples per image side of the relief under the footprint (it is smooth: hills of ~150 m).
     RELIEF_GRID = 9
@@ -152,8 +151,8 @@ class Renderer:
         cols, rows = col_ground, row_ground
         h0 = self.terrain.height_m(pose.north_m, pose.east_m)
         for _ in range(2 if steps else 1):
-            cs = cv2.resize(cols, (g, g), interpolation=cv2.INTER_AREA)
-            rs = cv2.resize(rows, (g, g), interpolation=cv2.INTER_AREA)
+            # Both coordinates in one resize (two channels: each the same sums as on its own).
+            cs, rs = cv2.split(cv2.resize(cv2.merge((cols, rows)), (g, g), interpolation=cv2.INTER_AREA))
             north, east = raster.to_ned(cs, rs)
             dh = self.terrain.height_m(north, east) - h0
             dh = np.broadcast_to(np.asarray(dh, np.float32), (g, g)).copy()
@@ -164,13 +163,18 @@ class Renderer:
 
     def _sample_dm(self, a_col, a_row, col_ground, row_ground, z_m) -> np.ndarray:
         """Height map (decimetres) where each ray crosses the plane at height ``z_m`` (scalar or per pixel)."""
+        return self._sample_dm_at(a_col, a_row, col_ground, row_ground, z_m)[0]
+
+    def _sample_dm_at(self, a_col, a_row, col_ground, row_ground, z_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_sample_dm` and the raster (cols, rows) it sampled at."""
         if np.isscalar(z_m):
             cols = cv2.scaleAdd(a_col, -float(z_m), col_ground)
             rows = cv2.scaleAdd(a_row, -float(z_m), row_ground)
         else:
             cols = cv2.subtract(col_ground, cv2.multiply(a_col, z_m))
             rows = cv2.subtract(row_ground, cv2.multiply(a_row, z_m))
-        return cv2.remap(self._height, cols, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        dm = cv2.remap(self._height, cols, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return dm, cols, rows
 
     def _march(self, a_col, a_row, col_ground, row_ground, top_m: float) -> tuple[np.ndarray, np.ndarray]:
         """First surface along each ray: plane march top-down, then bisection of the bracket."""
@@ -183,8 +187,9 @@ class Renderer:
         z_dm = min(255, round(top_m * 10))
         lowest_dm = z_dm
         while z_dm > 0:
-            hit = cv2.compare(self._sample_dm(*rays, z_dm / 10.0), z_dm, cv2.CMP_GE)
-            cv2.max(lo_dm, cv2.bitwise_and(hit, z_dm), dst=lo_dm)
+            # z_dm where the height map reaches the plane (>= z_dm: > z_dm - 1 in whole dm), else 0.
+            hit = cv2.threshold(self._sample_dm(*rays, z_dm / 10.0), z_dm - 1, z_dm, cv2.THRESH_BINARY)[1]
+            cv2.max(lo_dm, hit, dst=lo_dm)
             lowest_dm = z_dm
             z_dm -= step_dm
         lo_dm_f = lo_dm.astype(np.float32)
@@ -210,7 +215,9 @@ class Renderer:
         """March every other pixel, then give each pixel the highest neighbouring surface that its own
         ray really meets (higher surfaces occlude lower ones), else the lowest, else a wall.
 
-        A quarter of the march work; exact wherever a surface is at least two pixels wide.
+        A quarter of the march work; exact wherever a surface is at least two pixels wide. Returns
+        (cols, rows, z_hit, is_wall) as :meth:`surface_points` (the raster point of each pixel's
+        hit is the one its test sampled).
         """
         h, w = a_col.shape
         sub = tuple(np.ascontiguousarray(x[::2, ::2]) for x in (a_col, a_row, col_ground, row_ground))
@@ -228,18 +235,22 @@ class Renderer:
         rays = (a_col, a_row, col_ground, row_ground)
         tol = self.WALL_TOLERANCE_M
 
-        def meets(z: np.ndarray) -> np.ndarray:
-            surf = cv2.multiply(self._sample_dm(*rays, z).astype(np.float32), 0.1)
-            return cv2.compare(cv2.absdiff(surf, z), tol, cv2.CMP_LE)
+        def meets(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            dm, cols, rows = self._sample_dm_at(*rays, z)
+            surf = cv2.multiply(dm.astype(np.float32), 0.1)
+            return cv2.compare(cv2.absdiff(surf, z), tol, cv2.CMP_LE), cols, rows
 
-        ok_max = meets(z_max)
-        ok_min = meets(z_min)
+        ok_max, cols, rows = meets(z_max)
+        ok_min, cols_min, rows_min = meets(z_min)
+        # The hit: the highest surface where its ray meets it, else the lowest (and its raster point).
         z_hit = z_min.copy()
         cv2.copyTo(z_max, ok_max, z_hit)
+        cv2.copyTo(cols_min, cv2.bitwise_not(ok_max), cols)
+        cv2.copyTo(rows_min, cv2.bitwise_not(ok_max), rows)
         spread = cv2.compare(cv2.subtract(z_max, z_min), tol, cv2.CMP_GT)
         unresolved = cv2.bitwise_or(cv2.bitwise_not(ok_min), cv2.bitwise_and(cv2.multiply(walls, 255), spread))
         is_wall = cv2.bitwise_and(cv2.bitwise_not(ok_max), unresolved) > 0
-        return z_hit, is_wall
+        return cols, rows, z_hit, is_wall
 
     def _max_height_in_view(self, col_ground, row_ground, a_col, a_row, every_row: bool = False) -> float:
         """Upper bound of surface heights under the view, from the coarse block maxima.
@@ -300,14 +311,17 @@ class Renderer:
         gsd_cam = max(1e-3, (-pose.down_m) / cam.fx_px)
         level = max(0, math.floor(math.log2(max(1.0, gsd_cam / self.world.raster.gsd_m_px) + 1e-9)))
         img_src = self.world.gray_level(level)
-        scale = 1.0 / (2**level)
-        off = (2**level - 1) / 2.0  # pixel-centre shift between pyramid levels
-        map_x = (cols0 - off) * scale
-        map_y = (rows0 - off) * scale
+        if level:
+            scale = 1.0 / (2**level)
+            off = (2**level - 1) / 2.0  # pixel-centre shift between pyramid levels
+            map_x = (cols0 - off) * scale
+            map_y = (rows0 - off) * scale
+        else:  # (x - 0.0) * 1.0 is x
+            map_x, map_y = cols0, rows0
         img = cv2.remap(img_src, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         img = img.astype(np.float32)
         if is_wall.any():
-            img[is_wall] = img[is_wall] * 0.55 + 18.0
+            np.copyto(img, img * 0.55 + 18.0, where=is_wall)
         if clean:
             return np.clip(img + 0.5, 0, 255).astype(np.uint8)
         return self._sensor(img, pose, t_s, velocity_ned_m_s, attitude_rates_rad_s)
