@@ -172,7 +172,10 @@ def vehicle_options(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from streetnavd.sim.closed_loop import keep_freed_memory
     from streetnavd.sim.scenarios import build_scenario
+
+    keep_freed_memory()  # before the world is built: the heap then keeps what the flight frees
 
     args.signing_key_bytes = None
     if getattr(args, "signing_key", None) is not None:  # a bad key file is refused before the slow start
