@@ -250,7 +250,10 @@ def covariance_figure(out_dir: Path, navigator: CovarianceSeries, sent: Covarian
             ax.plot(fix_t_s, np.zeros_like(fix_t_s), "|", color="tab:green", ms=6, label="accepted fix")
         ax.set_ylabel(f"{axis} error, m")
         ax.grid(True, alpha=0.3)
-        lim = 1.3 * max(float(np.abs(navigator.error_ne_m[:, k]).max()), float(np.percentile(s, 95)))
+        tops = [float(np.abs(navigator.error_ne_m[:, k]).max()), float(np.percentile(s, 95))]
+        if sent is not None and len(sent.t_s):  # the sent band in view too: it is the one the EKF uses
+            tops.append(float(np.percentile(3.0 * sent.sigma_ne_m()[:, k], 95)))
+        lim = 1.15 * max(tops)
         ax.set_ylim(-lim, lim)
     axes[0].legend(fontsize="small", ncol=2, loc="upper left")
     ax = axes[2]
