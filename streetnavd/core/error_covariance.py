@@ -29,6 +29,11 @@ import numpy as np
 
 _E, _G, _K = slice(0, 2), slice(2, 4), slice(4, 6)
 
+#: Correlation time of the fixes' wandering shared error (s), measured on the fake's EKF3 stand-in
+#: (autocorrelation 0.66 at 5 s, 0.43 at 10 s on seed 0): the one value for this model and for the
+#: estimator's opt-in consider state (EstimatorConfig.fix_common_tau_s).
+FIX_COMMON_TAU_S = 10.0
+
 
 @dataclass(frozen=True)
 class ErrorModel:
@@ -40,9 +45,8 @@ class ErrorModel:
     vo_noise_m2_per_m: float = 0.01
     #: Growth while coasting without VO (m^2/s): the velocity extrapolated.
     dead_reckoning_noise_m2_s: float = 4.0
-    #: Correlation time of the fixes' wandering error (s): measured on the fake's EKF3 stand-in
-    #: (autocorrelation 0.66 at 5 s, 0.43 at 10 s on seed 0).
-    fix_common_tau_s: float = 10.0
+    #: Correlation time of the fixes' wandering error (s): FIX_COMMON_TAU_S.
+    fix_common_tau_s: float = FIX_COMMON_TAU_S
     #: The wandering part's variance is the matcher's (LandmarkFix.common_var_m2, its
     #: attitude_sigma_rad times the height) times this ...
     wander_scale: float = 1.0

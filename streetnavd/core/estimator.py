@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from streetnavd.core.error_covariance import ErrorCovariance, ErrorModel
+from streetnavd.core.error_covariance import FIX_COMMON_TAU_S, ErrorCovariance, ErrorModel
 from streetnavd.core.geometry import wrap_angle_rad
 
 #: The vehicle's velocity response to a velocity command, as a first-order lag (s): ArduCopter
@@ -72,7 +72,7 @@ class EstimatorConfig:
     #: not from frame to frame (measured on the fake's EKF3 stand-in: see docs/evaluation.md).
     #: Fixes 50 ms apart are not independent; fused as if they were, 20 of them claimed a
     #: tenth of the error they had (seed 0: NEES 37 per dof on fix frames).
-    fix_common_tau_s: float = 10.0
+    fix_common_tau_s: float = FIX_COMMON_TAU_S
     #: Carry that shared error (a Schmidt consider state) at all. Off by default: over 20 seeds it
     #: makes the covariance honest after fixes (frames outside the 99 % ellipse: median 8.5 % ->
     #: 0 %) but pessimistic on VO legs, and the flights came out no better (rms median 0.978 ->

@@ -286,8 +286,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                     ev.add(FrameRecord(t_exp, (r.north_m, r.east_m), (pose_exp.north_m, pose_exp.east_m), r.mode,
                                        r.fix_applied, ms, climb=not r.flying,
                                        fix_ne=fix_ne_of(r), tilt_ne=tilt_offset_ne(core.last_inputs, pose_exp),
-                                       cov_ne_m2=(float(r.cov_ne_m2[0, 0]), float(r.cov_ne_m2[0, 1]),
-                                                  float(r.cov_ne_m2[1, 1])),
+                                       cov_ne_m2=_cov3(r.cov_ne_m2),
                                        gain_cov_ne_m2=_cov3(r.gain_cov_ne_m2),
                                        sent=link.last_estimate_sent,
                                        **_ground_truth(r, pose_exp, terrain)))
