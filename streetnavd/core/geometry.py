@@ -157,8 +157,8 @@ class CameraModel:
     dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     #: A rolling shutter: seconds from the first row's exposure to the last's, row 0 first; the
     #: frame's time is the centre row's, (H - 1) / 2 (:meth:`row_time_offsets_s`). 0: a global
-    #: shutter. Only VO models it (given the body rates, streetnavd.core.vo); the rest of the
-    #: method takes every row at the frame's time.
+    #: shutter. VO (its points, given the body rates, streetnavd.core.vo) and the landmark and
+    #: street-heading views (streetnavd.core.vision_geometry.LevelView) model it.
     readout_s: float = 0.0
     _rays_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 

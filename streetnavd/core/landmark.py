@@ -9,7 +9,8 @@ Paper section 5.2. Near a waypoint the frame is
    the level view where the prediction puts the template's kerbs, with the direction and width the
    prediction implies (:mod:`streetnavd.core.borders`); Eq. 3 gives psi (the yaw) and s_est;
 3. rotated by psi and scaled by s_est to the template's north-up grid over the search window
-   that the predicted covariance implies (one ``warpPerspective``);
+   that the predicted covariance implies (one resampling of the raw frame, lens and rolling
+   shutter included: :class:`streetnavd.core.vision_geometry.LevelView`);
 4. correlated with the template in the appearance both go through (:mod:`streetnavd.core.appearance`:
    gradient orientation, TM_CCORR_NORMED; or grey levels, the paper's NCC), the peak refined to
    sub-pixel, the scale refined by the correlation itself (half resolution, 3-point parabolas);
@@ -56,11 +57,10 @@ from streetnavd.core.borders import (
 from streetnavd.core.geometry import CameraModel
 from streetnavd.core.vision_geometry import (
     GREY_NDIM,
-    FrameUndistorter,
+    LevelView,
     body_level_offset,
     frame_footprint_mask,
     frame_polygon,
-    levelling_homography,
     points_in_convex_polygon,
     require_grey_frame,
     rotation_2d,
@@ -302,6 +302,7 @@ class FrameAlignment:
     alignment: Alignment | None = None
     borders: BorderResult | None = None
     h_lvl: np.ndarray | None = None
+    view: LevelView | None = None  # the raw frame's way into the level view (lens, rolling shutter)
     gsd_baro: float = float("nan")
     scale_tol: float = float("nan")  # |s / s_baro - 1| admitted (LandmarkConfig.scale_tol, widened)
     d_n: float = float("nan")  # waypoint minus predicted position, north (m)
@@ -329,7 +330,7 @@ class _Window:
     """Where step 4 looks: the frame, its levelling, and the window about the predicted template centre."""
 
     image: np.ndarray
-    h_lvl: np.ndarray
+    view: LevelView
     nu_wp: np.ndarray  # predicted template centre, north-up template px from the nadir
     r_px: int  # search radius, template px
     fill: float  # grey level given to what lies outside the frame
@@ -406,12 +407,12 @@ class LandmarkMatcher:
         self.street_width_m = float(street_width_m)
         self.waypoint_ne = (float(waypoint_north_m), float(waypoint_east_m))
         self.reset()
-        self._undistort = FrameUndistorter(camera)
 
     # ------------------------------------------------------------------------------------------
 
     def _prepare(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
-                 predicted_cov_ne_m2, alt_sigma_m: float = 0.0) -> FrameAlignment:
+                 predicted_cov_ne_m2, alt_sigma_m: float = 0.0,
+                 body_rates_rad_s: tuple[float, float, float] | None = None) -> FrameAlignment:
         """Step 1: level the frame, place the prediction in it, check the template is in view."""
         cam, cfg = self.camera, self.config
         require_grey_frame(image, cam)
@@ -424,13 +425,13 @@ class LandmarkMatcher:
         if not self.model.ok:
             fa.reason = TEMPLATE_HAS_NO_BORDERS
             return fa
-        fa.image = self._undistort(image)
         cx, cy = cam.cx_px, cam.cy_px
         gsd_baro = alt_m / cam.fx_px
         fa.gsd_baro = gsd_baro
         fa.scale_tol = min(cfg.max_scale_tol,
                            math.hypot(cfg.scale_tol, cfg.scale_sigma_gate * max(0.0, alt_sigma_m) / alt_m))
-        fa.h_lvl = h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
+        fa.view = LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)
+        fa.h_lvl = h_lvl = fa.view.h_lvl
         valid_poly = frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px)
 
         # Where the prediction puts the waypoint in the level view, and how far it may be off.
@@ -457,8 +458,7 @@ class LandmarkMatcher:
             fa.reason = NOT_IN_VIEW
             return
         shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        roi = cv2.warpPerspective(fa.image, shift @ fa.h_lvl, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_REPLICATE)
+        roi = fa.view.warp(fa.image, shift, (x1 - x0, y1 - y0), border_mode=cv2.BORDER_REPLICATE)
         mask = self._border_mask(roi.shape, fa.valid_poly, band.corners, x0, y0)
         shift_off = float(band.normal @ np.array([x0, y0]))
         offs = (band.offsets_px[0] - shift_off, band.offsets_px[1] - shift_off)
@@ -539,6 +539,7 @@ class LandmarkMatcher:
         predicted_east_m: float,
         predicted_cov_ne_m2: np.ndarray,
         alt_sigma_m: float = 0.0,
+        body_rates_rad_s: tuple[float, float, float] | None = None,
     ) -> LandmarkFix:
         """One frame -> a vetted fix or a named rejection (see the module docstring).
 
@@ -552,9 +553,11 @@ class LandmarkMatcher:
         yaw: when they differ the correlation picks (see ``reuse_second_yaw_above_rad``). Call
         :meth:`reset` when a new approach to the landmark starts. ``alt_sigma_m``: how well
         ``alt_m`` (the height above the ground) is known; the scale checks widen with it.
+        ``body_rates_rad_s``: the gyros' (p, q, r) at the frame's time, for a rolling shutter
+        (``camera.readout_s`` > 0: each row levelled at its own attitude, :class:`LevelView`).
         """
         fix = self._match(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
-                          predicted_east_m, predicted_cov_ne_m2, alt_sigma_m)
+                          predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s)
         yaw_aligned = fix.yaw_rad
         if fix.aligned_by in ("prediction", "heading_search"):
             if not fix.accepted and fix.reason in (OUTSIDE_SEARCH_WINDOW, PEAK_WEAK):
@@ -575,10 +578,10 @@ class LandmarkMatcher:
         return fix
 
     def _match(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
-               predicted_cov_ne_m2, alt_sigma_m: float = 0.0) -> LandmarkFix:
+               predicted_cov_ne_m2, alt_sigma_m: float = 0.0, body_rates_rad_s=None) -> LandmarkFix:
         """One frame through the pipeline of paper section 5.2, one method per step."""
         fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,  # predict, level
-                           predicted_east_m, predicted_cov_ne_m2, alt_sigma_m)
+                           predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s)
         if fa.reason is not None:
             return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m)
         start = self._start_alignment(fa, yaw_rad_predicted)  # borders + Eq. 3 (or the last fix's alignment)
@@ -639,7 +642,7 @@ class LandmarkMatcher:
         bare prediction instead of the learnt heading offset. Sets ``aligned_by`` accordingly.
         """
         cfg, info = self.config, start.info
-        win = _Window(fa.image, fa.h_lvl, np.array([fa.d_e, -fa.d_n]) / self.gsd_t,
+        win = _Window(fa.image, fa.view, np.array([fa.d_e, -fa.d_n]) / self.gsd_t,
                       math.ceil(fa.radius_m / self.gsd_t), float(cv2.mean(fa.image)[0]), fa.gsd_baro, fa.scale_tol)
         psi = start.psi
         if info["aligned_by"] == "prediction" and cfg.prediction_yaw_search_rad > 0:
@@ -785,15 +788,15 @@ class LandmarkMatcher:
         pts = self._footprint_grid @ (rotation_2d(-yaw).T * (self.gsd_t / gsd)) + (u, v)
         return float(points_in_convex_polygon(pts, poly).mean())
 
-    def _warp(self, psi: float, scale_m_px: float, origin_nu, h_lvl: np.ndarray) -> np.ndarray:
-        """Homography frame px -> patch px: level view, about the nadir, rotated by psi, to template GSD."""
+    def _patch_from_level(self, psi: float, scale_m_px: float, origin_nu) -> np.ndarray:
+        """Homography level-view px -> patch px: about the nadir, rotated by psi, to template GSD
+        (the frame's own way into the level view is the window's :class:`LevelView`)."""
         k = scale_m_px / self.gsd_t
         c, s = k * math.cos(psi), k * math.sin(psi)  # k * rotation_2d(psi) = [[c, -s], [s, c]]
         cx, cy = self.camera.cx_px, self.camera.cy_px
-        a = np.array([[c, -s, -(c * cx - s * cy) - origin_nu[0]],
-                      [s, c, -(s * cx + c * cy) - origin_nu[1]],
-                      [0.0, 0.0, 1.0]])
-        return a @ h_lvl
+        return np.array([[c, -s, -(c * cx - s * cy) - origin_nu[0]],
+                         [s, c, -(s * cx + c * cy) - origin_nu[1]],
+                         [0.0, 0.0, 1.0]])
 
     def _correlation(self, half: bool, shape: tuple[int, int]) -> Correlation:
         """The template's (or its half-resolution version's) correlation with patches of ``shape``."""
@@ -817,8 +820,7 @@ class LandmarkMatcher:
         th, tw = self.template.shape
         size = (tw + 2 * win.r_px, th + 2 * win.r_px)
         origin = win.nu_wp - (np.array(size, dtype=np.float64) - 1) / 2.0
-        patch = cv2.warpPerspective(win.image, self._warp(psi, s_est, origin, win.h_lvl), size,
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=win.fill)
+        patch = win.view.warp(win.image, self._patch_from_level(psi, s_est, origin), size, border_value=win.fill)
         res = self._correlation(False, (size[1], size[0]))(represent(patch, self.config.appearance))
         if res.size == 0:
             return -1.0, (0, 0), None, origin
@@ -840,11 +842,8 @@ class LandmarkMatcher:
         ox = round(centre[0] - (tw - 1) / 2.0) - margin * step
         oy = round(centre[1] - (th - 1) / 2.0) - margin * step
         size = (tpl_w + 2 * margin, tpl_h + 2 * margin)
-        h = self._warp(psi, s, (ox, oy), win.h_lvl)
-        if half:
-            h[:2] *= 0.5
-        patch = cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=win.fill)
+        patch = win.view.warp(image, self._patch_from_level(psi, s, (ox, oy)), size, border_value=win.fill,
+                              out_scale=0.5 if half else 1.0)
         res = self._correlation(half, (size[1], size[0]))(represent(patch, self.config.appearance))
         _, peak, _, (ix, iy) = cv2.minMaxLoc(res)
         dx = dy = 0.0

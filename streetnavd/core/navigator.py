@@ -401,7 +401,8 @@ class Navigator:
             return
         est = self.estimator
         sh = self._street_meter.measure(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
-                                        est.north_m, est.east_m, est.sigma_m, self.ground.sigma_m)
+                                        est.north_m, est.east_m, est.sigma_m, self.ground.sigma_m,
+                                        body_rates_rad_s=frame.body_rates_rad_s)
         frame.diag["street_heading"] = sh.street if sh.ok else sh.reason
         if sh.ok and height:
             self._street_height(frame, sh.height_from_width_m)
@@ -623,7 +624,8 @@ class Navigator:
         est = self.estimator
         stats.attempts += 1
         fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
-                            est.north_m, est.east_m, est.fix_prediction_cov_m2, self.ground.sigma_m)
+                            est.north_m, est.east_m, est.fix_prediction_cov_m2, self.ground.sigma_m,
+                            body_rates_rad_s=frame.body_rates_rad_s)
         frame.diag["fix_score"] = fix.score
         if not fix.accepted:
             self._rejected_fix(frame, fix, stats, widen)

@@ -29,11 +29,10 @@ from streetnavd.core.borders import BorderConfig, extract_borders
 from streetnavd.core.geometry import CameraModel, nearest_branch_rad, wrap_angle_rad
 from streetnavd.core.street_map import StreetMap, StreetSegment
 from streetnavd.core.vision_geometry import (
-    FrameUndistorter,
+    LevelView,
     body_level_offset,
     frame_footprint_mask,
     frame_polygon,
-    levelling_homography,
 )
 
 NO_STREET = "no_street"  # no mapped street in view
@@ -86,7 +85,6 @@ class StreetHeadingMeter:
 
     def __init__(self, camera: CameraModel, street_map: StreetMap, config: StreetHeadingConfig | None = None):
         self.camera = camera
-        self._undistort = FrameUndistorter(camera)
         self.map = street_map
         self.config = config or StreetHeadingConfig()
         self._frames = 0
@@ -100,7 +98,8 @@ class StreetHeadingMeter:
 
     def measure(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad_predicted: float,
                 alt_m: float, north_m: float, east_m: float, sigma_m: float,
-                alt_sigma_m: float = 0.0) -> StreetHeading:
+                alt_sigma_m: float = 0.0,
+                body_rates_rad_s: tuple[float, float, float] | None = None) -> StreetHeading:
         cam, cfg = self.camera, self.config
         if not (alt_m > cfg.min_alt_m and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
                 and math.isfinite(east_m)):
@@ -110,9 +109,9 @@ class StreetHeadingMeter:
         if not cands:
             return StreetHeading(False, NO_STREET)
         gsd = alt_m / cam.fx_px
-        h_lvl = levelling_homography(cam, roll_rad, pitch_rad)
-        level = cv2.warpPerspective(self._undistort(image), h_lvl, (cam.width_px, cam.height_px),
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        view = LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)  # lens and rolling shutter: one resampling
+        h_lvl = view.h_lvl
+        level = view.warp(image, np.eye(3), (cam.width_px, cam.height_px), border_mode=cv2.BORDER_REPLICATE)
         mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),
                                     cfg.frame_edge_mask_px)
         reason = NO_BORDERS

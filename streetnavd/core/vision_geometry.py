@@ -20,8 +20,8 @@ import numpy as np
 
 from streetnavd.core.geometry import R_BODY_FROM_CAM, CameraModel, rotation_2d, rotation_ned_from_body
 
-__all__ = ["body_level_offset", "frame_footprint_mask", "frame_polygon", "level_from_cam", "levelling_homography",
-           "ned_offset", "points_in_convex_polygon", "require_grey_frame", "rotation_2d"]
+__all__ = ["LevelView", "body_level_offset", "frame_footprint_mask", "frame_polygon", "level_from_cam",
+           "levelling_homography", "ned_offset", "points_in_convex_polygon", "require_grey_frame", "rotation_2d"]
 
 #: Dimensions of a grey image (rows, columns: one channel).
 GREY_NDIM = 2
@@ -38,24 +38,6 @@ def require_grey_frame(image: np.ndarray, camera: CameraModel) -> None:
                          f"{image.dtype}")
 
 
-class FrameUndistorter:
-    """The frame as a pinhole camera would have seen it (the camera's own K), for the steps that
-    work on pixels (borders, correlation, the street heading); VO undistorts its points instead.
-    The identity for a camera without distortion."""
-
-    def __init__(self, camera: CameraModel):
-        self._maps = None
-        if camera.has_distortion:
-            k = camera.k_matrix
-            self._maps = cv2.initUndistortRectifyMap(k, np.asarray(camera.dist, dtype=np.float64), None, k,
-                                                     (camera.width_px, camera.height_px), cv2.CV_16SC2)
-
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        if self._maps is None:
-            return image
-        return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
-
-
 def level_from_cam(roll_rad: float, pitch_rad: float) -> np.ndarray:
     """Rotation taking camera-frame vectors to the level camera's frame (same yaw, no roll/pitch).
 
@@ -69,6 +51,111 @@ def levelling_homography(camera: CameraModel, roll_rad: float, pitch_rad: float)
     """3x3 homography from (undistorted) frame pixels to level-view pixels."""
     k = camera.k_matrix
     return k @ level_from_cam(roll_rad, pitch_rad) @ np.linalg.inv(k)
+
+
+class LevelView:
+    """One frame's way into the level view, and into any view made from it by a homography, in a
+    single resampling, the lens and a rolling shutter included.
+
+    ``warp(image, h_out_from_level, size)`` samples the *raw* frame where output pixel o looks:
+    level-view pixel q = h_out_from_level^-1 o, its ray K^-1 q in the level camera, turned into the
+    camera of the row that saw it, projected through the lens. A pinhole camera with a global
+    shutter (or without the body rates) is ``warpPerspective`` with ``h_out_from_level @ h_lvl``, the
+    very call the matcher made before; otherwise a ``remap`` with per-pixel sources, so the frame
+    is interpolated once (undistorting first and levelling after interpolated twice, and took every
+    row at the centre row's attitude).
+
+    Rolling shutter: row v was exposed dt = ``camera.row_time_offsets_s(v)`` after the frame's time
+    (the centre row's), when the camera had turned by theta = w_cam dt (the body rates held over the
+    readout, as VO's model: R_ned_from_cam(dt) = R_ned_from_cam exp([theta]x)), so a level ray r
+    was seen in that row's camera as exp(-[theta]x) L^T r (second order in theta). The row is that
+    of the ray's pixel; one fixed-point step (the row from the centre-row projection, then again)
+    leaves under 0.01 px at 60 deg/s. The camera's own motion during the readout (0.1 m at the top
+    and bottom rows at 10 m/s and 20 ms, nothing at the centre row) is not modelled.
+    """
+
+    #: Fixed-point steps of the row each level ray was seen in (see the class docstring).
+    ROW_ITERATIONS = 2
+    #: A ray this close to the image plane (or behind it) sees nothing of the frame.
+    MIN_RAY_DEPTH = 1e-6
+    #: Rays beyond this many times the corners' radius are outside the frame (not through the lens).
+    LENS_RADIUS_MARGIN = 1.1
+
+    def __init__(self, camera: CameraModel, roll_rad: float, pitch_rad: float,
+                 body_rates_rad_s: tuple[float, float, float] | None = None):
+        self.camera = camera
+        self.h_lvl = levelling_homography(camera, roll_rad, pitch_rad)
+        self._cam_from_level = level_from_cam(roll_rad, pitch_rad).T
+        self._turn = None  # body rates in the camera frame (rad/s), with a rolling shutter
+        if camera.readout_s > 0.0 and body_rates_rad_s is not None:
+            w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
+            if np.isfinite(w).all() and np.any(w != 0.0):
+                self._turn = R_BODY_FROM_CAM.T @ w
+        #: One warpPerspective does it: no lens to undo, every row at one attitude.
+        self.direct = not camera.has_distortion and self._turn is None
+        self._r2_max = math.inf  # rays further out than the frame's corners (the lens polynomial folds there)
+        if camera.has_distortion:
+            w1, h1 = camera.width_px - 1.0, camera.height_px - 1.0
+            corners = np.array([[0.0, 0.0], [w1, 0.0], [0.0, h1], [w1, h1]])
+            xy = camera.normalized_from_pixels(corners)
+            self._r2_max = float(np.max(np.sum(xy * xy, axis=1))) * self.LENS_RADIUS_MARGIN**2
+
+    def warp(self, image: np.ndarray, h_out_from_level: np.ndarray, size: tuple[int, int],
+             border_mode: int = cv2.BORDER_CONSTANT, border_value: float = 0.0,
+             out_scale: float = 1.0) -> np.ndarray:
+        """``image`` (the raw frame, or a smoothed copy of it) seen through ``h_out_from_level``
+        into an output of ``size`` (w, h), bilinear; ``out_scale`` scales the output's pixels
+        (0.5: a half-resolution grid)."""
+        if self.direct:
+            h = h_out_from_level @ self.h_lvl
+            if out_scale != 1.0:
+                h[:2] *= out_scale
+            return cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=border_mode,
+                                       borderValue=border_value)
+        map_x, map_y = self.source_pixels(h_out_from_level, size, out_scale)
+        return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=border_mode, borderValue=border_value)
+
+    def source_pixels(self, h_out_from_level: np.ndarray, size: tuple[int, int],
+                      out_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Raw-frame pixel (x, y) that each output pixel of ``size`` (w, h) samples: float32 maps."""
+        cam = self.camera
+        w, h = int(size[0]), int(size[1])
+        out_from_level = np.array(h_out_from_level, dtype=np.float64)
+        if out_scale != 1.0:
+            out_from_level = np.diag([out_scale, out_scale, 1.0]) @ out_from_level
+        k = cam.k_matrix
+        # Output pixel -> ray in the centre row's camera: one 3x3 (K^-1 to the level ray, L^T to the camera).
+        m = (self._cam_from_level @ np.linalg.inv(k) @ np.linalg.inv(out_from_level)).astype(np.float32)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        rx = m[0, 0] * xs + m[0, 1] * ys + m[0, 2]
+        ry = m[1, 0] * xs + m[1, 1] * ys + m[1, 2]
+        rz = m[2, 0] * xs + m[2, 1] * ys + m[2, 2]
+        u, v = self._project(rx, ry, rz)
+        if self._turn is not None:
+            wx, wy, wz = (float(c) for c in self._turn)
+            for _ in range(self.ROW_ITERATIONS):
+                dt = cam.row_time_offsets_s(v).astype(np.float32)
+                tx, ty, tz = wx * dt, wy * dt, wz * dt  # theta = w dt, per pixel
+                # exp(-[theta]x) r = r - theta x r + 1/2 theta x (theta x r)
+                cx1, cy1, cz1 = ty * rz - tz * ry, tz * rx - tx * rz, tx * ry - ty * rx
+                cx2, cy2, cz2 = ty * cz1 - tz * cy1, tz * cx1 - tx * cz1, tx * cy1 - ty * cx1
+                u, v = self._project(rx - cx1 + 0.5 * cx2, ry - cy1 + 0.5 * cy2, rz - cz1 + 0.5 * cz2)
+        return u, v
+
+    def _project(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera rays -> raw pixels through the lens (rays at or behind the image plane go far outside)."""
+        cam = self.camera
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(rz > self.MIN_RAY_DEPTH, 1.0 / rz, np.float32(np.nan)).astype(np.float32)
+        xn, yn = rx * inv, ry * inv
+        if cam.has_distortion:
+            outside = xn * xn + yn * yn > self._r2_max
+            xn, yn = cam.distort_normalized(xn, yn)
+            xn = np.where(outside, np.float32(np.nan), xn)
+        u = (cam.fx_px * xn + cam.cx_px).astype(np.float32)
+        v = (cam.fy_px * yn + cam.cy_px).astype(np.float32)
+        far = np.float32(-1e5)  # remap treats it as outside the frame
+        return np.nan_to_num(u, nan=far), np.nan_to_num(v, nan=far)
 
 
 def body_level_offset(d_north_m: float, d_east_m: float, yaw_rad: float) -> tuple[float, float]:

@@ -1,4 +1,5 @@
-"""A distorting lens (issue 19 item 3): the simulator draws through it, the navigator undistorts."""
+"""A distorting lens and a rolling shutter (issue 19 item 3): the simulator draws through them, the
+navigator's level view (streetnavd.core.vision_geometry.LevelView) undoes both in one resampling."""
 
 from __future__ import annotations
 
@@ -7,8 +8,14 @@ import numpy as np
 import pytest
 
 from streetnavd.core.geometry import CameraModel
-from streetnavd.core.vision_geometry import FrameUndistorter
+from streetnavd.core.vision_geometry import LevelView, levelling_homography
 from streetnavd.sim.lens import CalibrationErrorConfig, LensDistortionConfig, true_camera, with_lens_distortion
+
+
+def _undistorted(cam: CameraModel, image: np.ndarray) -> np.ndarray:
+    """The frame as the pinhole camera with the same K sees it: the level view at zero roll and pitch."""
+    return LevelView(cam, 0.0, 0.0).warp(image, np.eye(3), (cam.width_px, cam.height_px),
+                                         border_mode=cv2.BORDER_REPLICATE)
 
 
 def _straight_lines_image(cam: CameraModel) -> np.ndarray:
@@ -47,9 +54,10 @@ def test_undistorting_straightens_what_the_lens_bent(k1):
     recorded = _through_lens(pinhole, cam)
     inner = (slice(15, -15), slice(15, -15))
     bent = np.abs(recorded.astype(float) - pinhole)[inner].mean()
-    fixed = np.abs(FrameUndistorter(cam)(recorded).astype(float) - pinhole)[inner].mean()
+    fixed = np.abs(_undistorted(cam, recorded).astype(float) - pinhole)[inner].mean()
     # Measured (mean |difference| from the pinhole picture, grey levels): k1 -0.1: 4.0 recorded,
-    # 1.05 undistorted; k1 -0.3: 11.8 -> 1.20 (what is left is the two resamplings' blur).
+    # 1.05 undistorted; k1 -0.3: 11.8 -> 1.20 (what is left is the two resamplings' blur: the
+    # lens drawn by one here, undone by the other).
     assert bent > 3.5
     assert fixed < 0.3 * bent and fixed < 1.5
 
@@ -57,14 +65,19 @@ def test_undistorting_straightens_what_the_lens_bent(k1):
 def test_without_distortion_the_frame_is_passed_through_untouched():
     cam = CameraModel.default()
     img = _straight_lines_image(cam)
-    assert FrameUndistorter(cam)(img) is img
+    view = LevelView(cam, 0.02, -0.03)
+    assert view.direct  # one warpPerspective, as before the lens was modelled
+    h = np.diag([0.5, 0.5, 1.0])
+    assert np.array_equal(view.warp(img, h, (150, 150)),
+                          cv2.warpPerspective(img, h @ levelling_homography(cam, 0.02, -0.03), (150, 150),
+                                              flags=cv2.INTER_LINEAR))
 
 
 
 @pytest.mark.parametrize("k1", [-0.1, -0.3])
 def test_a_distorted_render_undistorted_by_the_navigator_places_ground_points_on_the_pinhole_render(world0, k1):
     """Issue 19 item 3: the simulated city rendered through the lens and undistorted with its
-    calibration (the navigator's FrameUndistorter) sees, at each pixel, the ground point the
+    calibration (the navigator's level view at zero roll and pitch) sees, at each pixel, the ground point the
     pinhole render sees there. The renderer's own ray-city intersections are carried through the
     undistortion as the frame's grey levels are (bilinear), so this is the frame's geometry without
     the grey levels' aliasing. Measured (300x300, f 500 px, 100 m; k1 -0.1 / -0.3): median 0.012 /
@@ -78,7 +91,9 @@ def test_a_distorted_render_undistorted_by_the_navigator_places_ground_points_on
     pose = Pose(30.0, -20.0, -100.0, 0.0, 0.0, 0.4)
     col_p, row_p, z_p, _ = Renderer(world0, pinhole).surface_points(pose)
     col_d, row_d, z_d, _ = Renderer(world0, lens).surface_points(pose)
-    und = FrameUndistorter(lens)
+    def und(a):
+        return LevelView(lens, 0.0, 0.0).warp(a, np.eye(3), (lens.width_px, lens.height_px))
+
     col_u, row_u = und(col_d), und(row_d)
     z_u = und(z_d.astype(np.float32))  # nonzero where any of the four samples hit a roof or wall
     inner = np.zeros(z_p.shape, bool)
@@ -90,3 +105,53 @@ def test_a_distorted_render_undistorted_by_the_navigator_places_ground_points_on
     assert ground.mean() > 0.3  # most of the frame is checked, not a few pixels
     assert float(bent_px.max()) > 3.0  # the lens really moves the ground points
     assert float(np.median(err_px)) < 0.05 and float(err_px.max()) < 0.3
+
+
+@pytest.mark.parametrize(("k1", "readout_s", "euler_rates_deg_s"), [
+    (-0.3, 0.0, (0.0, 0.0, 0.0)),
+    (0.0, 0.020, (20.0, -15.0, 60.0)),
+    (-0.3, 0.020, (20.0, -15.0, 60.0)),
+    (-0.1, 0.030, (-30.0, 25.0, -40.0)),
+])
+def test_the_level_view_of_a_tilted_turning_rolling_shutter_frame_lands_on_the_level_pinhole_render(
+        world0, k1, readout_s, euler_rates_deg_s):
+    """What the landmark matcher and the street-heading meter correlate: a frame taken 10 deg off
+    level through the lens, each row at its own attitude (the renderer's rolling shutter, Euler
+    angles moving at the given rates), levelled by LevelView from the body rates the gyros give,
+    sees at each pixel the ground point a level pinhole camera at the centre row's pose sees.
+    Measured (median / worst over the ground pixels): 0.000 / 0.001 px lens only; 0.002 / 0.013 px
+    at 20 ms and 60 deg/s of yaw, with or without the lens; 0.004 / 0.030 px at 30 ms. Taking every
+    row at the centre row's attitude (the matcher before) leaves 0.9-2.0 px median, 6-12 px worst."""
+    import dataclasses
+    import math
+
+    from streetnavd.core.geometry import Pose, body_rates_from_euler_rates
+    from streetnavd.sim.render import Renderer
+
+    roll, pitch, yaw = math.radians(6.0), math.radians(-8.0), 0.4
+    pinhole = CameraModel.default()
+    cam = dataclasses.replace(CameraModel.default(dist=(k1, 0.02, 3e-4, -2e-4, 0.0)), readout_s=readout_s)
+    rates = np.radians(euler_rates_deg_s)
+    dts = cam.row_time_offsets_s(np.arange(cam.height_px))
+    n = cam.height_px
+    row_poses = np.stack([np.full(n, 30.0), np.full(n, -20.0), np.full(n, -100.0), roll + rates[0] * dts,
+                          pitch + rates[1] * dts, yaw + rates[2] * dts], axis=1)
+    pose = Pose(30.0, -20.0, -100.0, roll, pitch, yaw)
+    col_p, row_p, z_p, _ = Renderer(world0, pinhole).surface_points(Pose(30.0, -20.0, -100.0, 0.0, 0.0, yaw))
+    col_d, row_d, z_d, _ = Renderer(world0, cam).surface_points(pose, row_poses if readout_s > 0 else None)
+    view = LevelView(cam, roll, pitch, body_rates_from_euler_rates(roll, pitch, *rates))
+    assert not view.direct
+    size = (cam.width_px, cam.height_px)
+    col_l, row_l = (view.warp(a, np.eye(3), size, border_value=np.nan) for a in (col_d, row_d))
+    z_l = view.warp(z_d.astype(np.float32), np.eye(3), size, border_value=1.0)
+    ground = (z_p == 0.0) & (z_l == 0.0) & np.isfinite(col_l)
+    ground[:3], ground[-3:], ground[:, :3], ground[:, -3:] = False, False, False, False
+    px_per_raster_px = world0.raster.gsd_m_px * pinhole.fx_px / 100.0
+    err_px = np.hypot(col_l - col_p, row_l - row_p)[ground] * px_per_raster_px
+    assert ground.mean() > 0.3
+    assert float(np.median(err_px)) < 0.05 and float(err_px.max()) < 0.3
+    if readout_s > 0:  # the shutter matters: every row at the centre row's attitude is pixels off
+        centre = LevelView(dataclasses.replace(cam, readout_s=0.0), roll, pitch)
+        col_c, row_c = (centre.warp(a, np.eye(3), size, border_value=np.nan) for a in (col_d, row_d))
+        ok = ground & np.isfinite(col_c)
+        assert float(np.median(np.hypot(col_c - col_p, row_c - row_p)[ok] * px_per_raster_px)) > 0.5
