@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=200, help="frames to time (default 200)")
     parser.add_argument("--seed", type=seed, default=0, help="world and scenario seed")
     parser.add_argument("--json", action="store_true", help="print one JSON object (FORMATS.md section 6)")
+    parser.add_argument("--lens-k1", type=float, default=0.0, metavar="K1",
+                        help="a barrel lens (radial k1, e.g. -0.2; k2 0.02): the frames are rendered through it "
+                             "and VO, the landmark matcher and the street heading undo it from the calibration "
+                             "(default 0: a pinhole camera)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="also profile the frame's stages (cProfile: camera timing, VO, landmark; not the "
                              "street heading) and print their top N functions to stderr")
@@ -61,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
         import cProfile
 
         profiler = cProfile.Profile()
-    report = measure(scenario, args.size, args.frames, args.seed, profiler)
+    if not -0.5 <= args.lens_k1 <= 0.0:
+        print("bench: --lens-k1 must be within [-0.5, 0] (a barrel lens)", file=sys.stderr)
+        return 2
+    report = measure(scenario, args.size, args.frames, args.seed, profiler, lens_k1=args.lens_k1)
     if profiler is not None:
         import pstats
 
@@ -79,8 +86,10 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profiler=None) -> dict:
-    """Render ``frames`` frames of ``scenario``'s flight and time the vision stages on them."""
+def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profiler=None,
+            lens_k1: float = 0.0) -> dict:
+    """Render ``frames`` frames of ``scenario``'s flight and time the vision stages on them
+    (``lens_k1`` < 0: through a barrel lens that the vision undoes)."""
     import cv2
     import numpy as np
 
@@ -95,7 +104,7 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
 
     width, height = size
     mission = scenario.mission
-    cam = CameraModel.default(width, height)
+    cam = CameraModel.default(width, height, dist=(lens_k1, 0.02 if lens_k1 else 0.0, 0.0, 0.0, 0.0))
     wps = [(w.north_m, w.east_m) for w in mission.waypoints]
     traj = fly_waypoints(wps, mission.altitude_m, (mission.start_north_m, mission.start_east_m),
                          mission.start_yaw_rad, rate_hz=50.0, seed=seed)
@@ -166,6 +175,7 @@ def measure(scenario, size: tuple[int, int], frames: int, seed: int = 0, profile
             street_ok += sh.ok
     return {
         "size": f"{width}x{height}",
+        "lens_k1": lens_k1,
         "frames": len(frame_ms),
         "vo_ms_p50": _percentile(vo_ms, 50),
         "vo_ms_p99": _percentile(vo_ms, 99),

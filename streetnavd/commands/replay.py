@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
                                  f"{frame.index} before it): {exc}") from None
             tel = frame.telemetry
             t0 = time.perf_counter()
-            r = nav.step(img, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, tel.alt_m, frame.t_s)
+            r = nav.step(img, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, tel.alt_m, frame.t_s,
+                         body_rates_rad_s=frame.body_rates_rad_s)
             ms = (time.perf_counter() - t0) * 1e3
             truth = None if frame.truth is None else (frame.truth.north_m, frame.truth.east_m, frame.truth.down_m)
             log.write(r, ms, truth)

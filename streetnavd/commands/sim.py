@@ -63,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_vehicle_arguments(parser)
 
 
+#: The simulated camera's readout (issue 19 item 3: a small drone camera's rolling shutter).
+DEFAULT_ROLLING_SHUTTER_MS = 20.0
+
+
 def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     """The simulated world's options (also tools/evaluate.py's)."""
     from streetnavd.sim.map_gap import DEFAULT_MAP_GAP, GAPS
@@ -119,14 +123,18 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
-    g.add_argument("--lens-distortion", action="store_true",
+    g.add_argument("--lens-distortion", dest="lens_distortion", action="store_true", default=True,
                    help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
-                        "calibration and undistorts with it (default: a distortion-free lens)")
-    g.add_argument("--rolling-shutter-ms", type=bounded_float(0.0, 100.0), default=0.0, metavar="X",
+                        "calibration and undoes it (the default)")
+    g.add_argument("--no-lens-distortion", dest="lens_distortion", action="store_false",
+                   help="a distortion-free (pinhole) lens")
+    g.add_argument("--rolling-shutter-ms", type=bounded_float(0.0, 100.0), default=DEFAULT_ROLLING_SHUTTER_MS,
+                   metavar="X",
                    help="a rolling shutter: the rows are exposed one after another over X ms, row 0 first, each "
                         "seen from the vehicle's true pose at its time; the frame's exposure time is the centre "
-                        "row's (default 0: a global shutter); the navigator is told X and VO models it with "
-                        "the gyro rates")
+                        f"row's (default {DEFAULT_ROLLING_SHUTTER_MS:g}; 0: a global shutter); the navigator is "
+                        "told X, and VO and the level views of the landmark matcher and the street heading model "
+                        "it with the gyro rates")
     g.add_argument("--no-rolling-shutter-model", action="store_true",
                    help="with --rolling-shutter-ms: the navigator is not told, and assumes a global shutter")
     g.add_argument("--rotation-blur", action="store_true",

@@ -206,11 +206,16 @@ class CameraModel:
     def has_distortion(self) -> bool:
         return any(d != 0.0 for d in self.dist)
 
-    def distort_normalized(self, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Apply the Brown-Conrady model to normalized (undistorted) image coordinates."""
+    def distort_normalized(self, xn: np.ndarray, yn: np.ndarray,
+                           max_r2: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Apply the Brown-Conrady model to normalized (undistorted) image coordinates.
+
+        ``max_r2``: beyond this squared radius the radial factor is held at its value there (the
+        polynomial, fitted inside the frame, folds back further out; held, the map stays monotone)."""
         k1, k2, p1, p2, k3 = self.dist
         r2 = xn * xn + yn * yn
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        rr = r2 if max_r2 is None else np.minimum(r2, max_r2)
+        radial = 1.0 + rr * (k1 + rr * (k2 + rr * k3))
         xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
         yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
         return xd, yd

@@ -63,7 +63,10 @@ class LevelView:
     shutter (or without the body rates) is ``warpPerspective`` with ``h_out_from_level @ h_lvl``, the
     very call the matcher made before; otherwise a ``remap`` with per-pixel sources, so the frame
     is interpolated once (undistorting first and levelling after interpolated twice, and took every
-    row at the centre row's attitude).
+    row at the centre row's attitude). The sources come from one map per frame, computed when
+    first needed (:meth:`frame_map`: where each pixel of the centre row's pinhole view lies in the
+    raw frame); a warp then is that map warped by ``h_out_from_level @ h_lvl`` (OpenCV, 1/32 px
+    weights on a smooth map: under 0.02 px) and one ``remap`` of the frame.
 
     Rolling shutter: row v was exposed dt = ``camera.row_time_offsets_s(v)`` after the frame's time
     (the centre row's), when the camera had turned by theta = w_cam dt (the body rates held over the
@@ -78,8 +81,15 @@ class LevelView:
     ROW_ITERATIONS = 2
     #: A ray this close to the image plane (or behind it) sees nothing of the frame.
     MIN_RAY_DEPTH = 1e-6
-    #: Rays beyond this many times the corners' radius are outside the frame (not through the lens).
+    #: The radius (times the frame corners') beyond which the lens's radial factor is held.
     LENS_RADIUS_MARGIN = 1.1
+    #: Spacing (output px) of the exactly computed sources; bilinear in between.
+    GRID_STEP_PX = 4
+    #: The frame map's margin around the pinhole view (share of its larger side, and px): wide
+    #: enough that its edge lies outside the raw frame (a barrel lens sees past the pinhole's edge).
+    MAP_MARGIN_SHARE = 0.1
+    MAP_MARGIN_MIN_PX = 4
+    MAP_MARGIN_TRIES = 3
 
     def __init__(self, camera: CameraModel, roll_rad: float, pitch_rad: float,
                  body_rates_rad_s: tuple[float, float, float] | None = None):
@@ -93,7 +103,9 @@ class LevelView:
                 self._turn = R_BODY_FROM_CAM.T @ w
         #: One warpPerspective does it: no lens to undo, every row at one attitude.
         self.direct = not camera.has_distortion and self._turn is None
-        self._r2_max = math.inf  # rays further out than the frame's corners (the lens polynomial folds there)
+        self._map: np.ndarray | None = None  # frame_map(), once computed
+        self._margin_px = 0
+        self._r2_max = math.inf  # the lens's radial factor is held beyond the frame's corners (it folds there)
         if camera.has_distortion:
             w1, h1 = camera.width_px - 1.0, camera.height_px - 1.0
             corners = np.array([[0.0, 0.0], [w1, 0.0], [0.0, h1], [w1, h1]])
@@ -112,21 +124,70 @@ class LevelView:
                 h[:2] *= out_scale
             return cv2.warpPerspective(image, h, size, flags=cv2.INTER_LINEAR, borderMode=border_mode,
                                        borderValue=border_value)
-        map_x, map_y = self.source_pixels(h_out_from_level, size, out_scale)
-        return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=border_mode, borderValue=border_value)
+        fmap = self.frame_map()
+        m = float(self._margin_px)
+        h = h_out_from_level @ self.h_lvl @ np.array([[1.0, 0.0, -m], [0.0, 1.0, -m], [0.0, 0.0, 1.0]])
+        if out_scale != 1.0:
+            h[:2] *= out_scale
+        # Beyond the map's edge its edge (outside the raw frame) is repeated: the remap's border then.
+        sources = cv2.warpPerspective(fmap, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(image, sources, None, cv2.INTER_LINEAR, borderMode=border_mode, borderValue=border_value)
+
+    def frame_map(self) -> np.ndarray:
+        """(H + 2 m, W + 2 m, 2) float32: the raw-frame pixel seen at each pixel of the pinhole
+        view (the frame as a pinhole camera with a global shutter at the frame's time would have
+        taken it), with ``m`` px of margin around it."""
+        if self._map is not None:
+            return self._map
+        cam = self.camera
+        w, h = cam.width_px, cam.height_px
+        inv_lvl = np.linalg.inv(self.h_lvl)
+        m = max(self.MAP_MARGIN_MIN_PX, math.ceil(self.MAP_MARGIN_SHARE * max(w, h)))
+        for _ in range(self.MAP_MARGIN_TRIES):
+            shift = np.array([[1.0, 0.0, m], [0.0, 1.0, m], [0.0, 0.0, 1.0]])
+            u, v = self.source_pixels(shift @ inv_lvl, (w + 2 * m, h + 2 * m))
+            eu = np.concatenate([u[0], u[-1], u[:, 0], u[:, -1]])
+            ev = np.concatenate([v[0], v[-1], v[:, 0], v[:, -1]])
+            if not np.any((eu > -1.0) & (eu < w) & (ev > -1.0) & (ev < h)):
+                break
+            m *= 2  # the lens or the readout's turn reaches further: a wider margin
+        self._margin_px = m
+        self._map = cv2.merge([u, v])
+        return self._map
 
     def source_pixels(self, h_out_from_level: np.ndarray, size: tuple[int, int],
                       out_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """Raw-frame pixel (x, y) that each output pixel of ``size`` (w, h) samples: float32 maps."""
-        cam = self.camera
+        """Raw-frame pixel (x, y) that each output pixel of ``size`` (w, h) samples: float32 maps.
+
+        Computed exactly every ``GRID_STEP_PX`` output pixels and interpolated bilinearly in between
+        (the map is smooth: a homography, the lens, the readout's turn): within 0.004 px of the exact
+        map at k1 -0.3, a 20 ms readout and 60 deg/s of yaw, ten times faster on a whole frame."""
         w, h = int(size[0]), int(size[1])
         out_from_level = np.array(h_out_from_level, dtype=np.float64)
         if out_scale != 1.0:
             out_from_level = np.diag([out_scale, out_scale, 1.0]) @ out_from_level
-        k = cam.k_matrix
+        step = self.GRID_STEP_PX
+        if min(w, h) < 2 * step:
+            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+            return self._sources(out_from_level, xs, ys)
+        # Samples at output positions (k + 0.5) step - 0.5 - step: cv2.resize by ``step`` puts sample
+        # k's value at its pixel (k + 0.5) step - 0.5, i.e. at output position X - step; one sample
+        # beyond either end, so that every kept pixel is interpolated, none clamped.
+        nx, ny = -(-w // step) + 2, -(-h // step) + 2
+        gx = (np.arange(nx, dtype=np.float32) + 0.5) * step - 0.5 - step
+        gy = (np.arange(ny, dtype=np.float32) + 0.5) * step - 0.5 - step
+        xs, ys = np.meshgrid(gx, gy)
+        coarse = self._sources(out_from_level, xs, ys)
+        full = [cv2.resize(c, (nx * step, ny * step), interpolation=cv2.INTER_LINEAR)[step: step + h, step: step + w]
+                for c in coarse]
+        return np.ascontiguousarray(full[0]), np.ascontiguousarray(full[1])
+
+    def _sources(self, out_from_level: np.ndarray, xs: np.ndarray,
+                 ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The raw-frame pixels that output pixels (xs, ys) sample (see the class docstring)."""
+        cam = self.camera
         # Output pixel -> ray in the centre row's camera: one 3x3 (K^-1 to the level ray, L^T to the camera).
-        m = (self._cam_from_level @ np.linalg.inv(k) @ np.linalg.inv(out_from_level)).astype(np.float32)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        m = (self._cam_from_level @ np.linalg.inv(cam.k_matrix) @ np.linalg.inv(out_from_level)).astype(np.float32)
         rx = m[0, 0] * xs + m[0, 1] * ys + m[0, 2]
         ry = m[1, 0] * xs + m[1, 1] * ys + m[1, 2]
         rz = m[2, 0] * xs + m[2, 1] * ys + m[2, 2]
@@ -149,9 +210,7 @@ class LevelView:
             inv = np.where(rz > self.MIN_RAY_DEPTH, 1.0 / rz, np.float32(np.nan)).astype(np.float32)
         xn, yn = rx * inv, ry * inv
         if cam.has_distortion:
-            outside = xn * xn + yn * yn > self._r2_max
-            xn, yn = cam.distort_normalized(xn, yn)
-            xn = np.where(outside, np.float32(np.nan), xn)
+            xn, yn = cam.distort_normalized(xn, yn, max_r2=self._r2_max)
         u = (cam.fx_px * xn + cam.cx_px).astype(np.float32)
         v = (cam.fy_px * yn + cam.cy_px).astype(np.float32)
         far = np.float32(-1e5)  # remap treats it as outside the frame

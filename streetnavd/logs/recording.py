@@ -4,7 +4,9 @@ A recording is a directory::
 
     frames.csv      t_s,file            one row per frame, files relative to the directory
     telemetry.csv   t_s,roll_rad,pitch_rad,yaw_rad,alt_m   AHRS attitude + baro altitude, any rate
-    camera.yaml     width, height, fx, fy, cx, cy [, dist: [k1, k2, p1, p2, k3]]
+    camera.yaml     width, height, fx, fy, cx, cy [, dist: [k1, k2, p1, p2, k3]] [, rolling_shutter_ms]
+    rates.csv       t_s,p_rad_s,q_rad_s,r_rad_s   the body rates the navigator was given (optional;
+                    with a rolling shutter and without it, the rates come from the telemetry's attitude)
     mission.yaml    the mission (templates beside it)
     truth.csv       t_s,north_m,east_m,down_m,roll_rad,pitch_rad,yaw_rad   (simulator recordings only)
 
@@ -38,6 +40,14 @@ _log = get_logger("streetnavd.logs.recording")
 #: Optional: the navigator's start (see RecordingWriter.set_start_variance).
 NAVIGATOR_FILE = "navigator.json"
 FRAMES_HEADER = ["t_s", "file"]
+#: Optional: the gyros' body rates at the frame times, for a rolling shutter (camera.yaml's
+#: rolling_shutter_ms): what the daemon gave the navigator, so that a replay reproduces it.
+RATES_FILE = "rates.csv"
+RATES_HEADER = ["t_s", "p_rad_s", "q_rad_s", "r_rad_s"]
+#: Without rates.csv: the attitude's rates by central differences over this half-width (s).
+RATE_HALF_WINDOW_S = 0.025
+#: camera.yaml's rolling_shutter_ms: up to this (ms), as the daemon's camera.rolling_shutter_ms.
+MAX_ROLLING_SHUTTER_MS = 100.0
 TELEMETRY_HEADER = ["t_s", "roll_rad", "pitch_rad", "yaw_rad", "alt_m"]
 TRUTH_HEADER = ["t_s", "north_m", "east_m", "down_m", "roll_rad", "pitch_rad", "yaw_rad"]
 
@@ -60,6 +70,8 @@ class RecordedFrame:
     truth: Pose | None
     #: (width, height) that camera.yaml gives, checked against the image.
     size_wh: tuple[int, int] | None = None
+    #: The body rates (p, q, r) at the frame time, for a rolling shutter (None: a global shutter).
+    body_rates_rad_s: tuple[float, float, float] | None = None
 
     def image(self) -> np.ndarray:
         img = cv2.imread(str(self.path), cv2.IMREAD_GRAYSCALE)
@@ -106,6 +118,10 @@ class RecordingWriter:
         if mission is not None:
             copy_mission(mission, self.dir)
         self.n_frames = 0
+        self._rates = None  # rates.csv, opened with the first add_rates
+        stale_rates = self.dir / RATES_FILE
+        if stale_rates.exists():
+            stale_rates.unlink()
 
     def add_frame(self, t_s: float, image: np.ndarray) -> Path:
         rel = Path("frames") / f"{self.n_frames:06d}{self.image_ext}"
@@ -118,6 +134,14 @@ class RecordingWriter:
     def add_telemetry(self, s: TelemetrySample) -> None:
         self._tel_w.writerow([_fmt(s.t_s), _fmt(s.roll_rad), _fmt(s.pitch_rad), _fmt(s.yaw_rad), _fmt(s.alt_m)])
 
+    def add_rates(self, t_s: float, body_rates_rad_s: tuple[float, float, float]) -> None:
+        """The body rates the navigator was given with the frame at ``t_s`` (a rolling shutter)."""
+        if self._rates is None:
+            self._rates = (self.dir / RATES_FILE).open("w", newline="")
+            self._rates_w = csv.writer(self._rates)
+            self._rates_w.writerow(RATES_HEADER)
+        self._rates_w.writerow([_fmt(t_s), *(_fmt(w) for w in body_rates_rad_s)])
+
     def add_truth(self, t_s: float, pose: Pose) -> None:
         if self._truth is None:
             raise RuntimeError("recording was opened without truth")
@@ -129,7 +153,7 @@ class RecordingWriter:
         (self.dir / NAVIGATOR_FILE).write_text(json.dumps({"start_variance_m2": float(variance_m2)}) + "\n")
 
     def close(self) -> None:
-        for fh in (self._frames, self._tel, self._truth):
+        for fh in (self._frames, self._tel, self._truth, self._rates):
             if fh is not None:
                 fh.close()
 
@@ -149,6 +173,8 @@ def write_camera_yaml(path: Path, camera: CameraModel) -> None:
             "cx": camera.cx_px, "cy": camera.cy_px}
     if camera.has_distortion:
         data["dist"] = list(camera.dist)
+    if camera.readout_s > 0.0:
+        data["rolling_shutter_ms"] = camera.readout_s * 1e3
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
@@ -193,7 +219,7 @@ def copy_mission(mission: Mission, directory: Path) -> Path:
 def read_camera_yaml(path: Path) -> CameraModel:
     data = load_yaml_file(path)
     chk = Checker(str(path))
-    m = chk.mapping(data, "", {"width", "height", "fx", "fy", "cx", "cy"}, {"dist"})
+    m = chk.mapping(data, "", {"width", "height", "fx", "fy", "cx", "cy"}, {"dist", "rolling_shutter_ms"})
     if m is None or chk.errors:
         raise InputError("; ".join(str(e) for e in chk.errors))
     vals = {k: chk.number(m[k], k, positive=k in ("width", "height", "fx", "fy")) for k in
@@ -207,13 +233,20 @@ def read_camera_yaml(path: Path) -> CameraModel:
             nums = [chk.number(x, f"dist[{i}]") for i, x in enumerate(d)]
             if all(n is not None for n in nums):
                 dist = tuple([*nums, 0.0][:5])  # type: ignore[assignment]
+    readout_s = 0.0
+    if "rolling_shutter_ms" in m:
+        ms = chk.number(m["rolling_shutter_ms"], "rolling_shutter_ms")
+        if ms is not None and not 0.0 <= ms <= MAX_ROLLING_SHUTTER_MS:
+            chk.error("rolling_shutter_ms", f"must be within 0-{MAX_ROLLING_SHUTTER_MS:g} ms, got {ms}")
+        elif ms is not None:
+            readout_s = ms / 1e3
     if chk.errors:
         raise InputError("; ".join(str(e) for e in chk.errors))
     for k in ("width", "height"):
         if vals[k] != int(vals[k]):
             raise InputError(f"{path}: {k}: must be a whole number of pixels")
     return CameraModel(int(vals["width"]), int(vals["height"]), vals["fx"], vals["fy"], vals["cx"], vals["cy"],
-                       dist)  # type: ignore[arg-type]
+                       dist, readout_s=readout_s)  # type: ignore[arg-type]
 
 
 def _read_csv(path: Path, header: list[str]) -> np.ndarray:
@@ -313,6 +346,17 @@ class Telemetry:
         yaw = f(self.yaw_unwrapped)
         return TelemetrySample(t_s, f(self.roll), f(self.pitch), math.remainder(yaw, 2 * math.pi), f(self.alt))
 
+    def body_rates_at(self, t_s: float, half_window_s: float = RATE_HALF_WINDOW_S) -> tuple[float, float, float]:
+        """The body rates (p, q, r) at ``t_s`` from the attitude's central differences (the
+        gyros' rates when a recording has none of its own)."""
+        from streetnavd.core.geometry import body_rates_from_euler_rates
+
+        t0, t1 = t_s - half_window_s, t_s + half_window_s
+        d = [(float(np.interp(t1, self.t_s, v)) - float(np.interp(t0, self.t_s, v))) / (t1 - t0)
+             for v in (self.roll, self.pitch, self.yaw_unwrapped)]
+        return body_rates_from_euler_rates(float(np.interp(t_s, self.t_s, self.roll)),
+                                           float(np.interp(t_s, self.t_s, self.pitch)), *d)
+
 
 class Recording:
     """A recorded flight on disk; frames iterate in time order with telemetry at frame times."""
@@ -334,6 +378,8 @@ class Recording:
         self.mission_path = Path(mission_path) if mission_path is not None else self.dir / "mission.yaml"
         truth = self.dir / "truth.csv"
         self.truth = _read_csv(truth, TRUTH_HEADER) if truth.is_file() else None
+        rates = self.dir / RATES_FILE
+        self.rates = _read_csv(rates, RATES_HEADER) if rates.is_file() else None
         #: The navigator's position variance when it started (optional ``navigator.json``): what the
         #: climb's drift before it made of the start point (streetnavd.onboard.daemon DaemonCore).
         self.start_variance_m2: float | None = None
@@ -363,13 +409,27 @@ class Recording:
         yaw = float(np.interp(t_s, tr[:, 0], np.unwrap(tr[:, 6])))
         return Pose(*vals, yaw_rad=math.remainder(yaw, 2 * math.pi))
 
+    def body_rates_at(self, t_s: float) -> tuple[float, float, float] | None:
+        """The body rates at ``t_s`` for a rolling shutter (camera.yaml's ``rolling_shutter_ms``):
+        rates.csv's (as recorded at that time, else interpolated), else the telemetry's attitude
+        rates; None for a global shutter."""
+        if self.camera.readout_s <= 0.0:
+            return None
+        if self.rates is None:
+            return self.telemetry.body_rates_at(t_s)
+        r = self.rates
+        i = int(np.searchsorted(r[:, 0], t_s))
+        if i < len(r) and r[i, 0] == t_s:
+            return float(r[i, 1]), float(r[i, 2]), float(r[i, 3])
+        return tuple(float(np.interp(t_s, r[:, 0], r[:, k])) for k in (1, 2, 3))  # type: ignore[return-value]
+
     def frames(self, latency_s: float = 0.0) -> Iterator[RecordedFrame]:
         """The frames in time order; ``latency_s``: their times are that much after the exposure
         (telemetry, truth and the frame's time are then those of the exposure)."""
         for i, (t, rel) in enumerate(self._frame_rows):
             t_exp = t - latency_s
             yield RecordedFrame(i, t_exp, self.dir / rel, self.telemetry.at(t_exp), self.truth_at(t_exp),
-                                (self.camera.width_px, self.camera.height_px))
+                                (self.camera.width_px, self.camera.height_px), self.body_rates_at(t_exp))
 
 
 def _read_frames_csv(path: Path) -> list[tuple[float, str]]:

@@ -173,6 +173,8 @@ class DaemonCore:
         self.last_result: NavResult | None = None
         #: (roll, pitch, yaw, alt_m) given to the navigator for the last frame: what a recording keeps.
         self.last_inputs: tuple[float, float, float, float] | None = None
+        #: The body rates given with them (a rolling shutter), else None.
+        self.last_body_rates: tuple[float, float, float] | None = None
         self._setpoint: Setpoint | None = None
         self._last_setpoint_s: float | None = None
         self._origin_sent_s: float | None = None
@@ -570,6 +572,7 @@ class DaemonCore:
         if getattr(getattr(self.navigator, "camera", None), "readout_s", 0.0) > 0.0:
             kw["body_rates_rad_s"] = body_rates_from_euler_rates(att.roll_rad, att.pitch_rad, att.roll_rate_rad_s,
                                                                  att.pitch_rate_rad_s, att.yaw_rate_rad_s)
+        self.last_body_rates = kw.get("body_rates_rad_s")
         # On stale telemetry VO alone goes on (fly=False: no fix, no waypoint): read on a frozen
         # attitude, the camera's rotation comes out as motion, but the increments telescope, so
         # the error is the attitude's change since the freeze and goes when fresh samples come.

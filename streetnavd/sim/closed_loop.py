@@ -85,12 +85,14 @@ class SimOptions:
     #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
     calibration_error: bool = True
     #: A distorting lens (streetnavd.sim.lens.LensDistortionConfig, drawn per seed): the navigator is
-    #: given its calibration (and undistorts with it), the renderer draws through the true lens.
-    lens_distortion: bool = False
+    #: given its calibration (and undoes it), the renderer draws through the true lens. On by default
+    #: (issue 19 item 3), as on every small drone camera; ``sim --no-lens-distortion``: a pinhole.
+    lens_distortion: bool = True
     #: A rolling shutter (s from the first row's exposure to the last's; 0: a global shutter): each
     #: row is rendered from the truth at its own time, the frame's exposure is its centre row
-    #: (SimCameraSource). Report key ``rolling_shutter_ms``.
-    rolling_shutter_s: float = 0.0
+    #: (SimCameraSource). Report key ``rolling_shutter_ms``. 20 ms by default (a small drone
+    #: camera's readout; ``sim --rolling-shutter-ms 0``: a global shutter).
+    rolling_shutter_s: float = 0.020
     #: With a rolling shutter: the navigator is told its readout (CameraModel.readout_s) and VO
     #: models it with the gyro rates. False: the navigator assumes a global shutter (report key
     #: ``rolling_shutter_model``, present with a rolling shutter).
@@ -277,6 +279,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                     writer.add_frame(t_exp, frame.image)
                     writer.add_truth(t_exp, pose_exp)
                     writer.add_telemetry(TelemetrySample(t_exp, *core.last_inputs))
+                    if core.last_body_rates is not None:
+                        writer.add_rates(t_exp, core.last_body_rates)
                 if r is not None:
                     if mission_start_t is None and r.flying:
                         mission_start_t = t

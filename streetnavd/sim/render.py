@@ -69,6 +69,7 @@ class Renderer:
         self.effects = SensorEffects() if effects is None else effects
         self.rng = np.random.default_rng(seed)
         self._rays = np.ascontiguousarray(camera.pixel_rays_cam(), dtype=np.float32)
+        self._ray_components = tuple(np.ascontiguousarray(self._rays[..., i]) for i in range(3))  # rolling shutter
         h, w = camera.height_px, camera.width_px
         uu, vv = np.meshgrid(np.arange(w), np.arange(h))
         rr2 = ((uu - camera.cx_px) ** 2 + (vv - camera.cy_px) ** 2) / (camera.cx_px**2 + camera.cy_px**2)
@@ -102,8 +103,10 @@ class Renderer:
             d_n, d_e, dz = cv2.split(cv2.transform(self._rays, pose.r_ned_from_cam().astype(np.float32)))
         else:
             r_cam = (rotations_ned_from_body(row_poses[:, 3:6]) @ R_BODY_FROM_CAM).astype(np.float32)
-            d = np.einsum("hij,hwj->ihw", r_cam, self._rays)
-            d_n, d_e, dz = (np.ascontiguousarray(d[i]) for i in range(3))
+            # Each row's rotation applied to its rays, component by component (einsum took 4 ms a frame).
+            rx, ry, rz = self._ray_components
+            d_n, d_e, dz = (r_cam[:, i, 0, None] * rx + r_cam[:, i, 1, None] * ry + r_cam[:, i, 2, None] * rz
+                            for i in range(3))
         if float(dz.min()) <= 1e-6:
             raise ValueError("camera sees the horizon: down-looking renderer needs every ray below it")
         # Point on the plane at height z: X(z) = C + d_xy * (alt - z) / d_z, in raster pixels:

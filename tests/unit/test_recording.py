@@ -44,6 +44,33 @@ def test_round_trip(tmp_path, paper):
     assert np.array_equal(mission.waypoints[0].landmark.template, paper.mission.waypoints[0].landmark.template)
 
 
+def test_a_rolling_shutter_recording_keeps_the_readout_and_the_rates_the_navigator_was_given(tmp_path):
+    """camera.yaml's rolling_shutter_ms and rates.csv: a replay gives the navigator what the
+    daemon gave it; without rates.csv the rates come from the attitude (roll 0.4 rad/s here)."""
+    import dataclasses
+
+    cam = dataclasses.replace(CameraModel.default(32, 32), readout_s=0.02)
+    out = tmp_path / "rec"
+    with RecordingWriter(out, cam, with_truth=False) as w:
+        for k in range(5):
+            t = 10.0 + 0.1 * k
+            w.add_frame(t, np.zeros((32, 32), np.uint8))
+            w.add_rates(t, (0.1 * k, -0.2, 0.3))
+        for k in range(21):
+            w.add_telemetry(TelemetrySample(9.99 + 0.025 * k, 0.01 * k, -0.02, 0.5, 100.0))
+    rec = Recording(out)
+    assert rec.camera.readout_s == pytest.approx(0.02)
+    assert [f.body_rates_rad_s for f in rec.frames()][3] == pytest.approx((0.3, -0.2, 0.3))
+    (out / "rates.csv").unlink()
+    p, q, r = list(Recording(out).frames())[2].body_rates_rad_s
+    assert p == pytest.approx(0.4, abs=1e-6) and abs(q) < 0.01 and abs(r) < 0.01
+    # A global shutter: no rates, whatever the files hold.
+    with RecordingWriter(tmp_path / "g", CameraModel.default(32, 32), with_truth=False) as w:
+        w.add_frame(1.0, np.zeros((32, 32), np.uint8))
+        w.add_telemetry(TelemetrySample(1.0, 0.0, 0.0, 0.0, 100.0))
+    assert list(Recording(tmp_path / "g").frames())[0].body_rates_rad_s is None
+
+
 def test_telemetry_is_interpolated_to_frame_times_with_yaw_unwrapped(tmp_path):
     out = _write_small(tmp_path, CameraModel.default(32, 32))
     frames = list(Recording(out).frames())
@@ -126,7 +153,7 @@ def test_the_take_off_template_is_copied_beside_the_mission(tmp_path, paper):
 def test_a_new_recording_replaces_the_old_ones_frames(tmp_path):
     cam = CameraModel.default(32, 32)
     out = tmp_path / "rec"
-    with RecordingWriter(out, cam) as w:
+    with RecordingWriter(out, cam, with_truth=False) as w:
         for k in range(12):
             w.add_frame(1.0 + 0.1 * k, np.full((32, 32), k, np.uint8))
     out = _write_small(tmp_path, cam)  # 5 frames into the same directory
