@@ -68,7 +68,7 @@ def test_a_rolling_shutter_recording_keeps_the_readout_and_the_rates_the_navigat
     with RecordingWriter(tmp_path / "g", CameraModel.default(32, 32), with_truth=False) as w:
         w.add_frame(1.0, np.zeros((32, 32), np.uint8))
         w.add_telemetry(TelemetrySample(1.0, 0.0, 0.0, 0.0, 100.0))
-    assert list(Recording(tmp_path / "g").frames())[0].body_rates_rad_s is None
+    assert next(iter(Recording(tmp_path / "g").frames())).body_rates_rad_s is None
 
 
 def test_telemetry_is_interpolated_to_frame_times_with_yaw_unwrapped(tmp_path):
