@@ -139,6 +139,13 @@ class LandmarkConfig:
     #: are refined; tests/unit/test_landmark_uniqueness.py).
     #: Look-alike places (0.86 against 0.83) stay ambiguous. 0: the ratio alone.
     min_residual_ratio: float = 3.0
+    #: A rival this close to the peak (m on the ground) is no other place: the template shifted by
+    #: one period of a repeated pattern (a zebra crossing's stripes, a row of parking bays). Seed
+    #: 8's take-off crossing matches 1.0 m off at 0.45 against 0.53 at every height and prediction,
+    #: so it never gave a fix. Such a peak is accepted when no rival further away stands near it,
+    #: and its covariance grows by the rival's offset (outer product): the fix may be one period
+    #: off, and says so. 0: every close rival rejects, as before.
+    near_rival_max_m: float = 1.5
     peak_exclusion_px: int = 4  # template pixels around the peak that belong to it
     gate_chi2: float = 13.8  # 2 dof, 99.9 %
     # Refinement of rotation and scale by the correlation (steps of the 3-point parabola fits).
@@ -370,6 +377,8 @@ class _Ranked:
     s_est: float
     centre_nu: np.ndarray
     scores: dict
+    #: A close rival's offset (north, east m) from the peak (LandmarkConfig.near_rival_max_m), else None.
+    rival_ne_m: np.ndarray | None = None
 
 
 class LandmarkMatcher:
@@ -715,6 +724,10 @@ class LandmarkMatcher:
         dy, _ = _parabola_peak(res[iy - 1, ix], res[iy, ix], res[iy + 1, ix])
         centre_nu = self._template_centre(peak, iy + dy, ix + dx)
         scores = {"score": score, "second_score": second[0]}
+        rival_ne = None
+        if second[0] > cfg.max_second_ratio * score:
+            second, rival_ne = self._beyond_close_rival(res, iy, ix, second)
+            scores["second_score"] = second[0]
         if second[0] > cfg.max_second_ratio * score:
             if not cfg.refine:
                 return LandmarkFix(False, PEAK_NOT_UNIQUE, yaw_rad=psi, **scores, **info)
@@ -740,7 +753,21 @@ class LandmarkMatcher:
             psi, s_est, centre_nu, score = self._refine(
                 win, psi, s_est, centre_nu, score, rotate=info["aligned_by"] in ("prediction", "heading_search"))
         scores["score"] = score
-        return _Ranked(psi, s_est, centre_nu, scores)
+        return _Ranked(psi, s_est, centre_nu, scores, rival_ne)
+
+    def _beyond_close_rival(self, res: np.ndarray, iy: int, ix: int,
+                            second: tuple[float, int, int]) -> tuple[tuple[float, int, int], np.ndarray | None]:
+        """A rival within ``near_rival_max_m`` of the peak (one period of a repeated pattern): the
+        best separate peak beyond that distance instead, and the close one's offset (north, east m).
+        Otherwise ``second`` unchanged and None."""
+        cfg = self.config
+        d_px = math.hypot(second[1] - iy, second[2] - ix)
+        if cfg.near_rival_max_m <= 0 or second[1] < 0 or d_px * self.gsd_t > cfg.near_rival_max_m:
+            return second, None
+        reach_px = math.ceil(cfg.near_rival_max_m / self.gsd_t)
+        far = separate_peak(res, iy, ix, max(cfg.peak_exclusion_px, reach_px))
+        offset_ne = np.array([-(second[1] - iy), second[2] - ix], dtype=np.float64) * self.gsd_t
+        return far, offset_ne
 
     def _vetted_fix(self, fa: FrameAlignment, ranked: _Ranked, info: dict, alt_m: float,
                     predicted_north_m: float, predicted_east_m: float) -> LandmarkFix:
@@ -754,6 +781,8 @@ class LandmarkMatcher:
         if abs(s_est / fa.gsd_baro - 1.0) > fa.scale_tol:  # the correlation's scale disagrees with the baro
             return LandmarkFix(False, SCALE_IMPLAUSIBLE, yaw_rad=psi, **scores, **info)
         north, east, r_fix = self._position(ranked.centre_nu, alt_m)
+        if ranked.rival_ne_m is not None:  # it may be one pattern period off (near_rival_max_m)
+            r_fix = r_fix + np.outer(ranked.rival_ne_m, ranked.rival_ne_m)
         innov = np.array([north - predicted_north_m, east - predicted_east_m])
         try:
             d2 = float(innov @ np.linalg.solve(fa.cov + r_fix, innov))

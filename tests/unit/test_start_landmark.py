@@ -88,7 +88,9 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     frames that score well enough (LandmarkConfig.heading_only_min_score), or as a fix on the
     frames where, both peaks refined, the main one leaves a third or less of what the rival leaves
     unexplained (LandmarkConfig.min_residual_ratio; 0.97-0.98 against 0.85-0.92). Those fixes must
-    be right."""
+    be right. Since session 15 the rival, a stripe period off (within
+    LandmarkConfig.near_rival_max_m), no longer rejects: the fix comes with its covariance grown by
+    the rival's offset, and it must still be right."""
     how, yaw_err, eq3_err, pos_err = Counter(), [], [], []
     for pose, fix in _take_off_frames(seed10, render_seed=5, rng_seed=1):
         yaw = pose.yaw_rad
@@ -106,8 +108,10 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     print(f"accepted fixes' position error max {max(pos_err, default=float('nan')):.2f} m")
     # Compared by grey level (the paper's NCC) the position was ambiguous on most frames (26 of
     # 40) and 6 fixes came; by gradient orientation (LandmarkConfig.appearance, since issue 17)
-    # the crossing is far less symmetric: measured 23 fixes, 10 heading-only, 4 not unique.
-    assert how["peak_not_unique"] + how["heading_only"] >= 5  # still ambiguous on some frames
+    # the crossing is far less symmetric: measured 23 fixes, 10 heading-only, 4 not unique; with
+    # the close rival taken for what it is (a stripe period, near_rival_max_m): 37 fixes of the
+    # 37 frames with the template in view.
+    assert how["accepted"] >= 30
     assert max(pos_err, default=0.0) < 0.3  # measured: 0.16 m at worst
     assert how["heading_only"] + how["accepted"] >= 20
     assert np.median(eq3_err) > 0.7  # the template's kerbs are off: Eq. 3 alone is not enough
