@@ -155,3 +155,19 @@ def test_the_level_view_of_a_tilted_turning_rolling_shutter_frame_lands_on_the_l
         col_c, row_c = (centre.warp(a, np.eye(3), size, border_value=np.nan) for a in (col_d, row_d))
         ok = ground & np.isfinite(col_c)
         assert float(np.median(np.hypot(col_c - col_p, row_c - row_p)[ok] * px_per_raster_px)) > 0.5
+
+
+def test_the_sim_camera_has_a_lens_and_a_20_ms_rolling_shutter_by_default():
+    """Issue 19 item 3: the new defaults of `streetnavd sim` (and tools/evaluate.py, which takes the
+    same options), and the switches back to a pinhole global-shutter camera."""
+    from streetnavd.cli import build_parser
+    from streetnavd.commands.sim import vehicle_options
+    from streetnavd.sim.closed_loop import SimOptions
+
+    p = build_parser()
+    opts = vehicle_options(p.parse_args(["sim"]))
+    assert opts["lens_distortion"] is True and opts["rolling_shutter_s"] == pytest.approx(0.020)
+    assert SimOptions().lens_distortion is True and SimOptions().rolling_shutter_s == pytest.approx(0.020)
+    old = vehicle_options(p.parse_args(["sim", "--no-lens-distortion", "--rolling-shutter-ms", "0"]))
+    assert old["lens_distortion"] is False and old["rolling_shutter_s"] == 0.0
+    assert vehicle_options(p.parse_args(["sim", "--lens-distortion"]))["lens_distortion"] is True  # still accepted
