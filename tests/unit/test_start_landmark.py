@@ -91,12 +91,16 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     be right. Since session 15 the rival, a stripe period off (within
     LandmarkConfig.near_rival_max_m), no longer rejects: the fix comes with its covariance grown by
     the rival's offset, and it must still be right."""
-    how, yaw_err, eq3_err, pos_err = Counter(), [], [], []
+    how, yaw_err, eq3_err, pos_err, widened = Counter(), [], [], [], 0
     for pose, fix in _take_off_frames(seed10, render_seed=5, rng_seed=1):
         yaw = pose.yaw_rad
         how["accepted" if fix.accepted else ("heading_only" if fix.heading_only else fix.reason)] += 1
         if fix.accepted:
             pos_err.append(math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m))
+            # A close rival's offset is in the covariance: its long axis is more than the
+            # isotropic match + tilt variance (about 0.3 m^2 at this height) by a stripe period.
+            eig = np.linalg.eigvalsh(fix.cov_ne_m2)
+            widened += bool(eig[-1] - eig[0] > 0.25)
         if fix.heading_only or fix.accepted:
             yaw_err.append(abs(math.degrees(math.remainder(fix.yaw_rad - yaw, 2 * math.pi))))
         if math.isfinite(fix.psi_borders_rad):
@@ -112,6 +116,8 @@ def test_a_symmetric_start_crossing_still_measures_the_heading(seed10):
     # the close rival taken for what it is (a stripe period, near_rival_max_m): 37 fixes of the
     # 37 frames with the template in view.
     assert how["accepted"] >= 30
+    print(f"fixes with a close rival in their covariance: {widened}")
+    assert widened >= 10  # measured 16: the fixes that had a close rival say so in their covariance
     assert max(pos_err, default=0.0) < 0.3  # measured: 0.16 m at worst
     assert how["heading_only"] + how["accepted"] >= 20
     assert np.median(eq3_err) > 0.7  # the template's kerbs are off: Eq. 3 alone is not enough
