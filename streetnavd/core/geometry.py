@@ -190,6 +190,15 @@ class CameraModel:
         rows = np.asarray(rows_px, dtype=np.float64)
         return (rows - 0.5 * (self.height_px - 1)) * (self.readout_s / max(1, self.height_px - 1))
 
+    def row_turn_rad_s(self, body_rates_rad_s) -> np.ndarray | None:
+        """The body rates (p, q, r: FRD, the gyros) in the camera frame, R_BODY_FROM_CAM^T w: how
+        the camera turns from row to row under a rolling shutter. None for a global shutter or
+        without (finite) rates: every row at the frame's attitude."""
+        if self.readout_s <= 0.0 or body_rates_rad_s is None:
+            return None
+        w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
+        return R_BODY_FROM_CAM.T @ w if np.isfinite(w).all() else None
+
     @property
     def hfov_deg(self) -> float:
         return math.degrees(2.0 * math.atan(self.width_px / (2.0 * self.fx_px)))

@@ -421,7 +421,8 @@ class LandmarkMatcher:
 
     def _prepare(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
                  predicted_cov_ne_m2, alt_sigma_m: float = 0.0,
-                 body_rates_rad_s: tuple[float, float, float] | None = None) -> FrameAlignment:
+                 body_rates_rad_s: tuple[float, float, float] | None = None,
+                 view: LevelView | None = None) -> FrameAlignment:
         """Step 1: level the frame, place the prediction in it, check the template is in view."""
         cam, cfg = self.camera, self.config
         require_grey_frame(image, cam)
@@ -439,7 +440,7 @@ class LandmarkMatcher:
         fa.gsd_baro = gsd_baro
         fa.scale_tol = min(cfg.max_scale_tol,
                            math.hypot(cfg.scale_tol, cfg.scale_sigma_gate * max(0.0, alt_sigma_m) / alt_m))
-        fa.view = LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)
+        fa.view = view if view is not None else LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)
         fa.h_lvl = h_lvl = fa.view.h_lvl
         valid_poly = frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px)
 
@@ -549,6 +550,7 @@ class LandmarkMatcher:
         predicted_cov_ne_m2: np.ndarray,
         alt_sigma_m: float = 0.0,
         body_rates_rad_s: tuple[float, float, float] | None = None,
+        view: LevelView | None = None,
     ) -> LandmarkFix:
         """One frame -> a vetted fix or a named rejection (see the module docstring).
 
@@ -566,7 +568,7 @@ class LandmarkMatcher:
         (``camera.readout_s`` > 0: each row levelled at its own attitude, :class:`LevelView`).
         """
         fix = self._match(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,
-                          predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s)
+                          predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s, view)
         yaw_aligned = fix.yaw_rad
         if fix.aligned_by in ("prediction", "heading_search"):
             if not fix.accepted and fix.reason in (OUTSIDE_SEARCH_WINDOW, PEAK_WEAK):
@@ -587,10 +589,10 @@ class LandmarkMatcher:
         return fix
 
     def _match(self, image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m, predicted_east_m,
-               predicted_cov_ne_m2, alt_sigma_m: float = 0.0, body_rates_rad_s=None) -> LandmarkFix:
+               predicted_cov_ne_m2, alt_sigma_m: float = 0.0, body_rates_rad_s=None, view=None) -> LandmarkFix:
         """One frame through the pipeline of paper section 5.2, one method per step."""
         fa = self._prepare(image, roll_rad, pitch_rad, yaw_rad_predicted, alt_m, predicted_north_m,  # predict, level
-                           predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s)
+                           predicted_east_m, predicted_cov_ne_m2, alt_sigma_m, body_rates_rad_s, view)
         if fa.reason is not None:
             return LandmarkFix(False, fa.reason, search_radius_m=fa.radius_m)
         start = self._start_alignment(fa, yaw_rad_predicted)  # borders + Eq. 3 (or the last fix's alignment)

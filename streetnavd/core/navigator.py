@@ -30,6 +30,7 @@ from streetnavd.core.guidance import (
     velocity_to_waypoint,
 )
 from streetnavd.core.tracking_trim import TrackingTrim, TrimParams
+from streetnavd.core.vision_geometry import LevelView
 from streetnavd.core.vo import VisualOdometry, VoResult
 
 if TYPE_CHECKING:  # the mission types only (core never reads files), and the matcher's
@@ -187,6 +188,14 @@ class _Frame:
     yaw_rad: float = math.nan
     alt_m: float = math.nan
     diag: dict[str, Any] = field(default_factory=dict)
+    _view: LevelView | None = None
+
+    def level_view(self, camera: CameraModel) -> LevelView:
+        """The frame's way into the level view (lens, rolling shutter), one per frame for the
+        landmark matcher and the street heading: its source map is computed once."""
+        if self._view is None:
+            self._view = LevelView(camera, self.roll_rad, self.pitch_rad, self.body_rates_rad_s)
+        return self._view
 
 
 @dataclass(frozen=True)
@@ -402,7 +411,7 @@ class Navigator:
         est = self.estimator
         sh = self._street_meter.measure(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
                                         est.north_m, est.east_m, est.sigma_m, self.ground.sigma_m,
-                                        body_rates_rad_s=frame.body_rates_rad_s)
+                                        view=frame.level_view(self.camera))
         frame.diag["street_heading"] = sh.street if sh.ok else sh.reason
         if sh.ok and height:
             self._street_height(frame, sh.height_from_width_m)
@@ -625,7 +634,7 @@ class Navigator:
         stats.attempts += 1
         fix = matcher.match(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
                             est.north_m, est.east_m, est.fix_prediction_cov_m2, self.ground.sigma_m,
-                            body_rates_rad_s=frame.body_rates_rad_s)
+                            view=frame.level_view(self.camera))
         frame.diag["fix_score"] = fix.score
         if not fix.accepted:
             self._rejected_fix(frame, fix, stats, widen)

@@ -99,7 +99,8 @@ class StreetHeadingMeter:
     def measure(self, image: np.ndarray, roll_rad: float, pitch_rad: float, yaw_rad_predicted: float,
                 alt_m: float, north_m: float, east_m: float, sigma_m: float,
                 alt_sigma_m: float = 0.0,
-                body_rates_rad_s: tuple[float, float, float] | None = None) -> StreetHeading:
+                body_rates_rad_s: tuple[float, float, float] | None = None,
+                view: LevelView | None = None) -> StreetHeading:
         cam, cfg = self.camera, self.config
         if not (alt_m > cfg.min_alt_m and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
                 and math.isfinite(east_m)):
@@ -109,7 +110,8 @@ class StreetHeadingMeter:
         if not cands:
             return StreetHeading(False, NO_STREET)
         gsd = alt_m / cam.fx_px
-        view = LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)  # lens and rolling shutter: one resampling
+        if view is None:  # lens and rolling shutter: one resampling
+            view = LevelView(cam, roll_rad, pitch_rad, body_rates_rad_s)
         h_lvl = view.h_lvl
         level = view.warp(image, np.eye(3), (cam.width_px, cam.height_px), border_mode=cv2.BORDER_REPLICATE)
         mask = frame_footprint_mask(level.shape, frame_polygon(cam, h_lvl, inset_px=cfg.frame_inset_px),

@@ -13,6 +13,7 @@ ground offset of ``forward_m`` ahead and ``right_m`` to the right of the nadir a
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -51,6 +52,14 @@ def levelling_homography(camera: CameraModel, roll_rad: float, pitch_rad: float)
     """3x3 homography from (undistorted) frame pixels to level-view pixels."""
     k = camera.k_matrix
     return k @ level_from_cam(roll_rad, pitch_rad) @ np.linalg.inv(k)
+
+
+@functools.lru_cache(maxsize=8)
+def _lens_r2_max(camera: CameraModel) -> float:
+    """The squared normalized radius of the frame's farthest corner, undistorted."""
+    w1, h1 = camera.width_px - 1.0, camera.height_px - 1.0
+    xy = camera.normalized_from_pixels(np.array([[0.0, 0.0], [w1, 0.0], [0.0, h1], [w1, h1]]))
+    return float(np.max(np.sum(xy * xy, axis=1)))
 
 
 class LevelView:
@@ -96,21 +105,14 @@ class LevelView:
         self.camera = camera
         self.h_lvl = levelling_homography(camera, roll_rad, pitch_rad)
         self._cam_from_level = level_from_cam(roll_rad, pitch_rad).T
-        self._turn = None  # body rates in the camera frame (rad/s), with a rolling shutter
-        if camera.readout_s > 0.0 and body_rates_rad_s is not None:
-            w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
-            if np.isfinite(w).all() and np.any(w != 0.0):
-                self._turn = R_BODY_FROM_CAM.T @ w
+        turn = camera.row_turn_rad_s(body_rates_rad_s)  # with a rolling shutter; None: one attitude
+        self._turn = turn if turn is not None and np.any(turn != 0.0) else None
         #: One warpPerspective does it: no lens to undo, every row at one attitude.
         self.direct = not camera.has_distortion and self._turn is None
         self._map: np.ndarray | None = None  # frame_map(), once computed
         self._margin_px = 0
-        self._r2_max = math.inf  # the lens's radial factor is held beyond the frame's corners (it folds there)
-        if camera.has_distortion:
-            w1, h1 = camera.width_px - 1.0, camera.height_px - 1.0
-            corners = np.array([[0.0, 0.0], [w1, 0.0], [0.0, h1], [w1, h1]])
-            xy = camera.normalized_from_pixels(corners)
-            self._r2_max = float(np.max(np.sum(xy * xy, axis=1))) * self.LENS_RADIUS_MARGIN**2
+        # The lens's radial factor is held beyond the frame's corners (it folds there): per camera, once.
+        self._r2_max = _lens_r2_max(camera) * self.LENS_RADIUS_MARGIN**2 if camera.has_distortion else math.inf
 
     def warp(self, image: np.ndarray, h_out_from_level: np.ndarray, size: tuple[int, int],
              border_mode: int = cv2.BORDER_CONSTANT, border_value: float = 0.0,

@@ -235,11 +235,7 @@ class VisualOdometry:
     def _set_row_turn(self, body_rates_rad_s: tuple[float, float, float] | None) -> None:
         """This frame's body rates, in the camera frame, for :meth:`_row_rotations`; None without
         a rolling shutter or without rates (one rotation per frame)."""
-        self._row_turn = None
-        if self.camera.readout_s > 0.0 and body_rates_rad_s is not None:
-            w = np.asarray(body_rates_rad_s, dtype=np.float64).reshape(3)
-            if np.isfinite(w).all():
-                self._row_turn = R_BODY_FROM_CAM.T @ w
+        self._row_turn = self.camera.row_turn_rad_s(body_rates_rad_s)
 
     def _row_shifts(self, rows_px: np.ndarray) -> np.ndarray | None:
         """Where the camera was, from the frame's position, when rows ``rows_px`` were exposed:

@@ -83,7 +83,7 @@ class FakeMatcher:
         self.w, self.wp, self.rng, self.blind = world, wp, rng, blind
         self.waypoint_ne = (wp.north_m, wp.east_m)
 
-    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, body_rates_rad_s=None):
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, **_kw):
         if self.blind:
             return _Fix(False, reason="no_borders")
         if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
@@ -106,7 +106,7 @@ class AmbiguousMatcher(FakeMatcher):
         super().__init__(*args, **kw)
         self.yaw_error_rad = math.radians(yaw_error_deg)
 
-    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, body_rates_rad_s=None):
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, **_kw):
         if np.hypot(*(self.w.pos - [self.wp.north_m, self.wp.east_m])) > 15.0:
             return _Fix(False, reason="outside_search_window")
         return _Fix(False, reason="peak_not_unique", heading_only=True,
@@ -300,7 +300,7 @@ def test_a_landmark_that_never_matches_is_passed_after_the_wait_and_counted():
 class LowGroundMatcher(FakeMatcher):
     """The landmarks' streets lie 12 m below the take-off ground: the fixes' scale says 112 m."""
 
-    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, body_rates_rad_s=None):
+    def match(self, image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m=0.0, **_kw):
         fix = super().match(image, roll, pitch, yaw, alt, pn, pe, cov, alt_sigma_m)
         return dataclasses.replace(fix, alt_from_scale_m=112.0) if fix.accepted else fix
 
