@@ -40,6 +40,7 @@ from streetnavd.sim.lens import (
     with_lens_distortion,
 )
 from streetnavd.sim.render import Renderer, SensorEffects
+from streetnavd.sim.render_ahead import render_ahead
 from streetnavd.sim.scenarios import Scenario
 from streetnavd.sim.terrain import relief_for, terrain_for
 from streetnavd.sim.vehicle_wind import WindConfig
@@ -67,6 +68,9 @@ class SimOptions:
     #: over the last waypoint (report key ``hover``: true distance mean and max).
     hover_measure_s: float = 0.0
     realtime: bool = False
+    #: Render each frame in a second process while the loop runs on until the frame arrives (its
+    #: latency): the same frames and flight, sooner on two cores (streetnavd.sim.render_ahead).
+    render_ahead: bool = True
     record_dir: Path | None = None
     log_dir: Path | None = None
     signing_key: bytes | None = None
@@ -216,6 +220,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     effects = SensorEffects(motion_blur=opts.motion_blur, rotation_blur=opts.rotation_blur)
     terrain = _terrain(scenario, opts)
     renderer = Renderer(scenario.world, lens, effects=effects, seed=opts.seed + 101, terrain=terrain)
+    if opts.render_ahead:
+        renderer = render_ahead(renderer)
 
     def truth():
         tr = ap.truth()
@@ -330,6 +336,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
             writer.close()
         if flight_log is not None:
             flight_log.close()
+        sim_cam.close()
         link.close()
         ap.close()
     result.mission_complete = nav.complete

@@ -229,12 +229,38 @@ class _RenderedCamera:
         self._index += 1
         return frame
 
+    def _frame_soon(self, pose, t_s: float, vel, **render_kw) -> Frame | _FrameSoon | None:
+        """:meth:`_frame`, or with a renderer that renders ahead (``submit``: streetnavd.sim.
+        render_ahead) the frame being rendered, collected when it arrives."""
+        submit = getattr(self.renderer, "submit", None)
+        if submit is None:
+            return self._frame(pose, t_s, vel, **render_kw)
+        if -pose.down_m < self.MIN_ALT_M:
+            return None
+        soon = _FrameSoon(submit(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw), t_s, self._index)
+        self._index += 1
+        return soon
+
     @property
     def alive(self) -> bool:
         return True
 
     def close(self) -> None:
-        pass
+        close = getattr(self.renderer, "close", None)
+        if close is not None:
+            close()
+
+
+@dataclass(frozen=True)
+class _FrameSoon:
+    """A frame whose image is still being rendered (``pending.result()`` gives it)."""
+
+    pending: object
+    t_s: float
+    index: int
+
+    def frame(self) -> Frame:
+        return Frame(self.pending.result(), self.t_s, self.index)
 
 
 class SimCameraSource(_RenderedCamera):
@@ -253,6 +279,10 @@ class SimCameraSource(_RenderedCamera):
     interpolated in the truth seen at every call (the simulator's 10 ms ticks), so a frame is
     rendered once its last row's time has passed. ``rotation_blur``: the attitude rates over
     the exposure go to the renderer (SensorEffects.rotation_blur), from the same history.
+
+    A renderer with ``submit`` (streetnavd.sim.render_ahead) renders each frame from the moment
+    it is due until it arrives, while the caller runs on: the same frames, on a second core.
+    :meth:`close` closes the renderer.
     """
 
     #: Truth kept for the readout (s) beyond the rolling shutter's own span.
@@ -270,7 +300,8 @@ class SimCameraSource(_RenderedCamera):
         self.rolling_shutter_s = float(rolling_shutter_s)
         self._rng = np.random.default_rng([seed, 4242])
         self._next_t: float | None = None
-        self._in_flight: deque[tuple[float, Frame, float, object]] = deque()  # (arrival, frame, exposure, pose)
+        # (arrival, frame, exposure, pose)
+        self._in_flight: deque[tuple[float, Frame | _FrameSoon, float, object]] = deque()
         self._last_exposure: tuple[int, float, object] | None = None  # (index, time, pose)
         effects = getattr(renderer, "effects", None)
         self._rotation_blur = bool(getattr(effects, "rotation_blur", False) and getattr(effects, "motion_blur", False))
@@ -290,6 +321,8 @@ class SimCameraSource(_RenderedCamera):
         if newest is None:
             return None
         arrival, frame, t_exp, pose_exp = newest
+        if isinstance(frame, _FrameSoon):
+            frame = frame.frame()
         self._last_exposure = (frame.index, t_exp, pose_exp)
         return Frame(frame.image, arrival, frame.index)
 
@@ -314,7 +347,7 @@ class SimCameraSource(_RenderedCamera):
             delay = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0)
             self._pending.append((t_s, pose, vel, delay))  # rendered when its last row is exposed
             return
-        frame = self._frame(pose, t_s, vel, **self._rates_kw(t_s))
+        frame = self._frame_soon(pose, t_s, vel, **self._rates_kw(t_s))
         if frame is not None:
             delay = self.latency_s + (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0)
             self._in_flight.append((t_s + delay, frame, t_s, pose))
@@ -324,7 +357,7 @@ class SimCameraSource(_RenderedCamera):
         half = 0.5 * self.rolling_shutter_s
         while self._pending and self._pending[0][0] + half <= t_s + 1e-9:
             t_exp, pose, vel, delay = self._pending.popleft()
-            frame = self._frame(pose, t_exp, vel, row_poses=self.row_poses(t_exp), **self._rates_kw(t_exp))
+            frame = self._frame_soon(pose, t_exp, vel, row_poses=self.row_poses(t_exp), **self._rates_kw(t_exp))
             if frame is not None:
                 self._in_flight.append((t_exp + max(delay, half), frame, t_exp, pose))
 
