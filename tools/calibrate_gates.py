@@ -51,10 +51,10 @@ def collect(seed: int, gap: str, appearance: str, trials: int, categories: list[
     for cat in categories:
         for k in range(trials):
             fix, pose = camp._trial(cat, k % len(camp.waypoints), rng)
-            row = {"seed": seed, "category": cat, "reason": fix.reason,
+            row = {"seed": seed, "category": cat, "landmark": k % len(camp.waypoints), "reason": fix.reason,
                    "score": None if fix.score is None else float(fix.score),
                    "second": None if fix.second_score is None else float(fix.second_score),
-                   "aligned_by": fix.aligned_by}
+                   "aligned_by": fix.aligned_by, "search_radius_m": float(fix.search_radius_m)}
             if fix.accepted:
                 row["error_m"] = float(math.hypot(fix.north_m - pose.north_m, fix.east_m - pose.east_m))
             rows.append(row)
