@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -96,6 +97,9 @@ def main() -> int:
     add_vehicle_arguments(ap)
     args = ap.parse_args()
     vehicle = vehicle_options(args)
+    # A second process per flight renders ahead (SimOptions.render_ahead) only where a core is
+    # free for it: with every core flying, it measured 6 % slower (the same flights).
+    vehicle["render_ahead"] = (os.cpu_count() or 1) > args.jobs
     world = world_options(args)
     seeds = parse_seeds(args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
