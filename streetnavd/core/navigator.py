@@ -67,6 +67,16 @@ class NavConfig:
     #: in view measure the heading (streetnavd.core.street_heading); this share per measurement.
     street_heading: bool = True
     street_heading_gain: float = 0.1
+    #: No heading measured (fix, kerbs) for this long (s) since the last one, or since the street
+    #: heading's first try: the compass may be far off (motor currents, a disturbance), and the
+    #: kerbs are searched +-``heading_search_rad`` around it instead of within Algorithm 1's usual
+    #: few degrees, as the take-off template does (issue 17 item 4). Seed 1 with the compass 8 deg
+    #: off in flight: the climb gave no fix, every kerb search missed, and the flight ended 61 m
+    #: off. A heading from the wide search is learnt only when the next one agrees with it
+    #: (``heading_search_agree_rad``): one wrong pair of kerbs moves nothing.
+    heading_search_after_s: float = 8.0
+    heading_search_rad: float = math.radians(20.0)
+    heading_search_agree_rad: float = math.radians(1.5)
     #: Their width, known from the map, also gives the height above that street (the paper's
     #: image scale from the known street width, away from any landmark), fused with the baro by
     #: streetnavd.core.ground_height. (Learnt at a fixed 0.05 per frame, before that filter, it
@@ -153,6 +163,7 @@ class HealthCounters:
     landmarks_passed_without_fix: list[str] = field(default_factory=list)
     largest_fix_correction_m: float = 0.0  # biggest position change by one fix (reported smoothly)
     street_heading_frames: int = 0  # cruise frames whose mapped street's kerbs measured the heading
+    heading_search_frames: int = 0  # street-heading frames searched wide (NavConfig.heading_search_after_s)
 
     def as_dict(self) -> dict:
         return {"vo_degraded_frames": self.vo_degraded_frames, "vo_lost_events": self.vo_lost_events,
@@ -160,7 +171,8 @@ class HealthCounters:
                 "landmark_waits": self.landmark_waits, "landmark_wait_s": round(self.landmark_wait_s, 3),
                 "landmarks_passed_without_fix": list(self.landmarks_passed_without_fix),
                 "largest_fix_correction_m": round(self.largest_fix_correction_m, 3),
-                "street_heading_frames": self.street_heading_frames}
+                "street_heading_frames": self.street_heading_frames,
+                "heading_search_frames": self.heading_search_frames}
 
 
 @dataclass
@@ -240,6 +252,10 @@ class Navigator:
             matcher_factory = self._default_matcher
         self._matcher_factory = matcher_factory
         self._street_meter: StreetHeadingMeter | None = None
+        self._frame_t_s = math.nan  # the frame being navigated
+        self._heading_measured_t: float | None = None  # when a heading was last learnt
+        self._street_first_t: float | None = None  # the street heading's first try
+        self._wide_heading_offset: float | None = None  # the last wide search's AHRS offset (rad)
         if (self.config.street_heading and self.config.use_landmarks
                 and mission.street_map is not None and len(mission.street_map)):
             from streetnavd.core.street_heading import StreetHeadingMeter
@@ -297,6 +313,7 @@ class Navigator:
         drift of the climb is known when the mission starts. ``body_rates_rad_s``: the gyros'
         (p, q, r) at ``t_s``, for VO's rolling-shutter model (``camera.readout_s`` > 0)."""
         self.frames += 1
+        self._frame_t_s = t_s
         frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly, body_rates_rad_s)
         self._correct_attitude(frame)
         # Mode 1, on every frame: visual odometry carries the estimate between fixes.
@@ -409,15 +426,38 @@ class Navigator:
         if not ((heading or height) and self._street_meter is not None and self._street_meter.due()):
             return
         est = self.estimator
+        search = self._heading_search_rad(frame) if heading else 0.0
         sh = self._street_meter.measure(frame.image, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.alt_m,
                                         est.north_m, est.east_m, est.sigma_m, self.ground.sigma_m,
-                                        view=frame.level_view(self.camera))
+                                        view=frame.level_view(self.camera), yaw_search_rad=search)
         frame.diag["street_heading"] = sh.street if sh.ok else sh.reason
-        if sh.ok and height:
+        if sh.ok and height and not search:  # a wide search's pair may be another street's
             self._street_height(frame, sh.height_from_width_m)
-        if sh.ok and heading:
-            self._learn_heading(sh.yaw_rad, frame.yaw_ahrs_rad, self.config.street_heading_gain)
+        if sh.ok and heading and (not search or self._wide_heading_agrees(frame, sh.yaw_rad)):
+            # The heading counts as measured (the search narrows again) once the kerbs agree with
+            # it within the usual gate; until then each agreeing pair pulls it 10 % closer.
+            confirms = abs(sh.residual_rad) <= self._street_meter.config.gate_rad
+            self._learn_heading(sh.yaw_rad, frame.yaw_ahrs_rad, self.config.street_heading_gain, confirms=confirms)
             self.health.street_heading_frames += 1
+
+    def _heading_search_rad(self, frame: _Frame) -> float:
+        """How far around the heading the kerbs are searched: 0 (Algorithm 1's usual tolerance)
+        while headings come in, ``heading_search_rad`` after ``heading_search_after_s`` without
+        one (NavConfig)."""
+        cfg = self.config
+        since = self._heading_measured_t if self._heading_measured_t is not None else self._street_first_t
+        if since is None:
+            self._street_first_t = since = frame.t_s
+        if frame.t_s - since < cfg.heading_search_after_s:
+            return 0.0
+        self.health.heading_search_frames += 1
+        return cfg.heading_search_rad
+
+    def _wide_heading_agrees(self, frame: _Frame, yaw_rad: float) -> bool:
+        """A wide search's heading counts when the previous one (as an AHRS offset) agrees with it."""
+        offset = wrap_angle_rad(yaw_rad - frame.yaw_ahrs_rad)
+        last, self._wide_heading_offset = self._wide_heading_offset, offset
+        return last is not None and abs(wrap_angle_rad(offset - last)) < self.config.heading_search_agree_rad
 
     def _street_height(self, frame: _Frame, height_m: float) -> None:
         """A street's kerbs (mapped, or a landmark's found by Eq. 3) measured the height above it."""
@@ -616,13 +656,18 @@ class Navigator:
                 self._start_matcher_obj = self._matcher_factory(start)
         return self._start_matcher_obj
 
-    def _learn_heading(self, yaw_measured_rad: float, yaw_ahrs_rad: float, gain: float | None = None) -> None:
-        """A measured vehicle heading teaches the AHRS heading offset; VO's keyframe turns with it."""
+    def _learn_heading(self, yaw_measured_rad: float, yaw_ahrs_rad: float, gain: float | None = None,
+                       confirms: bool = True) -> None:
+        """A measured vehicle heading teaches the AHRS heading offset; VO's keyframe turns with it.
+        ``confirms``: the heading is known now (NavConfig.heading_search_after_s starts again)."""
         if not self.config.learn_yaw or not math.isfinite(yaw_measured_rad):
             return
         est = self.estimator
         before = est.yaw_offset_rad
         est.learn_yaw(yaw_measured_rad, yaw_ahrs_rad, gain=gain)
+        if confirms:
+            self._heading_measured_t = self._frame_t_s
+            self._wide_heading_offset = None
         if isinstance(self.vo, VisualOdometry):
             self.vo.rotate_frame(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
 

@@ -67,6 +67,9 @@ class StreetHeadingConfig:
     #: pair 15 % off in along a whole street; streetnavd.core.ground_height).
     width_sigma_gate: float = 0.0
     max_width_tol: float = 0.25
+    #: With a heading search (measure's ``yaw_search_rad``): lines and edge pixels are taken this
+    #: much beyond the search (the kerbs' own direction error, as LandmarkConfig.take_off's 2 deg).
+    search_pad_rad: float = math.radians(2.0)
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,10 @@ class StreetHeadingMeter:
                 alt_m: float, north_m: float, east_m: float, sigma_m: float,
                 alt_sigma_m: float = 0.0,
                 body_rates_rad_s: tuple[float, float, float] | None = None,
-                view: LevelView | None = None) -> StreetHeading:
+                view: LevelView | None = None, yaw_search_rad: float = 0.0) -> StreetHeading:
+        """``yaw_search_rad`` > 0: the predicted heading may be this far off (a compass not measured
+        for a while): the kerbs are looked for within that of the predicted direction, and the
+        heading gate is as wide."""
         cam, cfg = self.camera, self.config
         if not (alt_m > cfg.min_alt_m and math.isfinite(yaw_rad_predicted) and math.isfinite(north_m)
                 and math.isfinite(east_m)):
@@ -119,6 +125,14 @@ class StreetHeadingMeter:
         reason = NO_BORDERS
         width_tol = min(cfg.max_width_tol, cfg.borders.width_tol + cfg.width_sigma_gate * max(0.0, alt_sigma_m) / alt_m)
         b_cfg = cfg.borders if width_tol == cfg.borders.width_tol else replace(cfg.borders, width_tol=width_tol)
+        gate_rad, turn_tol_px = cfg.gate_rad, 0.0
+        if yaw_search_rad > 0.0:
+            wide = yaw_search_rad + cfg.search_pad_rad
+            b_cfg = replace(b_cfg, direction_tol_rad=max(b_cfg.direction_tol_rad, wide),
+                            edge_direction_tol_rad=max(b_cfg.edge_direction_tol_rad, wide))
+            gate_rad = max(gate_rad, yaw_search_rad)
+            # A turned line through the footprint moves along the hint's normal by up to this.
+            turn_tol_px = math.sin(yaw_search_rad) * 0.5 * math.hypot(cam.width_px, cam.height_px)
         for seg in cands[: cfg.max_candidates]:
             # Eq. 3 read backwards: a street of azimuth a runs at image angle a - yaw - 90 deg.
             theta = (seg.azimuth_rad - yaw_rad_predicted - math.pi / 2) % math.pi
@@ -128,7 +142,7 @@ class StreetHeadingMeter:
             on_centre = np.array([cam.cx_px + right / gsd, cam.cy_px - fwd / gsd])
             c = float(n_f @ on_centre)
             half_w = 0.5 * seg.width_m / gsd
-            tol = (3.0 * sigma_m + cfg.offset_margin_m) / gsd
+            tol = (3.0 * sigma_m + cfg.offset_margin_m) / gsd + turn_tol_px
             borders = extract_borders(level, b_cfg, direction_hint_rad=theta,
                                       width_hint_px=seg.width_m / gsd, street_polarity=1,
                                       expected_offsets_px=(c - half_w, c + half_w), offset_tol_px=tol, mask=mask)
@@ -140,7 +154,7 @@ class StreetHeadingMeter:
             # Eq. 3: the border slope against the street's azimuth is the heading, modulo pi.
             yaw = nearest_branch_rad(seg.azimuth_rad - math.pi / 2 - borders.angle_rad, yaw_rad_predicted)
             residual = wrap_angle_rad(yaw - yaw_rad_predicted)
-            if abs(residual) > cfg.gate_rad:
+            if abs(residual) > gate_rad:
                 reason = OUTSIDE_GATE
                 continue
             return StreetHeading(True, None, yaw, seg.name, residual, seg.width_m * cam.fx_px / borders.width_px)

@@ -61,6 +61,28 @@ def test_a_prediction_beyond_the_gate_gives_no_measurement(world0, street_map):
     assert any(r.reason == "outside_gate" for r in results)
 
 
+def test_a_wide_search_measures_a_heading_8_to_15_deg_off(world0, street_map):
+    # A compass off in flight (motor currents): with the search +-20 deg the kerbs still measure
+    # the heading, to the same few tenths of a degree, and never another street's.
+    meter = StreetHeadingMeter(CameraModel.default(300, 300), street_map)
+    narrow, err = 0, []
+    for img, inputs, pose in _frames(world0, 60, 4, (8.0, 15.0)):
+        narrow += meter.measure(img, *inputs).ok
+        r = meter.measure(img, *inputs, yaw_search_rad=math.radians(20.0))
+        if r.ok:
+            err.append(abs(math.degrees(math.remainder(r.yaw_rad - pose.yaw_rad, 2 * math.pi))))
+    err = np.array(err)
+    print(f"\n60 frames, heading 8-15 deg off: {err.size} measured with the wide search ({narrow} without); "
+          f"error p50 {np.median(err):.3f} p90 {np.percentile(err, 90):.3f} max {err.max():.2f} deg")
+    assert narrow == 0
+    assert err.size >= 30
+    # Measured: 40 of 60, p50 0.03 deg, p90 0.13 deg, one pair 1.55 deg off (the navigator takes
+    # a wide search's heading only when the next one agrees within 1.5 deg).
+    assert np.median(err) < 0.15
+    assert np.percentile(err, 90) < 0.3
+    assert err.max() < 2.0
+
+
 def test_no_mapped_street_in_view_is_named(world0):
     far = StreetMap([StreetSegment("far", 5000.0, 5000.0, 5100.0, 5000.0, 10.0)])
     meter = StreetHeadingMeter(CameraModel.default(300, 300), far)
