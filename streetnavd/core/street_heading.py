@@ -39,6 +39,7 @@ NO_STREET = "no_street"  # no mapped street in view
 NO_BORDERS = "no_borders"  # Algorithm 1 found no kerb pair of a mapped street
 OUTSIDE_GATE = "outside_gate"  # kerbs found, but not within the gate of the predicted heading
 WIDTH_MISMATCH = "width_mismatch"
+AMBIGUOUS = "ambiguous"  # a wide search's kerbs that another mapped street would explain as well
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,8 @@ class StreetHeadingMeter:
                 and math.isfinite(east_m)):
             return StreetHeading(False, NO_STREET)
         reach_m = alt_m * self._reach_factor
-        cands = self._candidates(self.map.near(north_m, east_m, reach_m))
+        near = self.map.near(north_m, east_m, reach_m)
+        cands = self._candidates(near)
         if not cands:
             return StreetHeading(False, NO_STREET)
         gsd = alt_m / cam.fx_px
@@ -157,8 +159,25 @@ class StreetHeadingMeter:
             if abs(residual) > gate_rad:
                 reason = OUTSIDE_GATE
                 continue
+            if yaw_search_rad > 0.0 and self._ambiguous(seg, borders.angle_rad, yaw_rad_predicted, gate_rad, near):
+                reason = AMBIGUOUS
+                continue
             return StreetHeading(True, None, yaw, seg.name, residual, seg.width_m * cam.fx_px / borders.width_px)
         return StreetHeading(False, reason)
+
+    def _ambiguous(self, seg: StreetSegment, angle_rad: float, yaw_rad_predicted: float, gate_rad: float,
+                   near: list[StreetSegment]) -> bool:
+        """Kerbs at image angle ``angle_rad`` that another mapped street in view, of another
+        direction, would explain within the gate as well: with a wide search that is no
+        measurement (seed 15, a compass 8 deg off: a diagonal's kerbs taken 17 deg off for the
+        crossing avenue's turned the heading 17 deg the wrong way)."""
+        for other in near:
+            if abs(math.remainder(other.azimuth_rad - seg.azimuth_rad, math.pi)) < self.config.same_direction_rad:
+                continue
+            yaw = nearest_branch_rad(other.azimuth_rad - math.pi / 2 - angle_rad, yaw_rad_predicted)
+            if abs(wrap_angle_rad(yaw - yaw_rad_predicted)) <= gate_rad:
+                return True
+        return False
 
     def _candidates(self, segs: list[StreetSegment]) -> list[StreetSegment]:
         """One segment per (direction, width): the nearest of each, nearest first (``segs`` are)."""

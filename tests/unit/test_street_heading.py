@@ -76,7 +76,7 @@ def test_a_wide_search_measures_a_heading_8_to_15_deg_off(world0, street_map):
           f"error p50 {np.median(err):.3f} p90 {np.percentile(err, 90):.3f} max {err.max():.2f} deg")
     assert narrow == 0
     assert err.size >= 30
-    # Measured: 40 of 60, p50 0.03 deg, p90 0.13 deg, one pair 1.55 deg off (the navigator takes
+    # Measured: 38 of 60, p50 0.03 deg, p90 0.14 deg, one pair 1.55 deg off (the navigator takes
     # a wide search's heading only when the next one agrees within 1.5 deg).
     assert np.median(err) < 0.15
     assert np.percentile(err, 90) < 0.3
