@@ -252,7 +252,6 @@ class Navigator:
             matcher_factory = self._default_matcher
         self._matcher_factory = matcher_factory
         self._street_meter: StreetHeadingMeter | None = None
-        self._frame_t_s = math.nan  # the frame being navigated
         self._heading_measured_t: float | None = None  # when a heading was last learnt
         self._street_first_t: float | None = None  # the street heading's first try
         self._wide_heading_offset: float | None = None  # the last wide search's AHRS offset (rad)
@@ -313,7 +312,6 @@ class Navigator:
         drift of the climb is known when the mission starts. ``body_rates_rad_s``: the gyros'
         (p, q, r) at ``t_s``, for VO's rolling-shutter model (``camera.readout_s`` > 0)."""
         self.frames += 1
-        self._frame_t_s = t_s
         frame = _Frame(image, roll_rad, pitch_rad, yaw_rad, alt_m, t_s, fly, body_rates_rad_s)
         self._correct_attitude(frame)
         # Mode 1, on every frame: visual odometry carries the estimate between fixes.
@@ -437,7 +435,7 @@ class Navigator:
             # The heading counts as measured (the search narrows again) once the kerbs agree with
             # it within the usual gate; until then each agreeing pair pulls it 10 % closer.
             confirms = abs(sh.residual_rad) <= self._street_meter.config.gate_rad
-            self._learn_heading(sh.yaw_rad, frame.yaw_ahrs_rad, self.config.street_heading_gain, confirms=confirms)
+            self._learn_heading(frame, sh.yaw_rad, self.config.street_heading_gain, confirms=confirms)
             self.health.street_heading_frames += 1
 
     def _heading_search_rad(self, frame: _Frame) -> float:
@@ -656,17 +654,17 @@ class Navigator:
                 self._start_matcher_obj = self._matcher_factory(start)
         return self._start_matcher_obj
 
-    def _learn_heading(self, yaw_measured_rad: float, yaw_ahrs_rad: float, gain: float | None = None,
+    def _learn_heading(self, frame: _Frame, yaw_measured_rad: float, gain: float | None = None,
                        confirms: bool = True) -> None:
-        """A measured vehicle heading teaches the AHRS heading offset; VO's keyframe turns with it.
-        ``confirms``: the heading is known now (NavConfig.heading_search_after_s starts again)."""
+        """A heading measured on ``frame`` teaches the AHRS heading offset; VO's keyframe turns with
+        it. ``confirms``: the heading is known now (NavConfig.heading_search_after_s starts again)."""
         if not self.config.learn_yaw or not math.isfinite(yaw_measured_rad):
             return
         est = self.estimator
         before = est.yaw_offset_rad
-        est.learn_yaw(yaw_measured_rad, yaw_ahrs_rad, gain=gain)
+        est.learn_yaw(yaw_measured_rad, frame.yaw_ahrs_rad, gain=gain)
         if confirms:
-            self._heading_measured_t = self._frame_t_s
+            self._heading_measured_t = frame.t_s
             self._wide_heading_offset = None
         if isinstance(self.vo, VisualOdometry):
             self.vo.rotate_frame(est.yaw_offset_rad - before)  # VO's keyframe turns with the heading reference
@@ -689,7 +687,7 @@ class Navigator:
                                                    float(np.hypot(*correction)))
         stats.accepted += 1
         if math.isfinite(fix.yaw_rad):  # NaN: the heading was not measured (aligned by the prediction)
-            self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad)
+            self._learn_heading(frame, fix.yaw_rad)
         if self.config.learn_altitude and math.isfinite(fix.alt_from_scale_m):
             self.ground.measure(fix.alt_from_scale_m, frame.alt_baro_m, "fix")
         frame.diag["fix_north_m"], frame.diag["fix_east_m"] = fix.north_m, fix.east_m
@@ -712,5 +710,5 @@ class Navigator:
             # Two places match, one heading does: learn it, gently (no position from it).
             yaw_c = frame.yaw_ahrs_rad + est.yaw_offset_rad
             if abs(wrap_angle_rad(fix.yaw_rad - yaw_c)) < self.config.heading_only_gate_rad:
-                self._learn_heading(fix.yaw_rad, frame.yaw_ahrs_rad, self.config.heading_only_gain)
+                self._learn_heading(frame, fix.yaw_rad, self.config.heading_only_gain)
                 stats.heading_only += 1

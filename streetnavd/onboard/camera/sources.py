@@ -222,24 +222,21 @@ class _RenderedCamera:
         self.errors = 0
 
     def _frame(self, pose, t_s: float, vel, **render_kw) -> Frame | None:
-        if -pose.down_m < self.MIN_ALT_M:
-            return None
-        img = self.renderer.render(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw)
-        frame = Frame(img, t_s, self._index)
-        self._index += 1
-        return frame
+        """The frame of ``pose``, rendered now (None below :data:`MIN_ALT_M`)."""
+        frame = self._frame_soon(pose, t_s, vel, **render_kw)
+        return frame.frame() if isinstance(frame, _FrameSoon) else frame
 
     def _frame_soon(self, pose, t_s: float, vel, **render_kw) -> Frame | _FrameSoon | None:
         """:meth:`_frame`, or with a renderer that renders ahead (``submit``: streetnavd.sim.
         render_ahead) the frame being rendered, collected when it arrives."""
-        submit = getattr(self.renderer, "submit", None)
-        if submit is None:
-            return self._frame(pose, t_s, vel, **render_kw)
         if -pose.down_m < self.MIN_ALT_M:
             return None
-        soon = _FrameSoon(submit(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw), t_s, self._index)
+        index = self._index
         self._index += 1
-        return soon
+        submit = getattr(self.renderer, "submit", None)
+        if submit is None:
+            return Frame(self.renderer.render(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw), t_s, index)
+        return _FrameSoon(submit(pose, t_s=t_s, velocity_ned_m_s=vel, **render_kw), t_s, index)
 
     @property
     def alive(self) -> bool:
