@@ -875,7 +875,8 @@ async def run_daemon(core: DaemonCore, source: Any, tick_hz: float = 50.0, stop:
                 await asyncio.wait_for(task, timeout=2.0)
         core.stop_commanding()
         log.info("daemon_stopped", **{k: v for k, v in vars(core.counters).items() if k != "extra"},
-                 **{f"link_{k}": v for k, v in core.link_counters().items()})
+                 **{f"link_{k}": v for k, v in core.link_counters().items()},
+                 **(core.camera_timing.report() if core.camera_timing is not None else {}))
 
 
 __all__ = ["CoreSettings", "DaemonCore", "run_daemon", "safety_settings"]

@@ -111,9 +111,16 @@ def test_daemon_flies_a_short_mission_against_the_fake_autopilot_process(paper, 
     assert daemon.returncode == 0, errors["daemon"][-3000:]
     # The daemon measured its camera's latency from the frames (in its frame thread, on ATTITUDE
     # over UDP): the sim camera renders the SIM_STATE truth moved to the frame time, so what is
-    # left is the link's and the loop's delay, ~10 ms (measured 9.5).
+    # left is the link's and the loop's delay, ~10 ms (measured 9.5 on a quiet machine). The
+    # first trusted value has a standard deviation up to 8 ms (TimeOffsetConfig.max_std_s; on a
+    # loaded CI machine it came at -5.8 +- 8.0 ms): it must lie within 3 of them of the final one,
+    # which the daemon logs at its stop over the whole window, and that one near the truth.
     events = [json.loads(line) for line in errors["daemon"].splitlines() if line.startswith("{")]
     measured = [e for e in events if e.get("event") == "camera_latency_measured"]
-    assert measured and -5.0 <= measured[0]["latency_ms"] <= 40.0, measured
+    stopped = [e for e in events if e.get("event") == "daemon_stopped"]
+    assert measured and stopped, (measured, stopped)
+    final_ms, first = stopped[-1]["camera_latency_ms"], measured[0]
+    assert -5.0 <= final_ms <= 40.0, stopped[-1]
+    assert abs(first["latency_ms"] - final_ms) <= 3.0 * first["std_ms"], (first, final_ms)
     tracks = list((tmp_path / "logs").glob("*/track.csv"))
     assert tracks and tracks[0].read_text().count("\n") > 50
