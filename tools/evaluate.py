@@ -131,6 +131,7 @@ def main() -> int:
                      "fix_error_p50_m": lm.get("fix_error_m", {}).get("p50"),
                      "camera_latency_true_ms": lm.get("camera_latency_true_ms"),
                      "camera_latency_ms": lm.get("camera_latency_ms"),
+                     "heading_max_deg": (lm.get("heading_error_deg") or {}).get("max"),
                      **{k: lm.get("attitude_error_budget", {}).get(k) for k in ("tilt_rms_m", "rest_rms_m",
                                                                                  "rest_max_m")},
                      **_consistency_columns(lm), **_ground_columns(lm)})
@@ -146,7 +147,8 @@ def main() -> int:
         "median": {k: round(statistics.median(col(k)), 4)
                    for k in ("rms_error_m", "max_error_m", "rms_error_near_landmarks_m", "vo_only_max_error_m",
                              "frame_ms_p50", "sim_wall_s", "fix_error_p50_m", "tilt_rms_m", "rest_rms_m",
-                             "rest_max_m", "path_ratio", "hover_max_m", *CONSISTENCY_KEYS, *GROUND_KEYS)
+                             "rest_max_m", "path_ratio", "hover_max_m", "heading_max_deg", *CONSISTENCY_KEYS,
+                             *GROUND_KEYS)
                    if col(k)},
         "worst": {"rms_error_m": max(col("rms_error_m")), "max_error_m": max(col("max_error_m")),
                   "rms_error_near_landmarks_m": max(col("rms_error_near_landmarks_m")),
@@ -154,6 +156,7 @@ def main() -> int:
                   "frame_ms_p99": max(col("frame_ms_p99")),
                   "path_ratio": max(col("path_ratio")) if col("path_ratio") else None,
                   "hover_max_m": max(col("hover_max_m")) if col("hover_max_m") else None,
+                  "heading_max_deg": max(col("heading_max_deg")) if col("heading_max_deg") else None,
                   **{k: max(col(k)) for k in (*CONSISTENCY_KEYS, *GROUND_KEYS) if k != "waypoints_with_fix"
                      and col(k)},
                   "waypoints_with_fix_min": min(col("waypoints_with_fix")) if col("waypoints_with_fix") else None},
@@ -175,8 +178,9 @@ def main() -> int:
              "| seed | complete | rms m | max m | rms near lm m | final m | fixes ok/rej | fix err p50 m "
              "| AHRS tilt rms m | rest rms / max m | VO-only max m | camera latency true / measured ms "
              "| path / route | hover max m | NEES/dof nav / sent | outside 99 % nav / sent "
-             "| waypoints with a fix | height above ground rms / max m | fix height rms m | terrain relief m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| waypoints with a fix | height above ground rms / max m | fix height rms m | terrain relief m "
+             "| heading error max deg |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['mission_complete']} | {r['rms_error_m']} | {r['max_error_m']} | "
                      f"{r['rms_error_near_landmarks_m']} | {r['final_error_m']} | {r['fixes_accepted']}/"
@@ -185,7 +189,8 @@ def main() -> int:
                      f"{r['camera_latency_true_ms']} / {r['camera_latency_ms']} | {r['path_ratio']} | "
                      f"{r['hover_max_m']} | {r['nees_nav']} / {r['nees_sent']} | "
                      f"{r['out99_nav']} / {r['out99_sent']} | {r['waypoints_with_fix']} | "
-                     f"{r['agl_rms_m']} / {r['agl_max_m']} | {r['fix_agl_rms_m']} | {r['terrain_relief_m']} |")
+                     f"{r['agl_rms_m']} / {r['agl_max_m']} | {r['fix_agl_rms_m']} | {r['terrain_relief_m']} | "
+                     f"{r['heading_max_deg']} |")
     med = summary["median"]
     lines.append(f"| **median** | | {med['rms_error_m']} | {med['max_error_m']} | "
                  f"{med['rms_error_near_landmarks_m']} | | | {med.get('fix_error_p50_m')} | {med.get('tilt_rms_m')} | "
@@ -193,13 +198,13 @@ def main() -> int:
                  f"{med.get('path_ratio')} | {med.get('hover_max_m')} | {med.get('nees_nav')} / "
                  f"{med.get('nees_sent')} | {med.get('out99_nav')} / {med.get('out99_sent')} | "
                  f"{med.get('waypoints_with_fix')} | {med.get('agl_rms_m')} / {med.get('agl_max_m')} | "
-                 f"{med.get('fix_agl_rms_m')} | |")
+                 f"{med.get('fix_agl_rms_m')} | | {med.get('heading_max_deg')} |")
     lines.append(f"| **worst** | {summary['all_complete']} | {worst['rms_error_m']} | {worst['max_error_m']} | "
                  f"{worst['rms_error_near_landmarks_m']} | | | | | | {worst['vo_only_max_error_m_min']} (min) | | "
                  f"{worst['path_ratio']} | {worst['hover_max_m']} | {worst.get('nees_nav')} / "
                  f"{worst.get('nees_sent')} | {worst.get('out99_nav')} / {worst.get('out99_sent')} | "
                  f"{worst.get('waypoints_with_fix_min')} (min) | {worst.get('agl_rms_m')} / {worst.get('agl_max_m')} | "
-                 f"{worst.get('fix_agl_rms_m')} | |")
+                 f"{worst.get('fix_agl_rms_m')} | | {worst.get('heading_max_deg')} |")
     lines.append(f"\nSeeds beating the paper (near-landmark rms < 1.4 m and max < 2.8 m): "
                  f"{summary['seeds_beating_paper']}/{len(rows)}.")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")

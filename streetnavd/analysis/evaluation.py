@@ -43,6 +43,8 @@ class FrameRecord:
     #: An accepted fix's height above the landmark from its image scale, and the truth there (m).
     fix_agl_m: float | None = None
     fix_agl_true_m: float | None = None
+    #: The navigator's heading less the true one at the exposure (rad, wrapped), where known.
+    yaw_err_rad: float | None = None
 
 
 @dataclass
@@ -110,8 +112,19 @@ class Evaluator:
         budget = self.attitude_budget()
         if budget is not None:
             out["attitude_error_budget"] = budget
+        heading = self.heading_error()
+        if heading is not None:
+            out["heading_error_deg"] = heading
         out.update(extra)
         return plain(out)
+
+    def heading_error(self) -> dict | None:
+        """The mission's heading error (deg): rms, max and final of the navigator's heading against
+        truth. Every metre VO flies carries sin(error) of cross-track drift."""
+        e = np.degrees(np.abs([r.yaw_err_rad for r in self._mission() if r.yaw_err_rad is not None]))
+        if not e.size:
+            return None
+        return {"rms": _r(float(np.sqrt(np.mean(e**2)))), "max": _r(float(e.max())), "final": _r(float(e[-1]))}
 
     def attitude_budget(self) -> dict | None:
         """The mission's error split into what the AHRS tilt error makes and the rest.

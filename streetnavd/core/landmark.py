@@ -204,17 +204,18 @@ class LandmarkConfig:
             raise ValueError("search_min_radius_m > search_max_radius_m")
 
     #: The take-off template's heading search (see :meth:`take_off`).
-    TAKE_OFF_YAW_SEARCH_RAD = math.radians(20.0)
+    TAKE_OFF_YAW_SEARCH_RAD = math.radians(30.0)
 
     @classmethod
     def take_off(cls, **overrides) -> LandmarkConfig:
         """For the take-off template: the heading the vehicle was set down with is known only to
         a few degrees, and a compass is often off in flight by more than on the ground (motor
-        currents): frames without kerbs search the heading +-20 deg, and the kerbs are looked for
+        currents): frames without kerbs search the heading +-30 deg, and the kerbs are looked for
         as far off the predicted direction. With +-6 deg, an 8 deg in-flight compass error
         (``sim --compass-bias-deg 8``, seed 0) gave no fix at any waypoint and 23 m rms; with
         +-20 deg the climb measures it (learnt offset -9.2 deg) and the flight ends at 1.76 m rms
-        (15 deg: 42.5 -> 3.37 m)."""
+        (15 deg: 42.5 -> 3.37 m). +-30 deg: at 15 deg the ground alignment's own error came on
+        top (seeds 1 and 3: 21.4 and 20.7 deg off in the climb, past +-20)."""
         search = cls.TAKE_OFF_YAW_SEARCH_RAD
         return cls(**{"prediction_yaw_search_rad": search,
                       "borders": BorderConfig(direction_tol_rad=search + math.radians(2.0)), **overrides})

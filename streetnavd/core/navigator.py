@@ -75,8 +75,14 @@ class NavConfig:
     #: off. A heading from the wide search is learnt only when the next one agrees with it
     #: (``heading_search_agree_rad``): one wrong pair of kerbs moves nothing.
     heading_search_after_s: float = 8.0
-    heading_search_rad: float = math.radians(20.0)
+    #: +-30 deg: a compass 15 deg off in flight came on top of the ground alignment's own error
+    #: (seeds 1 and 3: 21.4 and 20.7 deg off in the climb), past a +-20 deg search.
+    heading_search_rad: float = math.radians(30.0)
     heading_search_agree_rad: float = math.radians(1.5)
+    #: An agreeing wide-search heading outside the usual gate pulls the heading this share of the
+    #: way (the usual street_heading_gain once inside): at 10 % a 15 deg error took 17 agreeing
+    #: pairs to find, and VO flew sin(15 deg) of every metre across the route meanwhile.
+    heading_search_gain: float = 0.5
     #: Their width, known from the map, also gives the height above that street (the paper's
     #: image scale from the known street width, away from any landmark), fused with the baro by
     #: streetnavd.core.ground_height. (Learnt at a fixed 0.05 per frame, before that filter, it
@@ -433,9 +439,10 @@ class Navigator:
             self._street_height(frame, sh.height_from_width_m)
         if sh.ok and heading and (not search or self._wide_heading_agrees(frame, sh.yaw_rad)):
             # The heading counts as measured (the search narrows again) once the kerbs agree with
-            # it within the usual gate; until then each agreeing pair pulls it 10 % closer.
+            # it within the usual gate; until then each agreeing pair pulls it half way (heading_search_gain).
             confirms = abs(sh.residual_rad) <= self._street_meter.config.gate_rad
-            self._learn_heading(frame, sh.yaw_rad, self.config.street_heading_gain, confirms=confirms)
+            gain = self.config.street_heading_gain if confirms else self.config.heading_search_gain
+            self._learn_heading(frame, sh.yaw_rad, gain, confirms=confirms)
             self.health.street_heading_frames += 1
 
     def _heading_search_rad(self, frame: _Frame) -> float:

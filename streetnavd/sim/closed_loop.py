@@ -461,11 +461,13 @@ def _focal_share(report: dict, ev: Evaluator, nominal: CameraModel, true: Camera
 
 
 def _ground_truth(r, pose, terrain) -> dict:
-    """FrameRecord's height-above-ground fields: the navigator's and the fix's against truth."""
+    """FrameRecord's truth fields: the height above the ground (the navigator's and the fix's) and
+    the heading error."""
     def ground_m(north_m: float, east_m: float) -> float:
         return 0.0 if terrain is None else float(terrain.height_m(north_m, east_m))
 
-    out = {"agl_est_m": r.height_above_ground_m, "agl_true_m": -pose.down_m - ground_m(pose.north_m, pose.east_m)}
+    out = {"agl_est_m": r.height_above_ground_m, "agl_true_m": -pose.down_m - ground_m(pose.north_m, pose.east_m),
+           "yaw_err_rad": math.remainder(r.yaw_rad - pose.yaw_rad, math.tau)}
     d = r.diagnostics
     if r.fix_applied and d.get("fix_alt_from_scale_m") is not None and math.isfinite(d["fix_alt_from_scale_m"]):
         out["fix_agl_m"] = float(d["fix_alt_from_scale_m"])
