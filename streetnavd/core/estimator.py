@@ -44,7 +44,11 @@ class EstimatorConfig:
     search_widen_factor: float = 1.06
     max_search_sigma_m: float = 6.0
     yaw_offset_gain: float = 0.3  # share of a fix's heading residual taken per fix
-    max_yaw_offset_rad: float = math.radians(20.0)
+    #: The AHRS heading offset learnt is held within this: past the kerbs' widest search
+    #: (NavConfig.heading_search_rad, 30 deg) plus the ground alignment. At 20 deg a compass 15 deg
+    #: off in flight on top of the fake AHRS's own error (up to 10 deg on the default seeds)
+    #: could not be learnt whole (seeds 3, 9: the autopilot 22.5 and 21.3 deg off).
+    max_yaw_offset_rad: float = math.radians(40.0)
     blend_tau_s: float = 1.5
     #: VO positions are re-solved against a keyframe every frame: each carries its own noise of
     #: a few decimetres that does not accumulate. The state follows the VO track through a

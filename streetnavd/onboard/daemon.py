@@ -61,6 +61,14 @@ log = get_logger("streetnavd.onboard.daemon")
 
 #: A fixed camera latency this far (ms) from the one the images show is worth a warning.
 LATENCY_MISMATCH_MS = 15.0
+#: The autopilot's heading this far (deg) from the one the streets and fixes measure, for this long
+#: (s) in the mission, is worth a warning: its EKF turns every acceleration by that much, so the
+#: vehicle circles its targets (ArduCopter's "toilet bowl") and its tilt estimate goes off by about
+#: acceleration x error / g (sim --compass-bias-deg 15: 2-4 m on the ground at 100 m, a path 2-4 x
+#: the route), which no image removes. Up to 10 deg came on the default seeds (the fake AHRS's
+#: compass error), flown without circling; over 12 deg is worth knowing.
+HEADING_MISMATCH_DEG = 12.0
+HEADING_MISMATCH_S = 3.0
 
 PHASE_WAIT_LINK = "wait_link"
 PHASE_READY = "ready"  # link up, estimate streaming, waiting for the pilot or auto take-off
@@ -204,6 +212,9 @@ class DaemonCore:
         self._latency_from_images = settings.estimate_camera_latency and self.camera_timing is not None
         #: The measured latency disagreed with the fixed one (ms: configured, measured), once.
         self.latency_mismatch: dict | None = None
+        #: The autopilot's heading disagreed with the measured one in flight (HEADING_MISMATCH_DEG), once.
+        self.heading_mismatch: dict | None = None
+        self._heading_off_since_s: float | None = None
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self.delay_check = EstimateDelayCheck()
@@ -616,6 +627,26 @@ class DaemonCore:
                                  "otherwise: every frame gets the attitude of another instant (h x tilt rate x "
                                  "error on the ground); set it, or let the daemon measure it")
 
+    def _check_autopilot_heading(self, autopilot_yaw_rad: float, result: NavResult, now_s: float) -> None:
+        """Warn once when the autopilot flies on a heading far from the measured one (a compass
+        disturbed in flight): the daemon's own heading is corrected, the autopilot's is not."""
+        if self.heading_mismatch is not None or not result.flying or self.phase != PHASE_MISSION:
+            return
+        off_deg = math.degrees(math.remainder(autopilot_yaw_rad - result.yaw_rad, math.tau))
+        if abs(off_deg) < HEADING_MISMATCH_DEG:
+            self._heading_off_since_s = None
+            return
+        if self._heading_off_since_s is None:
+            self._heading_off_since_s = now_s
+        if now_s - self._heading_off_since_s < HEADING_MISMATCH_S:
+            return
+        self.heading_mismatch = {"autopilot_minus_measured_deg": round(off_deg, 1), "t_s": round(now_s, 2)}
+        log.warning("autopilot_heading_off", **self.heading_mismatch, yaw_source=self.yaw_source.mode,
+                    hint="the autopilot's heading is this far off the one measured from the streets: its EKF "
+                         "turns every acceleration by it (circling, tilt error). Calibrate the compass with the "
+                         "motors running (compassmot) or let the EKF take the daemon's heading (EK3_SRC1_YAW 6 "
+                         "with the mission's start.yaw_deg)")
+
     def _check_estimate_delay(self, now_s: float) -> None:
         """Once the latency is known: is the autopilot's EKF told the estimate is that late?"""
         timing = self.camera_timing
@@ -697,6 +728,7 @@ class DaemonCore:
         # The heading is the navigator's (the AHRS's corrected by what the fixes and the kerbs
         # measured), the frame the positions are in: an autopilot that fuses it (EK3_SRC1_YAW=6)
         # learns the true heading; sent back as it came, it would only confirm its own.
+        self._check_autopilot_heading(att.yaw_rad, result, now_s)
         vel = getattr(result, "velocity_ne_m_s", None)
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,

@@ -403,6 +403,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
         camera_latency_source="measured" if core.latency_from_images else "configured",
         camera_latency_mismatch=core.latency_mismatch,
+        autopilot_heading_mismatch=core.heading_mismatch,
         yaw_source=core.yaw_source.report(),
     )
     _focal_share(result.report, ev, camera, lens)

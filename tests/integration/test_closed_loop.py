@@ -105,6 +105,11 @@ def test_the_street_map_measures_heading_and_height_between_landmarks(flight, pa
     # The recording carries the map (replay must see what the flight saw).
     assert (out / "rec" / "streets.json").is_file()
     assert "streets: streets.json" in (out / "rec" / "mission.yaml").read_text()
+    # The heading the kerbs and fixes give is the true one (seed 0: max 0.83 deg off over the
+    # mission), and the autopilot's own (1.6 deg off) is near enough that no warning is given
+    # (autopilot_heading_off: tests/integration/test_compass_bias.py).
+    assert res.report["heading_error_deg"]["max"] < 1.5
+    assert res.report["autopilot_heading_mismatch"] is None
 
 
 def test_every_accepted_fix_is_logged_and_measured_against_truth(flight):

@@ -29,3 +29,8 @@ def test_a_compass_15_deg_off_in_flight_is_found_from_the_kerbs_before_the_first
     rest = r["attitude_error_budget"]
     assert rest["rest_rms_m"] < 1.5 and rest["rest_max_m"] < 3.0  # the navigator's share of the error
     assert r["rms_error_m"] < 3.0  # with the autopilot's tilt error (2.0 m rms), which no image removes
+    # ... and the operator is told: the autopilot flies 16.3 deg off the measured heading (its
+    # yaw error against truth: 17.1 deg at 75 s), 3 s into the mission.
+    warned = r["autopilot_heading_mismatch"]
+    assert warned is not None
+    assert abs(warned["autopilot_minus_measured_deg"] - r["autopilot_yaw_error_deg"]) < 2.0
