@@ -641,11 +641,14 @@ class DaemonCore:
         if now_s - self._heading_off_since_s < HEADING_MISMATCH_S:
             return
         self.heading_mismatch = {"autopilot_minus_measured_deg": round(off_deg, 1), "t_s": round(now_s, 2)}
-        log.warning("autopilot_heading_off", **self.heading_mismatch, yaw_source=self.yaw_source.mode,
-                    hint="the autopilot's heading is this far off the one measured from the streets: its EKF "
-                         "turns every acceleration by it (circling, tilt error). Calibrate the compass with the "
-                         "motors running (compassmot) or let the EKF take the daemon's heading (EK3_SRC1_YAW 6 "
-                         "with the mission's start.yaw_deg)")
+        if self.yaw_source.mode == YAW_EXTERNAL:
+            hint = ("the autopilot's EKF does not follow the heading the daemon sends (EK3_SRC1_YAW 6): are the "
+                    "estimates' yaw fused (EK3_SRC1_YAW, the EKF's innovations)?")
+        else:
+            hint = ("the autopilot's heading is this far off the one measured from the streets: its EKF turns every "
+                    "acceleration by it (circling, tilt error). Calibrate the compass with the motors running "
+                    "(compassmot) or let the EKF take the daemon's heading (EK3_SRC1_YAW 6 with start.yaw_deg)")
+        log.warning("autopilot_heading_off", **self.heading_mismatch, yaw_source=self.yaw_source.mode, hint=hint)
 
     def _check_estimate_delay(self, now_s: float) -> None:
         """Once the latency is known: is the autopilot's EKF told the estimate is that late?"""
