@@ -54,3 +54,15 @@ def test_path_length_is_the_flown_one_from_truth_else_from_the_estimate():
     r = ev.report(mission_path_length_m=50.0)
     assert r["path_length_m"] == pytest.approx(11.0) and r["path_length_source"] == "estimate"
     assert r["mission_path_length_m"] == 50.0
+
+
+def test_the_heading_error_is_over_the_mission_frames_in_degrees():
+    ev = Evaluator(landmark_points_ne=[], thr1_m=20.0)
+    # The climb's 20 deg is not the mission's; then 3, -4 (the largest by size) and 0 deg.
+    ev.add(FrameRecord(0.0, (0.0, 0.0), (0.0, 0.0), "vo", False, 1.0, climb=True, yaw_err_rad=math.radians(20.0)))
+    for k, deg in enumerate((3.0, -4.0, 0.0)):
+        ev.add(FrameRecord(1.0 + k, (0.0, 0.0), (0.0, 0.0), "vo", False, 1.0, yaw_err_rad=math.radians(deg)))
+    h = ev.report()["heading_error_deg"]
+    assert h["max"] == pytest.approx(4.0) and h["final"] == pytest.approx(0.0)
+    assert h["rms"] == pytest.approx(math.sqrt(25.0 / 3.0), abs=1e-3)
+    assert "heading_error_deg" not in _ev().report()  # no heading truth, no key
