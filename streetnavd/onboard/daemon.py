@@ -64,7 +64,7 @@ LATENCY_MISMATCH_MS = 15.0
 #: The autopilot's heading this far (deg) from the one the streets and fixes measure, for this long
 #: (s) in the mission, is worth a warning: its EKF turns every acceleration by that much, so the
 #: vehicle circles its targets (ArduCopter's "toilet bowl") and its tilt estimate goes off by about
-#: acceleration x error / g (sim --compass-bias-deg 15: 2-4 m on the ground at 100 m, a path 2-4 x
+#: acceleration x error / g (sim --compass-bias-deg 15: 1.5-4 m on the ground at 100 m, paths up to 4.8 x
 #: the route), which no image removes. Up to 10 deg came on the default seeds (the fake AHRS's
 #: compass error), flown without circling; over 12 deg is worth knowing.
 HEADING_MISMATCH_DEG = 12.0
