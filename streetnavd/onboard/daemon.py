@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from streetnavd.core.geometry import CameraModel, body_rates_from_euler_rates
+from streetnavd.core.geometry import CameraModel, body_rates_from_euler_rates, wrap_angle_rad
 from streetnavd.core.guidance import Setpoint
 from streetnavd.core.mission import Mission
 from streetnavd.core.navigator import NavResult, start_heading_offset_rad
@@ -632,7 +632,7 @@ class DaemonCore:
         disturbed in flight): the daemon's own heading is corrected, the autopilot's is not."""
         if self.heading_mismatch is not None or not result.flying or self.phase != PHASE_MISSION:
             return
-        off_deg = math.degrees(math.remainder(autopilot_yaw_rad - result.yaw_rad, math.tau))
+        off_deg = math.degrees(wrap_angle_rad(autopilot_yaw_rad - result.yaw_rad))
         if abs(off_deg) < HEADING_MISMATCH_DEG:
             self._heading_off_since_s = None
             return

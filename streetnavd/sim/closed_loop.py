@@ -21,7 +21,7 @@ import numpy as np
 
 from streetnavd.analysis.evaluation import Evaluator, FrameRecord, fix_ne_of, tilt_offset_ne
 from streetnavd.core.estimator import EstimatorConfig
-from streetnavd.core.geometry import CameraModel
+from streetnavd.core.geometry import CameraModel, wrap_angle_rad
 from streetnavd.core.navigator import NavConfig, Navigator
 from streetnavd.core.tracking_trim import TrimParams
 from streetnavd.log import get_logger
@@ -468,7 +468,7 @@ def _ground_truth(r, pose, terrain) -> dict:
         return 0.0 if terrain is None else float(terrain.height_m(north_m, east_m))
 
     out = {"agl_est_m": r.height_above_ground_m, "agl_true_m": -pose.down_m - ground_m(pose.north_m, pose.east_m),
-           "yaw_err_rad": math.remainder(r.yaw_rad - pose.yaw_rad, math.tau)}
+           "yaw_err_rad": wrap_angle_rad(r.yaw_rad - pose.yaw_rad)}
     d = r.diagnostics
     if r.fix_applied and d.get("fix_alt_from_scale_m") is not None and math.isfinite(d["fix_alt_from_scale_m"]):
         out["fix_agl_m"] = float(d["fix_alt_from_scale_m"])
