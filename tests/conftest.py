@@ -22,6 +22,7 @@ import pytest
 
 from streetnavd.sim.city import World, WorldConfig, default_cache_dir, load_or_generate
 from streetnavd.sim.map_gap import MapCapture
+from streetnavd.sim.render_ahead import RENDER_AHEAD_ENV
 from streetnavd.sim.scenarios import Scenario, build_scenario
 
 
@@ -85,6 +86,14 @@ def paper(world0: World, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
 
 #: Handed out second (see below): a slow file whose world (seed 7) no other test needs.
 SECOND_GROUP = "tests/unit/test_landmark_uniqueness.py"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """With as many xdist workers as cores no core is free for a flight's render-ahead process
+    (streetnavd.sim.render_ahead): each flight renders in line, the same frames, less CPU."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if workers >= (os.cpu_count() or 1):
+        os.environ.setdefault(RENDER_AHEAD_ENV, "0")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

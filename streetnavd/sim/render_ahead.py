@@ -16,12 +16,17 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from typing import Any
 
 import numpy as np
 
 #: Seconds to wait for the worker to finish when closing before it is terminated.
 CLOSE_TIMEOUT_S = 5.0
+#: ``STREETNAVD_RENDER_AHEAD=0``: render in line. For as many flights at once as there are cores
+#: (tools/evaluate.py --jobs, the test suite's workers): no core is free then, and the second
+#: process only adds its cost (seed 0: 52.6 s of CPU against 46.8 s in line, the same flight).
+RENDER_AHEAD_ENV = "STREETNAVD_RENDER_AHEAD"
 
 
 def _serve(renderer, conn) -> None:
@@ -119,7 +124,8 @@ class RenderAhead:
 
 
 def render_ahead(renderer):
-    """``renderer`` wrapped in a :class:`RenderAhead`, or itself where ``fork`` is not available."""
-    if "fork" not in multiprocessing.get_all_start_methods():
+    """``renderer`` wrapped in a :class:`RenderAhead`, or itself where ``fork`` is not available
+    or ``$STREETNAVD_RENDER_AHEAD`` is ``0``."""
+    if "fork" not in multiprocessing.get_all_start_methods() or os.environ.get(RENDER_AHEAD_ENV) == "0":
         return renderer
     return RenderAhead(renderer)

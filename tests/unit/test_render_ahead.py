@@ -12,7 +12,7 @@ from streetnavd.core.raster import GeoRaster
 from streetnavd.onboard.camera.sources import SimCameraSource
 from streetnavd.sim.city import World
 from streetnavd.sim.render import Renderer
-from streetnavd.sim.render_ahead import RenderAhead, render_ahead
+from streetnavd.sim.render_ahead import RENDER_AHEAD_ENV, RenderAhead, render_ahead
 
 GSD = 0.1
 HALF_M = 60.0
@@ -86,7 +86,8 @@ class _Truth:
 
 
 @pytest.mark.parametrize("rolling_shutter_s", [0.0, 0.02])
-def test_the_sim_camera_delivers_the_same_frames_with_the_renderer_ahead(world, rolling_shutter_s):
+def test_the_sim_camera_delivers_the_same_frames_with_the_renderer_ahead(world, rolling_shutter_s, monkeypatch):
+    monkeypatch.delenv(RENDER_AHEAD_ENV, raising=False)  # the suite's workers turn it off (tests/conftest.py)
     cam = CameraModel.default(200, 160)
 
     def fly(renderer):
@@ -103,9 +104,24 @@ def test_the_sim_camera_delivers_the_same_frames_with_the_renderer_ahead(world, 
         return got
 
     inline = fly(Renderer(world, cam, seed=2))
-    ahead = fly(render_ahead(Renderer(world, cam, seed=2)))
+    ahead_renderer = render_ahead(Renderer(world, cam, seed=2))
+    assert isinstance(ahead_renderer, RenderAhead)
+    ahead = fly(ahead_renderer)
     assert len(inline) >= 12
     assert len(ahead) == len(inline)
     for a, b in zip(inline, ahead, strict=True):
         assert a[0] == b[0] and a[1] == b[1] and a[3] == b[3]
         assert np.array_equal(a[2], b[2])
+
+
+def test_the_environment_can_keep_the_renderer_in_line(world, monkeypatch):
+    """Several flights on as many cores: no core is free for a second process per flight."""
+    renderer = Renderer(world, CameraModel.default(200, 160), seed=4)
+    monkeypatch.setenv(RENDER_AHEAD_ENV, "0")
+    assert render_ahead(renderer) is renderer
+    monkeypatch.setenv(RENDER_AHEAD_ENV, "1")
+    ahead = render_ahead(renderer)
+    try:
+        assert isinstance(ahead, RenderAhead)
+    finally:
+        ahead.close()
