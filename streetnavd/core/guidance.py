@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 #: Closer than this (m) the vehicle is at the point: there is no direction to fly.
 AT_POINT_M = 1e-6
+STANDARD_GRAVITY_M_S2 = 9.80665
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,13 @@ class GuidanceParams:
     max_accel_m_s2: float = 1.5
     #: ... except when stopping because the navigation is lost (VO outage): brake harder.
     stop_decel_m_s2: float = 3.0
+    #: An autopilot whose heading is off (a compass disturbed in flight) takes part of every
+    #: acceleration for tilt: the camera's ground point then moves by up to this much (m) at the
+    #: accelerations :func:`heading_error_accel_m_s2` allows, never below ``min_accel_m_s2``.
+    #: 0.6 m: 0.5 m/s^2 from 7 deg off at 100 m, 1.5 m/s^2 (no change) within 2.3 deg. Seed 3 at
+    #: a compass 15 deg off (23 deg learnt): EKF tilt error 3.70 -> 1.33 m rms, path 3.68 -> 1.27 x.
+    heading_error_tilt_budget_m: float = 0.6
+    min_accel_m_s2: float = 0.5
     #: Holding over a point (mission complete, waiting for a fix): speed per metre, and its cap.
     #: With the vehicle's lag (above) in the loop a proportional hold rings at higher gains (0.6
     #: orbited 10 m on SITL with a wandering estimate); 0.3 keeps 60+ deg of phase margin.
@@ -85,6 +93,19 @@ def slew_limited(sp: Setpoint, prev: Setpoint | None, dt_s: float, p: GuidancePa
         return sp
     k = limit / dv
     return Setpoint(prev.vn_m_s + k * dvn, prev.ve_m_s + k * dve, sp.vd_m_s, sp.yaw_rad)
+
+
+def heading_error_accel_m_s2(p: GuidanceParams, heading_error_rad: float, height_m: float) -> float:
+    """The acceleration (and braking) limit for an autopilot whose heading is ``heading_error_rad``
+    off the true one: it turns the acceleration a it flies by that angle, its EKF sees a·sin(err)
+    across the track that the external position does not confirm and absorbs it as a tilt of
+    a·sin(err)/g (ArduCopter's "toilet bowl"), and the levelled frame's ground point moves by the
+    height times that. Limited so that this stays within ``heading_error_tilt_budget_m``."""
+    s = abs(math.sin(heading_error_rad))
+    if not (s > 0.0 and height_m > 0.0):
+        return p.max_accel_m_s2
+    a = STANDARD_GRAVITY_M_S2 * p.heading_error_tilt_budget_m / (height_m * s)
+    return max(min(p.min_accel_m_s2, p.max_accel_m_s2), min(p.max_accel_m_s2, a))
 
 
 def heading_rad(from_north_m: float, from_east_m: float, to_north_m: float, to_east_m: float) -> float:

@@ -13,7 +13,7 @@ something did not work. No clocks, sockets or files: the daemon and the replay t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -24,6 +24,7 @@ from streetnavd.core.ground_height import GroundHeightConfig, GroundHeightFilter
 from streetnavd.core.guidance import (
     GuidanceParams,
     Setpoint,
+    heading_error_accel_m_s2,
     hold_over,
     passed_waypoint,
     slew_limited,
@@ -503,6 +504,7 @@ class Navigator:
         """The command: a hold while climbing, a stop while VO is lost, a hover over the point
         (mission complete, waiting for a fix), else Eq. 2 and Eq. 4 to the waypoint; slew-limited."""
         est = self.estimator
+        guidance = self._guidance_for(frame)
         if not frame.fly:
             setpoint = Setpoint.hold(self._last_yaw)
         elif hold:
@@ -510,22 +512,35 @@ class Navigator:
             # and yaw kept) until VO or a fix returns; the daemon may act on a long outage. Near a
             # landmark the fixes alone carry the position, and the flight goes on.
             sp = hold_over(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m, est.north_m, est.east_m,
-                           self._last_yaw, self.guidance)
+                           self._last_yaw, guidance)
             setpoint = Setpoint(0.0, 0.0, sp.vd_m_s, sp.yaw_rad)
         elif self.complete or waiting:
             wp = self.mission.waypoints[target]
             sp = hold_over(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m, wp.north_m, wp.east_m,
-                           self._last_yaw, self.guidance)
+                           self._last_yaw, guidance)
             vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
             setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad)
         else:
-            setpoint = self._to_waypoint(frame)
+            setpoint = self._to_waypoint(frame, guidance)
         frame.diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
         return slew_limited(setpoint, self._last_setpoint,
-                            frame.t_s - self._last_t_s if self._last_t_s is not None else 0.0, self.guidance,
-                            self.guidance.stop_decel_m_s2 if hold else None)
+                            frame.t_s - self._last_t_s if self._last_t_s is not None else 0.0, guidance,
+                            guidance.stop_decel_m_s2 if hold else None)
 
-    def _to_waypoint(self, frame: _Frame) -> Setpoint:
+    def _guidance_for(self, frame: _Frame) -> GuidanceParams:
+        """The guidance with its acceleration and braking limited by the autopilot's heading
+        error (:func:`~streetnavd.core.guidance.heading_error_accel_m_s2`): the learnt offset is
+        how far the autopilot's heading is off, unless the autopilot takes its heading from us."""
+        g = self.guidance
+        if self.autopilot_heading_is_ours:
+            return g
+        accel = heading_error_accel_m_s2(g, self.estimator.yaw_offset_rad, frame.alt_m)
+        if accel >= g.max_accel_m_s2:
+            return g
+        frame.diag["accel_limit_m_s2"] = accel
+        return replace(g, max_accel_m_s2=accel, max_decel_m_s2=min(g.max_decel_m_s2, accel))
+
+    def _to_waypoint(self, frame: _Frame, guidance: GuidanceParams) -> Setpoint:
         """Eq. 2 heading and Eq. 4 speed to the current waypoint (braking where it must stop)."""
         est = self.estimator
         wp = self.mission.waypoints[self.waypoint_index]
@@ -537,7 +552,7 @@ class Navigator:
         # guidance, so there it does not matter.
         stop_there = last or (self.config.brake_at_waypoints and self.config.advance == "thr2")
         sp = velocity_to_waypoint(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m,
-                                  wp.north_m, wp.east_m, pn, pe, self.guidance, stop_there=stop_there)
+                                  wp.north_m, wp.east_m, pn, pe, guidance, stop_there=stop_there)
         # Velocities are in the estimate's NED frame (the one the autopilot's position comes
         # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
         # when the autopilot takes its heading from us (streetnavd.onboard.yaw_source), ours.

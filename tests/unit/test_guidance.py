@@ -8,6 +8,7 @@ import pytest
 
 from streetnavd.core.guidance import (
     GuidanceParams,
+    heading_error_accel_m_s2,
     heading_rad,
     hold_over,
     passed_waypoint,
@@ -67,3 +68,18 @@ def test_holding_is_gentle_and_still_inside_the_deadband():
     assert sp.speed_m_s == 0.0  # 0.2 m: the estimate's own wander
     sp = hold_over(5.0, 0.0, 100.0, 100.0, 0.0, 0.0, 0.0, P)
     assert sp.vn_m_s == pytest.approx(-P.hold_gain_1_s * (5.0 - P.hold_deadband_m))
+
+
+def test_an_autopilot_heading_error_limits_the_acceleration_to_the_tilt_it_makes():
+    p = GuidanceParams()
+    # Within the budget at full acceleration: no limit.
+    assert heading_error_accel_m_s2(p, 0.0, 100.0) == p.max_accel_m_s2
+    assert heading_error_accel_m_s2(p, math.radians(2.0), 100.0) == p.max_accel_m_s2
+    # Where it limits, the EKF's tilt error (a sin(err) / g) times the height is the budget.
+    for err_deg, h in ((4.0, 100.0), (6.0, 80.0), (-5.0, 100.0)):
+        a = heading_error_accel_m_s2(p, math.radians(err_deg), h)
+        assert a < p.max_accel_m_s2
+        assert h * a * abs(math.sin(math.radians(err_deg))) / 9.80665 == pytest.approx(p.heading_error_tilt_budget_m)
+    # Never below the floor (a mission still gets under way), nor for a silly height.
+    assert heading_error_accel_m_s2(p, math.radians(30.0), 100.0) == p.min_accel_m_s2
+    assert heading_error_accel_m_s2(p, math.radians(10.0), 0.0) == p.max_accel_m_s2
