@@ -6,7 +6,7 @@ Pure functions of positions and distances; the navigator decides which waypoint 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 #: Closer than this (m) the vehicle is at the point: there is no direction to fly.
 AT_POINT_M = 1e-6
@@ -145,6 +145,33 @@ def passed_waypoint(north_m: float, east_m: float, wp_north_m: float, wp_east_m:
         return False
     ln, le = wp_north_m - prev_north_m, wp_east_m - prev_east_m
     return ln * dn + le * de > 0.0  # beyond the waypoint along the leg
+
+
+@dataclass
+class OrbitWatch:
+    """How far the bearing from the estimate to a waypoint has turned (rad, signed) while within
+    ``radius_m`` of it: a vehicle that circles its waypoint instead of reaching it sweeps a full
+    turn per orbit (an autopilot whose heading is off turns every correction: the toilet bowl),
+    one that flies at it or brakes past it sweeps at most half a turn."""
+
+    radius_m: float
+    swept_rad: float = 0.0
+    _bearing_rad: float | None = field(default=None, repr=False)
+
+    def reset(self) -> None:
+        self.swept_rad, self._bearing_rad = 0.0, None
+
+    def update(self, north_m: float, east_m: float, wp_north_m: float, wp_east_m: float) -> float:
+        """The turns swept so far (rad, absolute); outside the radius it starts again."""
+        dn, de = wp_north_m - north_m, wp_east_m - east_m
+        if math.hypot(dn, de) >= self.radius_m:
+            self.reset()
+            return 0.0
+        bearing = math.atan2(de, dn)
+        if self._bearing_rad is not None:
+            self.swept_rad += math.remainder(bearing - self._bearing_rad, math.tau)
+        self._bearing_rad = bearing
+        return abs(self.swept_rad)
 
 
 def hold_over(north_m: float, east_m: float, alt_m: float, target_alt_m: float, wp_north_m: float,

@@ -23,6 +23,7 @@ from streetnavd.core.geometry import CameraModel, wrap_angle_rad
 from streetnavd.core.ground_height import GroundHeightConfig, GroundHeightFilter
 from streetnavd.core.guidance import (
     GuidanceParams,
+    OrbitWatch,
     Setpoint,
     heading_error_accel_m_s2,
     hold_over,
@@ -98,6 +99,11 @@ class NavConfig:
     #: Closed loop: at a landmark waypoint with no accepted fix yet on this approach, hover over
     #: it up to this long, matching, before passing it on VO alone (0 = the paper: never wait).
     landmark_wait_s: float = 4.0
+    #: Closed loop: a waypoint the estimate has circled this many times within thr1 without
+    #: reaching it is passed (health ``waypoints_passed_by_orbit``): seed 1 with a compass 15 deg
+    #: off circled wp3 for 170 s without a fix (its tilt in the circle kept the landmark out of
+    #: view) and never finished. 0: circle on.
+    orbit_pass_turns: float = 1.0
     #: A landmark waypoint is passed by crossing it within GuidanceParams.capture_radius_m only once
     #: it gave this many fixes on the approach; before, within thr2 (the paper). Crossing at once,
     #: an auto-made landmark was passed with one fix and 3.8 m off (test_landmark_auto).
@@ -168,6 +174,7 @@ class HealthCounters:
     landmark_waits: int = 0  # waypoints where the vehicle hovered for a first fix
     landmark_wait_s: float = 0.0
     landmarks_passed_without_fix: list[str] = field(default_factory=list)
+    waypoints_passed_by_orbit: list[str] = field(default_factory=list)  # see NavConfig.orbit_pass_turns
     largest_fix_correction_m: float = 0.0  # biggest position change by one fix (reported smoothly)
     street_heading_frames: int = 0  # cruise frames whose mapped street's kerbs measured the heading
     heading_search_frames: int = 0  # street-heading frames searched wide (NavConfig.heading_search_after_s)
@@ -177,6 +184,7 @@ class HealthCounters:
                 "vo_lost_s": round(self.vo_lost_s, 3), "longest_vo_outage_s": round(self.longest_vo_outage_s, 3),
                 "landmark_waits": self.landmark_waits, "landmark_wait_s": round(self.landmark_wait_s, 3),
                 "landmarks_passed_without_fix": list(self.landmarks_passed_without_fix),
+                "waypoints_passed_by_orbit": list(self.waypoints_passed_by_orbit),
                 "largest_fix_correction_m": round(self.largest_fix_correction_m, 3),
                 "street_heading_frames": self.street_heading_frames,
                 "heading_search_frames": self.heading_search_frames}
@@ -278,6 +286,7 @@ class Navigator:
         self._closest_m = math.inf
         self._approach_fixes = 0
         self._wait_since_s: float | None = None
+        self._orbit = OrbitWatch(self.guidance.thr1_m)
         self._last_setpoint: Setpoint | None = None
         self._last_t_s: float | None = None
         self.health = HealthCounters()
@@ -484,8 +493,20 @@ class Navigator:
             else:
                 passed = wp.name
                 self._next_waypoint(wp, frame.t_s)
+        elif frame.fly and not self.complete and self._orbited(wp):
+            self.health.waypoints_passed_by_orbit.append(wp.name)
+            passed = wp.name
+            self._next_waypoint(wp, frame.t_s)
         frame.diag["waiting_for_fix"] = waiting
         return passed, waiting
+
+    def _orbited(self, wp: Waypoint) -> bool:
+        """Has the estimate circled ``wp`` ``orbit_pass_turns`` times within thr1 (closed loop)?"""
+        if self.config.advance != "thr2" or self.config.orbit_pass_turns <= 0:
+            return False
+        est = self.estimator
+        swept = self._orbit.update(est.north_m, est.east_m, wp.north_m, wp.east_m)
+        return swept >= self.config.orbit_pass_turns * math.tau
 
     def _next_waypoint(self, wp: Waypoint, t_s: float) -> None:
         """``wp`` is passed: count the wait and a landmark passed without a fix, fly to the next."""
@@ -499,6 +520,7 @@ class Navigator:
         self._closest_m = math.inf
         self._approach_fixes = 0
         self._wait_since_s = None
+        self._orbit.reset()
 
     def _setpoint(self, frame: _Frame, target: int, hold: bool, waiting: bool) -> Setpoint:
         """The command: a hold while climbing, a stop while VO is lost, a hover over the point

@@ -8,6 +8,7 @@ import pytest
 
 from streetnavd.core.guidance import (
     GuidanceParams,
+    OrbitWatch,
     heading_error_accel_m_s2,
     heading_rad,
     hold_over,
@@ -83,3 +84,23 @@ def test_an_autopilot_heading_error_limits_the_acceleration_to_the_tilt_it_makes
     # Never below the floor (a mission still gets under way), nor for a silly height.
     assert heading_error_accel_m_s2(p, math.radians(30.0), 100.0) == p.min_accel_m_s2
     assert heading_error_accel_m_s2(p, math.radians(10.0), 0.0) == p.max_accel_m_s2
+
+
+def test_circling_a_waypoint_sweeps_a_turn_flying_at_it_or_braking_past_it_does_not():
+    wp = (10.0, -5.0)
+    circle = OrbitWatch(radius_m=20.0)
+    swept = [circle.update(wp[0] + 6.0 * math.cos(a), wp[1] + 6.0 * math.sin(a), *wp)
+             for a in (k * math.tau / 72 for k in range(80))]
+    assert swept[72] == pytest.approx(math.tau)  # one orbit, one turn
+    assert swept[36] == pytest.approx(math.pi)
+    # Flying straight through, 2 m beside it, from 20 m before to 20 m past: under half a turn.
+    line = OrbitWatch(radius_m=20.0)
+    assert max(line.update(wp[0] - 19.0 + 0.5 * k, wp[1] + 2.0, *wp) for k in range(77)) < math.pi
+    # Overshooting by 3 m and coming back to it: half a turn, then none back.
+    back = OrbitWatch(radius_m=20.0)
+    path = [(wp[0] - 10.0 + 0.5 * k, wp[1] + 0.5) for k in range(27)] + [(wp[0] + 3.0 - 0.5 * k, wp[1] + 0.5)
+                                                                            for k in range(6)]
+    assert max(back.update(n, e, *wp) for n, e in path) < math.pi + 0.01
+    # Leaving the radius starts the count again.
+    assert circle.update(wp[0] + 25.0, wp[1], *wp) == 0.0
+    assert circle.update(wp[0] + 6.0, wp[1], *wp) == 0.0

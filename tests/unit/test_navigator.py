@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from streetnavd.core.geometry import CameraModel
-from streetnavd.core.guidance import GuidanceParams
+from streetnavd.core.guidance import GuidanceParams, OrbitWatch
 from streetnavd.core.mission import Guidance, Landmark, Mission, Waypoint
 from streetnavd.core.navigator import MODE_LANDMARK, MODE_VO, NavConfig, Navigator
 
@@ -115,9 +115,11 @@ class AmbiguousMatcher(FakeMatcher):
 
 def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
          vo_outage_s: tuple[float, float] | None = None, blind_waypoint: str | None = None,
-         matcher=None, after_s: float = 0.0):
+         matcher=None, after_s: float = 0.0, response_rotation_deg: float = 0.0, **config):
     """Fly the mission (and ``after_s`` more of the hold over the last waypoint): the navigator
-    and, as truth, the kinematic vehicle it commands (first-order, 0.8 s velocity lag)."""
+    and, as truth, the kinematic vehicle it commands (first-order, 0.8 s velocity lag; with
+    ``response_rotation_deg`` it flies each command turned by that, as an autopilot whose
+    heading is off turns its accelerations). ``config``: NavConfig fields."""
     world = World()
     rng = np.random.default_rng(seed)
     mission = _mission()
@@ -126,7 +128,7 @@ def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
             return FakeMatcher(world, wp, rng, blind=wp.name == blind_waypoint)
     else:
         matcher = matcher(world, rng)
-    nav = Navigator(mission, CameraModel.default(), NavConfig(use_landmarks=use_landmarks),
+    nav = Navigator(mission, CameraModel.default(), NavConfig(use_landmarks=use_landmarks, **config),
                     vo=FakeVo(world, outage_s=vo_outage_s), matcher_factory=matcher)
     vel = np.zeros(2)
     dt = 0.05
@@ -139,7 +141,8 @@ def _fly(use_landmarks: bool, seed: int = 0, ahrs_yaw_bias_deg: float = 0.0,
             done_at = r.t_s
         if done_at is not None and r.t_s >= done_at + after_s - 1e-9:
             break
-        cmd = np.array([r.setpoint.vn_m_s, r.setpoint.ve_m_s])
+        c, s_ = math.cos(math.radians(response_rotation_deg)), math.sin(math.radians(response_rotation_deg))
+        cmd = np.array([c * r.setpoint.vn_m_s - s_ * r.setpoint.ve_m_s, s_ * r.setpoint.vn_m_s + c * r.setpoint.ve_m_s])
         vel += (cmd - vel) * (dt / 0.8)
         world.prev = world.pos.copy()
         world.pos = world.pos + vel * dt
@@ -295,6 +298,35 @@ def test_a_landmark_that_never_matches_is_passed_after_the_wait_and_counted():
     assert nav.config.landmark_wait_s <= h["landmark_wait_s"] < nav.config.landmark_wait_s + 5.0
     assert nav.landmark_stats[1].accepted == 0 and nav.landmark_stats[1].rejected["no_borders"] > 0
     assert all(s.accepted > 0 for i, s in enumerate(nav.landmark_stats) if i != 1)
+
+
+def _turns_swept(log, mission) -> dict[str, float]:
+    """Per waypoint, the most turns the bearing from the true position to it swept within thr1."""
+    out = {}
+    for wp in mission.waypoints:
+        watch, most = OrbitWatch(20.0), 0.0
+        for r, truth in log:
+            if r.waypoint_index == mission.waypoints.index(wp):
+                most = max(most, watch.update(truth[0], truth[1], wp.north_m, wp.east_m))
+        out[wp.name] = most / math.tau
+    return out
+
+
+def test_a_waypoint_the_vehicle_circles_is_passed_after_one_turn():
+    """An autopilot that turns every command by 30 deg makes the vehicle circle its waypoints
+    instead of reaching them; after one turn around a waypoint it is passed and counted."""
+    _, log0, mission = _fly(use_landmarks=True, response_rotation_deg=30.0, orbit_pass_turns=0.0)
+    circled = _turns_swept(log0, mission)
+    assert min(circled.values()) > 1.25  # the vehicle as it flies truly circled each (1.30-1.48 turns)
+    nav, log, _ = _fly(use_landmarks=True, response_rotation_deg=30.0)
+    assert nav.complete
+    h = nav.health_report()
+    assert h["waypoints_passed_by_orbit"]
+    assert max(_turns_swept(log, mission).values()) < 1.1  # one turn by the estimate (1.04-1.05 by truth)
+    assert log[-1][0].t_s < log0[-1][0].t_s - 10.0
+    # Straight lines (no turned response): nothing is passed by orbit.
+    straight, _, _ = _fly(use_landmarks=True)
+    assert straight.health_report()["waypoints_passed_by_orbit"] == []
 
 
 class LowGroundMatcher(FakeMatcher):
