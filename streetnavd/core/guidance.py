@@ -47,10 +47,13 @@ class GuidanceParams:
     #: ... except when stopping because the navigation is lost (VO outage): brake harder.
     stop_decel_m_s2: float = 3.0
     #: An autopilot whose heading is off (a compass disturbed in flight) takes part of every
-    #: acceleration for tilt: the camera's ground point then moves by up to this much (m) at the
-    #: accelerations :func:`heading_error_accel_m_s2` allows, never below ``min_accel_m_s2``.
-    #: 0.6 m: 0.5 m/s^2 from 7 deg off at 100 m, 1.5 m/s^2 (no change) within 2.3 deg. Seed 3 at
-    #: a compass 15 deg off (23 deg learnt): EKF tilt error 3.70 -> 1.33 m rms, path 3.68 -> 1.27 x.
+    #: acceleration for tilt (:func:`heading_error_accel_m_s2`). Up to ``heading_error_free_rad``
+    #: off (what a compass-aided AHRS wanders by anyway: the 1.5 m/s^2 above were tuned with it)
+    #: nothing changes; beyond, the acceleration is limited so that the camera's ground point
+    #: moves by at most ``heading_error_tilt_budget_m`` more than at that error, never below
+    #: ``min_accel_m_s2``: 1.1 m/s^2 at 8 deg, 0.5 from 12 deg (100 m up). Seed 3 at a compass
+    #: 15 deg off (23 deg learnt), 0.5 m/s^2: EKF tilt error 3.70 -> 1.33 m rms, path 3.68 -> 1.27 x.
+    heading_error_free_rad: float = math.radians(5.0)
     heading_error_tilt_budget_m: float = 0.6
     min_accel_m_s2: float = 0.5
     #: Holding over a point (mission complete, waiting for a fix): speed per metre, and its cap.
@@ -100,8 +103,9 @@ def heading_error_accel_m_s2(p: GuidanceParams, heading_error_rad: float, height
     off the true one: it turns the acceleration a it flies by that angle, its EKF sees a·sin(err)
     across the track that the external position does not confirm and absorbs it as a tilt of
     a·sin(err)/g (ArduCopter's "toilet bowl"), and the levelled frame's ground point moves by the
-    height times that. Limited so that this stays within ``heading_error_tilt_budget_m``."""
-    s = abs(math.sin(heading_error_rad))
+    height times that. The part beyond ``heading_error_free_rad`` is held within
+    ``heading_error_tilt_budget_m``."""
+    s = abs(math.sin(heading_error_rad)) - math.sin(p.heading_error_free_rad)
     if not (s > 0.0 and height_m > 0.0):
         return p.max_accel_m_s2
     a = STANDARD_GRAVITY_M_S2 * p.heading_error_tilt_budget_m / (height_m * s)

@@ -73,16 +73,20 @@ def test_holding_is_gentle_and_still_inside_the_deadband():
 
 def test_an_autopilot_heading_error_limits_the_acceleration_to_the_tilt_it_makes():
     p = GuidanceParams()
-    # Within the budget at full acceleration: no limit.
-    assert heading_error_accel_m_s2(p, 0.0, 100.0) == p.max_accel_m_s2
-    assert heading_error_accel_m_s2(p, math.radians(2.0), 100.0) == p.max_accel_m_s2
-    # Where it limits, the EKF's tilt error (a sin(err) / g) times the height is the budget.
-    for err_deg, h in ((4.0, 100.0), (6.0, 80.0), (-5.0, 100.0)):
+    free = math.sin(p.heading_error_free_rad)
+    # Within the heading error the guidance was tuned with, or within the budget at full
+    # acceleration: no limit.
+    for err_deg in (0.0, 3.0, -5.0, 6.0):
+        assert heading_error_accel_m_s2(p, math.radians(err_deg), 100.0) == p.max_accel_m_s2
+    # Where it limits, the EKF's extra tilt error (a (sin(err) - sin(free)) / g) times the height
+    # is the budget.
+    for err_deg, h in ((8.0, 100.0), (10.0, 80.0), (-9.0, 100.0)):
         a = heading_error_accel_m_s2(p, math.radians(err_deg), h)
-        assert a < p.max_accel_m_s2
-        assert h * a * abs(math.sin(math.radians(err_deg))) / 9.80665 == pytest.approx(p.heading_error_tilt_budget_m)
+        assert p.min_accel_m_s2 < a < p.max_accel_m_s2
+        extra = abs(math.sin(math.radians(err_deg))) - free
+        assert h * a * extra / 9.80665 == pytest.approx(p.heading_error_tilt_budget_m)
     # Never below the floor (a mission still gets under way), nor for a silly height.
-    assert heading_error_accel_m_s2(p, math.radians(30.0), 100.0) == p.min_accel_m_s2
+    assert heading_error_accel_m_s2(p, math.radians(15.0), 100.0) == p.min_accel_m_s2
     assert heading_error_accel_m_s2(p, math.radians(10.0), 0.0) == p.max_accel_m_s2
 
 
