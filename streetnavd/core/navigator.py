@@ -149,6 +149,7 @@ class NavResult:
     vo_reason: str | None
     fix_reason: str | None
     passed_waypoint: str | None = None  # name of a waypoint passed on this frame
+    passed_by_orbit: bool = False  # ... because the vehicle circled it (NavConfig.orbit_pass_turns)
     #: The estimator's tuned covariance, which sets its gains and the landmark search (m^2).
     gain_cov_ne_m2: np.ndarray | None = None
     #: "ok", "vo_degraded" (VO failed on this frame: dead reckoning) or "vo_lost" (failed for
@@ -594,6 +595,7 @@ class Navigator:
             reported_north_m=float(rep[0]), reported_east_m=float(rep[1]),
             setpoint=setpoint, fix_applied=lm.fix_applied, mission_complete=self.complete,
             vo_ok=vo.ok, vo_reason=vo.reason, fix_reason=lm.fix_reason, passed_waypoint=passed, health=health,
+            passed_by_orbit=passed is not None and self.health.waypoints_passed_by_orbit[-1:] == [passed],
             flying=frame.fly, diagnostics=frame.diag,
             velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
             height_above_ground_m=frame.alt_m,

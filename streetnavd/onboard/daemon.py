@@ -627,14 +627,6 @@ class DaemonCore:
                                  "otherwise: every frame gets the attitude of another instant (h x tilt rate x "
                                  "error on the ground); set it, or let the daemon measure it")
 
-    def _warn_if_orbited(self, waypoint: str, now_s: float) -> None:
-        """A waypoint passed because the vehicle circled it (NavConfig.orbit_pass_turns)."""
-        health = getattr(self.navigator, "health", None)
-        if waypoint in getattr(health, "waypoints_passed_by_orbit", ()):
-            log.warning("waypoint_passed_by_orbit", waypoint=waypoint, t_s=round(now_s, 2),
-                        hint="the vehicle circled it without reaching it and flies on: an autopilot heading "
-                             "that is off (autopilot_heading_off) or a landmark that gave no fix")
-
     def _check_autopilot_heading(self, autopilot_yaw_rad: float, result: NavResult, now_s: float) -> None:
         """Warn once when the autopilot flies on a heading far from the measured one (a compass
         disturbed in flight): the daemon's own heading is corrected, the autopilot's is not."""
@@ -728,8 +720,10 @@ class DaemonCore:
         if result is None or self.link.state.last_heartbeat_s is None:
             return
         self.last_result = result
-        if result.passed_waypoint is not None:
-            self._warn_if_orbited(result.passed_waypoint, now_s)
+        if result.passed_by_orbit:
+            log.warning("waypoint_passed_by_orbit", waypoint=result.passed_waypoint, t_s=round(now_s, 2),
+                        hint="the vehicle circled it without reaching it and flies on: an autopilot heading "
+                             "that is off (autopilot_heading_off) or a landmark that gave no fix")
         if self.camera_fault is not None or self._result_stale:
             # recovering, or computed on stale telemetry: the navigator runs, nothing goes out
             self.counters.estimates_withheld += 1

@@ -322,6 +322,7 @@ def test_a_waypoint_the_vehicle_circles_is_passed_after_one_turn():
     assert nav.complete
     h = nav.health_report()
     assert h["waypoints_passed_by_orbit"]
+    assert [r.passed_waypoint for r, _ in log if r.passed_by_orbit] == h["waypoints_passed_by_orbit"]
     assert max(_turns_swept(log, mission).values()) < 1.1  # one turn by the estimate (1.04-1.05 by truth)
     assert log[-1][0].t_s < log0[-1][0].t_s - 10.0
     # Straight lines (no turned response): nothing is passed by orbit.

@@ -119,3 +119,20 @@ def test_no_frames_for_longer_than_the_timeout_is_a_camera_failure():
     assert _sent(link, 0.0, "mode:LAND") == ["mode:LAND"]  # once, 0.5 + 1.0 s after the last frame
     t_land = next(t for t, c in link.calls if c == "mode:LAND")
     assert abs(t_land - (0.25 + 0.5 + 1.0)) <= 0.06
+
+
+def test_a_waypoint_passed_by_orbit_is_a_warning_once():
+    from structlog.testing import capture_logs
+
+    class OrbitNav(Nav):
+        def step(self, image, roll, pitch, yaw, alt, t, fly=True):
+            r = super().step(image, roll, pitch, yaw, alt, t, fly)
+            if len(self.images) == 3:  # the third frame passes "a" by orbit
+                r = NavResult(**{**r.__dict__, "passed_waypoint": "a", "passed_by_orbit": True})
+            return r
+
+    core, link = _flying(nav=OrbitNav())
+    with capture_logs() as logs:
+        _run(core, link, [_frame(k) for k in range(1, 8)])
+    warned = [e for e in logs if e["event"] == "waypoint_passed_by_orbit"]
+    assert len(warned) == 1 and warned[0]["waypoint"] == "a" and warned[0]["log_level"] == "warning"
