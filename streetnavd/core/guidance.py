@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from streetnavd.core.geometry import wrap_angle_rad
+
 #: Closer than this (m) the vehicle is at the point: there is no direction to fly.
 AT_POINT_M = 1e-6
 STANDARD_GRAVITY_M_S2 = 9.80665
@@ -173,7 +175,7 @@ class OrbitWatch:
             return 0.0
         bearing = math.atan2(de, dn)
         if self._bearing_rad is not None:
-            self.swept_rad += math.remainder(bearing - self._bearing_rad, math.tau)
+            self.swept_rad += wrap_angle_rad(bearing - self._bearing_rad)
         self._bearing_rad = bearing
         return abs(self.swept_rad)
 
