@@ -6,7 +6,7 @@ Pure functions of positions and distances; the navigator decides which waypoint 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from streetnavd.core.geometry import wrap_angle_rad
 
@@ -68,13 +68,27 @@ class GuidanceParams:
 
 
 @dataclass(frozen=True)
+class HoldPoint:
+    """A point to hold over: north/east in the estimate's frame, height above the take-off ground."""
+
+    north_m: float
+    east_m: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
 class Setpoint:
-    """Velocity (NED) + yaw, as sent with SET_POSITION_TARGET_LOCAL_NED type_mask 2503."""
+    """Velocity (NED) + yaw, as sent with SET_POSITION_TARGET_LOCAL_NED type_mask 2503.
+
+    ``hold_at`` (holding over a point): the daemon sends a position target there instead, moved
+    into the autopilot's own position frame (streetnavd.onboard.hold_target), so that the
+    autopilot's position controller holds it; the velocity is what is sent when it cannot."""
 
     vn_m_s: float
     ve_m_s: float
     vd_m_s: float
     yaw_rad: float
+    hold_at: HoldPoint | None = None
 
     @property
     def speed_m_s(self) -> float:
@@ -97,7 +111,7 @@ def slew_limited(sp: Setpoint, prev: Setpoint | None, dt_s: float, p: GuidancePa
     if dv <= limit:
         return sp
     k = limit / dv
-    return Setpoint(prev.vn_m_s + k * dvn, prev.ve_m_s + k * dve, sp.vd_m_s, sp.yaw_rad)
+    return replace(sp, vn_m_s=prev.vn_m_s + k * dvn, ve_m_s=prev.ve_m_s + k * dve)
 
 
 def heading_error_accel_m_s2(p: GuidanceParams, heading_error_rad: float, height_m: float) -> float:

@@ -23,6 +23,7 @@ from streetnavd.core.geometry import CameraModel, wrap_angle_rad
 from streetnavd.core.ground_height import GroundHeightConfig, GroundHeightFilter
 from streetnavd.core.guidance import (
     GuidanceParams,
+    HoldPoint,
     OrbitWatch,
     Setpoint,
     heading_error_accel_m_s2,
@@ -126,6 +127,10 @@ class NavConfig:
     #: autopilot's velocity-tracking bias learnt from VO (streetnavd.core.tracking_trim; tau_s 0:
     #: off). Without it the fitted fake drifted up to 5.9 m off the last waypoint in a hover.
     hold_trim: TrimParams = field(default_factory=TrimParams)
+    #: Holding over a point, the setpoint also carries the point (Setpoint.hold_at), which the
+    #: daemon sends as a position target in the autopilot's frame: the autopilot's own position
+    #: controller then holds it, instead of our velocity loop through its lag. False: velocity only.
+    hold_by_position: bool = True
 
 
 @dataclass(frozen=True)
@@ -542,7 +547,9 @@ class Navigator:
             sp = hold_over(est.north_m, est.east_m, frame.alt_baro_m, self.mission.altitude_m, wp.north_m, wp.east_m,
                            self._last_yaw, guidance)
             vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
-            setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad)
+            hold_at = (HoldPoint(wp.north_m, wp.east_m, self.mission.altitude_m)
+                       if self.config.hold_by_position else None)
+            setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad, hold_at)
         else:
             setpoint = self._to_waypoint(frame, guidance)
         frame.diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit

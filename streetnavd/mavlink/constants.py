@@ -98,6 +98,7 @@ TYPE_MASK_VELOCITY_YAW = 2503
 TYPE_MASK_VELOCITY_YAW_RATE = 1479
 TYPE_MASK_VELOCITY = 3527
 TYPE_MASK_POSITION = 3576
+TYPE_MASK_POSITION_YAW = 2552  # a hold over a point (streetnavd.onboard.hold_target)
 
 
 class MavFrame(IntEnum):

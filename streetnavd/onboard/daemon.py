@@ -55,6 +55,7 @@ from streetnavd.mavlink.constants import CopterMode
 from streetnavd.onboard.camera.health import FrameHealth, FrameHealthConfig, FrameVerdict
 from streetnavd.onboard.camera.sources import Frame
 from streetnavd.onboard.estimate_delay import EstimateDelayCheck
+from streetnavd.onboard.hold_target import position_target_ned
 from streetnavd.onboard.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
 log = get_logger("streetnavd.onboard.daemon")
@@ -158,6 +159,7 @@ class CoreCounters:
     origin_sent: int = 0
     takeovers: int = 0  # the autopilot left GUIDED while we flew, not at our request
     setpoints_hold: int = 0  # zero-velocity setpoints sent because the camera failed
+    position_holds_sent: int = 0  # of setpoints_sent, holds over a point sent as a position target
     frames_refused: int = 0  # frames the health check kept from the navigator
     estimates_withheld: int = 0  # navigator results not sent (camera failed or recovering)
     camera_failures: int = 0
@@ -184,6 +186,7 @@ class DaemonCore:
         #: The body rates given with them (a rolling shutter), else None.
         self.last_body_rates: tuple[float, float, float] | None = None
         self._setpoint: Setpoint | None = None
+        self._setpoint_estimate: tuple[float, float, float] | None = None  # (north, east, t_s) it came with
         self._last_setpoint_s: float | None = None
         self._origin_sent_s: float | None = None
         self._streams_requested = False
@@ -499,6 +502,14 @@ class DaemonCore:
             self.link.takeoff(self.s.takeoff_alt_m)
             self.phase = PHASE_TAKEOFF
 
+    def _hold_target(self, sp: Setpoint) -> tuple[float, float, float] | None:
+        """A hold over a point as a position target in the autopilot's frame (onboard.hold_target),
+        or None: then the velocity command goes (no point, no camera, or no fresh EKF position)."""
+        if sp.hold_at is None or self.camera_fault is not None or self._setpoint_estimate is None:
+            return None
+        st = self.link.state
+        return position_target_ned(sp.hold_at, *self._setpoint_estimate, st.ekf_position, st.alt_m)
+
     def _resend_setpoint(self, now_s: float) -> None:
         if self._setpoint is None or self.phase not in (PHASE_MISSION, PHASE_COMPLETE):
             return
@@ -516,7 +527,12 @@ class DaemonCore:
         if self.camera_fault is not None:
             sp = Setpoint.hold(sp.yaw_rad)  # no picture: stop where we are, keep the heading
             self.counters.setpoints_hold += 1
-        self.link.send_setpoint(sp, int(now_s * 1000))
+        target = self._hold_target(sp)
+        if target is not None:
+            self.link.send_position_target(*target, sp.yaw_rad, int(now_s * 1000))
+            self.counters.position_holds_sent += 1
+        else:
+            self.link.send_setpoint(sp, int(now_s * 1000))
         self.counters.setpoints_sent += 1
         # Keep the average rate when ticks do not divide the period; restart after a gap.
         last = self._last_setpoint_s
@@ -742,6 +758,7 @@ class DaemonCore:
                                 velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0))
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint
+        self._setpoint_estimate = (result.north_m, result.east_m, result.t_s)
         if self.flight_log is not None:
             self.flight_log.write(result, frame_ms, truth_ned)
 

@@ -2,9 +2,11 @@
 
 Hears: the autopilot's HEARTBEAT (mode, armed), ATTITUDE (AHRS), altitude (GLOBAL_POSITION_INT
 relative_alt, or ALTITUDE), SYSTEM_TIME (a time_boot_ms that goes back means a reboot),
-COMMAND_ACK, STATUSTEXT, GPS_GLOBAL_ORIGIN. Sends: our HEARTBEAT as an onboard computer
+COMMAND_ACK, STATUSTEXT, GPS_GLOBAL_ORIGIN, LOCAL_POSITION_NED (the EKF's position and velocity).
+Sends: our HEARTBEAT as an onboard computer
 (type 18, autopilot 8, the vehicle's sysid), SET_GPS_GLOBAL_ORIGIN, VISION_POSITION_ESTIMATE or
-ODOMETRY, SET_POSITION_TARGET_LOCAL_NED (velocity + yaw, type_mask 2503, LOCAL_NED), commands.
+ODOMETRY, SET_POSITION_TARGET_LOCAL_NED (velocity + yaw, type_mask 2503, LOCAL_NED; a hold as
+position + yaw, 2552), commands.
 
 Time is the caller's (``now_s``): the daemon passes the wall clock, the simulation its own clock.
 
@@ -34,6 +36,7 @@ from streetnavd.mavlink.connection import connect_tcp_once, dialect_module, open
 from streetnavd.mavlink.constants import (
     MAV_AUTOPILOT_INVALID,
     MAV_TYPE_ONBOARD_CONTROLLER,
+    TYPE_MASK_POSITION_YAW,
     TYPE_MASK_VELOCITY_YAW,
     BaseMode,
     CopterMode,
@@ -41,6 +44,7 @@ from streetnavd.mavlink.constants import (
 )
 from streetnavd.mavlink.signing import TIMESTAMP_BUMP_PERIOD_S, keep_timestamp_current
 from streetnavd.onboard.attitude_history import AttitudeHistory, AttitudeSample
+from streetnavd.onboard.hold_target import EkfPosition
 
 _log = get_logger("streetnavd.onboard.vehicle_link")
 
@@ -81,6 +85,8 @@ class AutopilotState:
     reboots: int = 0
     origin_acknowledged: bool = False
     local_position_ned: tuple[float, float, float] | None = None
+    #: The same message with its velocity, stamped on the daemon's clock (onboard.hold_target).
+    ekf_position: EkfPosition | None = None
     statustext: deque = field(default_factory=lambda: deque(maxlen=20))
     acks: deque = field(default_factory=lambda: deque(maxlen=20))
     bad_data: int = 0
@@ -325,6 +331,10 @@ class VehicleLink:
             st.origin_acknowledged = True
         elif kind == "LOCAL_POSITION_NED":
             st.local_position_ned = (float(msg.x), float(msg.y), float(msg.z))
+            clock = self._attitude.clock
+            t_s = clock.to_local(int(msg.time_boot_ms) / 1000.0) if clock.ready else now_s
+            st.ekf_position = EkfPosition(t_s, float(msg.x), float(msg.y), float(msg.z),
+                                          float(msg.vx), float(msg.vy), float(msg.vz))
         elif kind == "COMMAND_ACK":
             st.acks.append((now_s, int(msg.command), int(msg.result)))
         elif kind == "STATUSTEXT":
@@ -470,6 +480,14 @@ class VehicleLink:
         self.mav.set_position_target_local_ned_send(
             time_boot_ms & 0xFFFFFFFF, self.system_id, 1, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW,
             0.0, 0.0, 0.0, sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, 0.0, 0.0, 0.0, sp.yaw_rad, 0.0)
+        self._count("SET_POSITION_TARGET_LOCAL_NED")
+
+    def send_position_target(self, north_m: float, east_m: float, down_m: float, yaw_rad: float,
+                             time_boot_ms: int) -> None:
+        """A position + yaw target in the autopilot's LOCAL_NED frame (a hold over a point)."""
+        self.mav.set_position_target_local_ned_send(
+            time_boot_ms & 0xFFFFFFFF, self.system_id, 1, MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
+            north_m, east_m, down_m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0)
         self._count("SET_POSITION_TARGET_LOCAL_NED")
 
     def close(self) -> None:
