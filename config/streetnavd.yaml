@@ -16,6 +16,8 @@ mavlink:
                                      # (external: the autopilot's heading is ours; needs start.yaw_deg)
   estimate_error_floor_m: 4.0        # the least position error the autopilot's EKF is told (posErr, m):
                                      # less lets EKF3 tilt its attitude to explain our estimate's wander
+  hold_error_floor_m: null           # the same while a hold over a point goes out as a position target
+                                     # (flight.hold: position); null: estimate_error_floor_m
   signing:
     key_file: null                   # MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)
     require: false                   # reject unsigned messages (needs key_file)
@@ -41,6 +43,8 @@ flight:
   auto_takeoff: false                # GUIDED, arm and take off by itself (only when you mean it)
   takeoff_alt_m: null                # null: the mission altitude
   on_complete: null                  # hover | land; null: the mission's guidance.on_complete
+  hold: position                     # holding over a point (a landmark's fix awaited, the hover at the end):
+                                     # position = a position target the autopilot's controller holds; velocity
 
 safety:                              # what the daemon does when things go wrong: README "Failure behaviour"
   resume_on_guided: true             # after the pilot took over (left GUIDED): fly on when GUIDED returns;

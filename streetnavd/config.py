@@ -10,6 +10,7 @@ mavlink:
   heartbeat_timeout_s: 3.0
   yaw_source: auto                 # auto (read EK3_SRC1_YAW / EKF2_EV_CTRL) | compass | external
   estimate_error_floor_m: 4.0      # the least position error the EKF is told (see docs/arducopter.md)
+  hold_error_floor_m: null         # ... while holding over a point by position target (null: the same)
   signing: {key_file: /etc/streetnavd/mavlink.key, require: false}
 camera:
   source: opencv                   # opencv | folder | sim
@@ -24,6 +25,7 @@ flight:
   auto_takeoff: false              # arm and take off by itself (only when you mean it)
   takeoff_alt_m: null              # default: the mission altitude
   on_complete: null                # hover | land (default: the mission's)
+  hold: position                   # a hold over a point: position target (the autopilot holds it) | velocity
 safety:                            # README "Failure behaviour"
   resume_on_guided: true           # after a pilot takeover, fly on when GUIDED returns (false: stay silent)
   camera_timeout_s: 0.5            # no frame for this long is a camera failure
@@ -79,6 +81,8 @@ class MavlinkConfig:
     yaw_source: str = "auto"
     #: The least position error (m) the autopilot's EKF is told (vehicle_link.pose_covariance).
     estimate_error_floor_m: float = 4.0
+    #: While a hold over a point goes out as a position target: that floor instead (None: the same).
+    hold_error_floor_m: float | None = None
     signing: SigningConfig = field(default_factory=SigningConfig)
 
 
@@ -105,6 +109,10 @@ class FlightConfig:
     auto_takeoff: bool = False
     takeoff_alt_m: float | None = None
     on_complete: str | None = None
+    #: A hold over a point (waiting for a fix, the hover at the end): "position" sends it as a
+    #: position target the autopilot's own controller holds (streetnavd.onboard.hold_target),
+    #: "velocity" as our velocity commands.
+    hold: str = "position"
 
 
 @dataclass(frozen=True)
@@ -173,7 +181,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     if "mavlink" in top:
         m = chk.mapping(top["mavlink"], "mavlink", set(), {"url", "system_id", "component_id", "estimate",
                                                             "setpoint_rate_hz", "heartbeat_timeout_s", "signing",
-                                                            "yaw_source", "estimate_error_floor_m"})
+                                                            "yaw_source", "estimate_error_floor_m",
+                                                            "hold_error_floor_m"})
         if m is not None:
             vals: dict[str, Any] = {}
             if "url" in m and (u := chk.string(m["url"], "mavlink.url")) is not None:
@@ -196,6 +205,10 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                                                                   "mavlink.estimate_error_floor_m",
                                                                   minimum=0.0, maximum=100.0)) is not None:
                 vals["estimate_error_floor_m"] = v
+            if m.get("hold_error_floor_m") is not None and (v := chk.number(m["hold_error_floor_m"],
+                                                                            "mavlink.hold_error_floor_m",
+                                                                            minimum=0.0, maximum=100.0)) is not None:
+                vals["hold_error_floor_m"] = v
             if "yaw_source" in m and (y := chk.string(m["yaw_source"], "mavlink.yaw_source",
                                                       choices=YAW_SOURCE_CHOICES)):
                 vals["yaw_source"] = y
@@ -248,7 +261,7 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
     flight = FlightConfig()
     legacy_safety: dict[str, tuple[Any, str]] = {}
     if "flight" in top:
-        f = chk.mapping(top["flight"], "flight", set(), {"auto_takeoff", "takeoff_alt_m", "on_complete",
+        f = chk.mapping(top["flight"], "flight", set(), {"auto_takeoff", "takeoff_alt_m", "on_complete", "hold",
                                                          "camera_fail_action", "camera_fail_timeout_s"})
         if f is not None:
             vals = {}
@@ -260,6 +273,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
             if f.get("on_complete") is not None and (o := chk.string(f["on_complete"], "flight.on_complete",
                                                                      choices=("hover", "land"))):
                 vals["on_complete"] = o
+            if "hold" in f and (h := chk.string(f["hold"], "flight.hold", choices=("position", "velocity"))):
+                vals["hold"] = h
             # Older configs had the camera failure keys here; they now live in safety (which wins).
             for key in ("camera_fail_action", "camera_fail_timeout_s"):
                 if key in f:

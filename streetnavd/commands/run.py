@@ -201,8 +201,10 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
                                 on_complete=cfg.flight.on_complete or mission.guidance.on_complete,
                                 camera_latency_s=cfg.camera.latency_ms / 1000.0,
                                 estimate_camera_latency=cfg.camera.estimate_latency,
+                                hold_error_floor_m=cfg.mavlink.hold_error_floor_m,
                                 **safety_settings(cfg.safety))
-        core = DaemonCore(mission, Navigator(mission, camera), link, settings, services.flight_log)
+        core = DaemonCore(mission, Navigator(mission, camera, nav_config_of(cfg)), link, settings,
+                          services.flight_log)
         log.info("daemon_start", mavlink=cfg.mavlink.url, mission=str(mission_path),
                  waypoints=len(mission.waypoints), camera=cfg.camera.source, auto_takeoff=settings.auto_takeoff,
                  logs=str(services.flight_dir) if services.flight_dir else None,
@@ -247,7 +249,7 @@ def _prepare(core, cfg, camera, mission):
 
     from streetnavd.core.navigator import Navigator
 
-    navigator = Navigator(mission, camera)
+    navigator = Navigator(mission, camera, nav_config_of(cfg))
 
     def switch() -> None:
         moved = (mission.start_north_m, mission.start_east_m) != (core.mission.start_north_m,
@@ -287,6 +289,13 @@ async def _serve(daemon, control) -> None:
         await daemon
     finally:
         await control.server.close()
+
+
+def nav_config_of(cfg):
+    """The navigator's settings the daemon config chooses (``flight.hold``)."""
+    from streetnavd.core.navigator import NavConfig
+
+    return NavConfig(hold_by_position=cfg.flight.hold == "position")
 
 
 def camera_model_of(cfg):

@@ -123,6 +123,13 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
+    g.add_argument("--hold", choices=("position", "velocity"), default="position",
+                   help="how a hold over a point is flown: a position target in the autopilot's frame, which its "
+                        "own position controller holds (the default), or our velocity commands "
+                        "(streetnavd.onboard.hold_target)")
+    g.add_argument("--hold-error-floor-m", type=bounded_float(0.0, 100.0), default=None,
+                   help="while holding by position target, the least position error the EKF is told "
+                        "(mavlink.hold_error_floor_m; default: the estimate's floor)")
     g.add_argument("--lens-distortion", dest="lens_distortion", action="store_true", default=True,
                    help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
                         "calibration and undoes it (the default)")
@@ -171,6 +178,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "autopilot_params": dict(args.autopilot_param), "hover_measure_s": args.hover_s,
             "core_overrides": core, "estimate_message": args.estimate,
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
+            "hold": "velocity" if args.legacy else args.hold, "hold_error_floor_m": args.hold_error_floor_m,
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
             "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,

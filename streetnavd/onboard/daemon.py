@@ -107,6 +107,9 @@ class CoreSettings:
     frame_health: FrameHealthConfig = field(default_factory=FrameHealthConfig)
     #: Exposure to stamp of a frame (s): the configured value, or the start of the measured one.
     camera_latency_s: float = 0.0
+    #: While a hold goes out as a position target (streetnavd.onboard.hold_target), the least
+    #: position error the EKF is told (None: mavlink.estimate_error_floor_m).
+    hold_error_floor_m: float | None = None
     #: Measure the latency from the images (streetnavd.core.time_offset) and use it once trusted.
     estimate_camera_latency: bool = True
     #: The navigator waits for that (when it would start: climbing past vo_start_alt_m, or the
@@ -187,6 +190,7 @@ class DaemonCore:
         self.last_body_rates: tuple[float, float, float] | None = None
         self._setpoint: Setpoint | None = None
         self._setpoint_estimate: tuple[float, float, float] | None = None  # (north, east, t_s) it came with
+        self._holding_by_position = False  # the last setpoint sent was a position target
         self._last_setpoint_s: float | None = None
         self._origin_sent_s: float | None = None
         self._streams_requested = False
@@ -533,6 +537,7 @@ class DaemonCore:
             self.counters.position_holds_sent += 1
         else:
             self.link.send_setpoint(sp, int(now_s * 1000))
+        self._holding_by_position = target is not None
         self.counters.setpoints_sent += 1
         # Keep the average rate when ticks do not divide the period; restart after a gap.
         last = self._last_setpoint_s
@@ -755,7 +760,8 @@ class DaemonCore:
         vel = getattr(result, "velocity_ne_m_s", None)
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,
-                                velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0))
+                                velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0),
+                                error_floor_m=self.s.hold_error_floor_m if self._holding_by_position else None)
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint
         self._setpoint_estimate = (result.north_m, result.east_m, result.t_s)

@@ -439,12 +439,16 @@ class VehicleLink:
     def send_estimate(self, usec: int, north_m: float, east_m: float, down_m: float, roll_rad: float,
                       pitch_rad: float, yaw_rad: float, cov_ne_m2: np.ndarray, sigma_down_m: float = 1.0,
                       sigma_att_rad: float = 0.05, valid: bool = True,
-                      velocity_ned_m_s: tuple[float, float, float] | None = None) -> None:
+                      velocity_ned_m_s: tuple[float, float, float] | None = None,
+                      error_floor_m: float | None = None) -> None:
         """Position estimate in local NED with its covariance (VISION_POSITION_ESTIMATE or ODOMETRY).
+
+        ``error_floor_m``: this message's floor instead of ``estimate_error_floor_m`` (a hold).
 
         ODOMETRY also carries ``velocity_ned_m_s`` when given, in the body frame (child frame
         BODY_FRD, rotated by the attitude sent with it, as ArduPilot's handle_odometry rotates it
         back): fused with EK3_SRC1_VELXY=6, it gives the EKF a velocity that does not lag."""
+        floor_m = self.estimate_error_floor_m if error_floor_m is None else error_floor_m
         if self.estimate_kind == "odometry":
             quality = 0 if not valid else max(1, min(100, round(100 * math.exp(-math.sqrt(
                 max(0.0, float(np.trace(cov_ne_m2)) / 2.0)) / 3.0))))
@@ -456,14 +460,14 @@ class VehicleLink:
             if velocity_ned_m_s is not None and all(math.isfinite(v) for v in velocity_ned_m_s):
                 vb = tuple(float(x) for x in rotation_ned_from_body(roll_rad, pitch_rad, yaw_rad).T
                            @ np.asarray(velocity_ned_m_s, dtype=float))
-            pose_cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, self.estimate_error_floor_m)
+            pose_cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, floor_m)
             self._remember_sent(north_m, east_m, pose_cov if valid else None)
             self.mav.odometry_send(usec, 20, 12, north_m, east_m, down_m, q, *vb, nan, nan, nan,
                                    pose_cov if valid else [nan] * 21, [nan] * 21, self.reset_counter, 0, quality)
             self._count("ODOMETRY")
             return
         if valid:
-            cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, self.estimate_error_floor_m)
+            cov = pose_covariance(cov_ne_m2, sigma_down_m, sigma_att_rad, floor_m)
         else:
             cov = [0.0] * 21
             cov[0] = float("nan")  # "unknown" per the MAVLink definition

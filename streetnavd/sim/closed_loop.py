@@ -139,6 +139,11 @@ class SimOptions:
     guidance_overrides: Mapping[str, float] = field(default_factory=dict)
     #: Trim a hold's commands by the autopilot's learnt velocity bias (NavConfig.hold_trim).
     hold_trim: bool = True
+    #: A hold over a point: "position" (a position target the autopilot holds) or "velocity"
+    #: (NavConfig.hold_by_position).
+    hold: str = "position"
+    #: While holding by position target, the least position error the EKF is told (None: the floor).
+    hold_error_floor_m: float | None = None
 
 
 @dataclass
@@ -214,6 +219,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                        require_signing=opts.signing_key is not None)
     nav = Navigator(mission, camera, NavConfig(
         use_landmarks=opts.use_landmarks, **({} if opts.hold_trim else {"hold_trim": TrimParams(tau_s=0.0)}),
+        hold_by_position=opts.hold == "position",
         **({"estimator": EstimatorConfig(model_shared_fix_error=True)} if opts.shared_fix_error else {})))
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
@@ -239,7 +245,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         cam = FaultyCameraSource(cam, opts.camera_faults, seed=opts.seed)
     flight_log = FlightLog(opts.log_dir / "track.csv") if opts.log_dir is not None else None
     settings = CoreSettings(auto_takeoff=True, takeoff_alt_m=mission.altitude_m,
-                            on_complete=mission.guidance.on_complete, **opts.core_overrides)
+                            on_complete=mission.guidance.on_complete,
+                            hold_error_floor_m=opts.hold_error_floor_m, **opts.core_overrides)
     core = DaemonCore(mission, nav, link, settings, flight_log)
     ev = Evaluator([(w.north_m, w.east_m) for w in mission.waypoints if w.landmark is not None],
                    mission.guidance.thr1_m)
@@ -399,6 +406,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                             "max": round(float(np.max(tilt_deg)), 2)},
         guidance_overrides=dict(opts.guidance_overrides),
         hold_trim=opts.hold_trim,
+        hold=opts.hold,
+        hold_error_floor_m=opts.hold_error_floor_m,
         vibration_deg=(round(math.degrees(ap_cfg.vehicle.vibration_peak_rad), 3)),
         wind_m_s=ap_cfg.wind.speed_m_s, gust_std_m_s=ap_cfg.wind.gust_std_m_s,
         camera_latency_source="measured" if core.latency_from_images else "configured",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from streetnavd.core.guidance import Setpoint
+from streetnavd.core.guidance import HoldPoint, Setpoint
 from streetnavd.core.mission import Mission, Origin, Waypoint
 from streetnavd.mavlink.constants import CopterMode
 from streetnavd.onboard.daemon import (
@@ -13,6 +13,7 @@ from streetnavd.onboard.daemon import (
     CoreSettings,
     DaemonCore,
 )
+from streetnavd.onboard.hold_target import EkfPosition
 from streetnavd.onboard.vehicle_link import AttitudeSample, AutopilotState
 
 
@@ -20,6 +21,7 @@ class ScriptedLink:
     def __init__(self):
         self.state = AutopilotState()
         self.calls: list[tuple[float, str]] = []
+        self.targets: list[tuple[float, float, float, float]] = []
         self.now = 0.0
         self.hb_ok = True
 
@@ -48,6 +50,10 @@ class ScriptedLink:
 
     def send_setpoint(self, sp, t):
         self.calls.append((self.now, "setpoint"))
+
+    def send_position_target(self, n, e, d, yaw, t):
+        self.calls.append((self.now, "position"))
+        self.targets.append((n, e, d, yaw))
 
     def set_mode(self, mode):
         self.calls.append((self.now, f"mode:{CopterMode(mode).name}"))
@@ -171,3 +177,30 @@ def test_completion_with_land_asks_for_land_until_the_autopilot_is_in_it():
         core.tick(k * 0.05)
     assert _names(link).count("mode:LAND") == 2  # in LAND: never again
     assert "setpoint" not in _names(link, since=0.06)
+
+
+def test_a_hold_over_a_point_goes_out_as_a_position_target_in_the_autopilots_frame():
+    core, link = _flying_core()
+    # Holding over (10, 0) at 100 m; our estimate (9, 0.5) at t = 0.9 s; the EKF 3 m north, 0.5 m
+    # east of it (its own error) with the vehicle at rest, 0.5 m high.
+    core._setpoint = Setpoint(0.3, -0.1, 0.0, 0.5, hold_at=HoldPoint(10.0, 0.0, 100.0))
+    core._setpoint_estimate = (9.0, 0.5, 0.9)
+    link.state.ekf_position = EkfPosition(0.95, 12.0, 1.0, -100.5, 0.0, 0.0, 0.0)
+    link.state.alt_m = 100.5
+    core.tick(1.0)
+    assert [c for c in _names(link, since=0.99) if c != "origin"] == ["position"]
+    n, e, d, yaw = link.targets[-1]
+    # The autopilot is asked to move by our distance to the point, from where it believes it is.
+    assert (n - 12.0, e - 1.0) == (1.0, -0.5)
+    assert d == -100.0 and yaw == 0.5
+    assert core.counters.position_holds_sent == 1
+
+
+def test_a_hold_falls_back_to_its_velocity_without_a_fresh_ekf_position():
+    core, link = _flying_core()
+    core._setpoint = Setpoint(0.3, -0.1, 0.0, 0.5, hold_at=HoldPoint(10.0, 0.0, 100.0))
+    core._setpoint_estimate = (9.0, 0.5, 0.9)
+    link.state.ekf_position = EkfPosition(0.2, 12.0, 1.0, -100.5, 0.0, 0.0, 0.0)  # 0.7 s older than the estimate
+    core.tick(1.0)
+    assert [c for c in _names(link, since=0.99) if c != "origin"] == ["setpoint"]
+    assert core.counters.position_holds_sent == 0

@@ -9,6 +9,7 @@ import yaml
 
 from streetnavd.cli import main
 from streetnavd.config import SAFETY_KEYS, DaemonConfig, load_config
+from streetnavd.errors import ValidationError
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "config").glob("*.yaml"))
@@ -44,10 +45,11 @@ def test_documented_defaults_are_the_defaults():
     data = yaml.safe_load((ROOT / "config" / "streetnavd.yaml").read_text())
     assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
-                                    "heartbeat_timeout_s", "yaw_source", "estimate_error_floor_m", "signing"}
+                                    "heartbeat_timeout_s", "yaw_source", "estimate_error_floor_m", "hold_error_floor_m",
+                                    "signing"}
     assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed", "latency_ms",
                                    "estimate_latency", "rolling_shutter_ms"}
-    assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete"}
+    assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete", "hold"}
     assert set(data["safety"]) == set(SAFETY_KEYS)
 
 
@@ -89,3 +91,16 @@ def test_config_check_strict_wants_the_referenced_files(tmp_path, capsys):
     (tmp_path / "m.yaml").write_text("name: t\naltitude_m: -5\nwaypoints: []\n")
     assert main(["config", "check", "--strict", str(cfg)]) == 2
     assert "altitude_m" in capsys.readouterr().err
+
+
+def test_the_hold_keys_reach_the_navigator_and_the_daemon(tmp_path):
+    from streetnavd.commands.run import nav_config_of
+
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("mavlink: {hold_error_floor_m: 9}\nflight: {hold: velocity}\n")
+    cfg = load_config(cfg_file)
+    assert cfg.mavlink.hold_error_floor_m == 9.0 and not nav_config_of(cfg).hold_by_position
+    assert nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
+    cfg_file.write_text("flight: {hold: loiter}\n")
+    with pytest.raises(ValidationError, match=r"flight\.hold"):
+        load_config(cfg_file)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from streetnavd.core.geometry import CameraModel
-from streetnavd.core.guidance import GuidanceParams, OrbitWatch
+from streetnavd.core.guidance import GuidanceParams, HoldPoint, OrbitWatch
 from streetnavd.core.mission import Guidance, Landmark, Mission, Waypoint
 from streetnavd.core.navigator import MODE_LANDMARK, MODE_VO, NavConfig, Navigator
 
@@ -350,3 +350,23 @@ def test_the_height_above_the_ground_is_learnt_from_the_fixes_and_the_baro_heigh
     assert nav.ground.offset_m == pytest.approx(12.0, abs=0.5)
     assert last.down_m == pytest.approx(-100.0)
     assert max(abs(r.setpoint.vd_m_s) for r, _ in log) < 1e-9
+
+
+@pytest.mark.parametrize("by_position", [True, False])
+def test_a_hold_carries_the_point_it_holds_unless_told_to_fly_it_by_velocity(by_position):
+    """Waiting at a landmark that never matches, and hovering at the end: the setpoints carry the
+    point (the daemon sends it as a position target, streetnavd.onboard.hold_target); in flight
+    between waypoints they never do."""
+    nav, log, mission = _fly(use_landmarks=True, blind_waypoint="wp2", after_s=3.0, hold_by_position=by_position)
+    assert nav.complete
+    wp2, last = mission.waypoints[1], mission.waypoints[-1]
+    waiting = [r for r, _ in log if r.waypoint_index == 1 and r.setpoint.hold_at is not None]
+    hover = [r for r, _ in log if r.mission_complete]
+    flying = [r for r, _ in log if not r.mission_complete and r.setpoint.hold_at is None]
+    assert hover and flying
+    if not by_position:
+        assert not waiting and all(r.setpoint.hold_at is None for r in hover)
+        return
+    assert waiting and {(r.setpoint.hold_at.north_m, r.setpoint.hold_at.east_m) for r in waiting} == {
+        (wp2.north_m, wp2.east_m)}
+    assert all(r.setpoint.hold_at == HoldPoint(last.north_m, last.east_m, mission.altitude_m) for r in hover)
