@@ -548,7 +548,7 @@ class Navigator:
                            self._last_yaw, guidance)
             vn, ve = self.trim.trimmed(sp.vn_m_s, sp.ve_m_s)
             hold_at = (HoldPoint(wp.north_m, wp.east_m, self.mission.altitude_m)
-                       if self.config.hold_by_position else None)
+                       if self._hold_by_position() else None)
             setpoint = Setpoint(vn, ve, sp.vd_m_s, sp.yaw_rad, hold_at)
         else:
             setpoint = self._to_waypoint(frame, guidance)
@@ -556,6 +556,16 @@ class Navigator:
         return slew_limited(setpoint, self._last_setpoint,
                             frame.t_s - self._last_t_s if self._last_t_s is not None else 0.0, guidance,
                             guidance.stop_decel_m_s2 if hold else None)
+
+    def _hold_by_position(self) -> bool:
+        """A hold goes to the autopilot's position controller (NavConfig.hold_by_position) unless its
+        heading is more than ``heading_error_free_rad`` off: it would then accelerate at its own
+        limits through that error (ArduCopter's toilet bowl, see :meth:`_guidance_for`), and our
+        velocity hold, limited by the heading error, flies it instead."""
+        if not self.config.hold_by_position:
+            return False
+        return (self.autopilot_heading_is_ours
+                or abs(self.estimator.yaw_offset_rad) <= self.guidance.heading_error_free_rad)
 
     def _guidance_for(self, frame: _Frame) -> GuidanceParams:
         """The guidance with its acceleration and braking limited by the autopilot's heading
