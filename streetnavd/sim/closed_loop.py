@@ -260,6 +260,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     mission_start_t: float | None = None
     hover_d: list[float] = []  # true distance from the last waypoint while hovering (hover_measure_s)
     hover_est_d: list[float] = []  # ... the estimate's distance (what the hold steers)
+    hover_arrived_d: list[float] = []  # ... true distance once the estimate has first been within thr2
     tilt_deg: list[float] = []  # the true tilt at each navigated mission frame's exposure
     n_ticks = round(opts.max_time_s / opts.tick_s)
     try:
@@ -325,6 +326,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                     hover_d.append(math.hypot(pose.north_m - last_wp.north_m, pose.east_m - last_wp.east_m))
                     if lr is not None:
                         hover_est_d.append(math.hypot(lr.north_m - last_wp.north_m, lr.east_m - last_wp.east_m))
+                        if hover_arrived_d or hover_est_d[-1] < mission.guidance.thr2_m:
+                            hover_arrived_d.append(hover_d[-1])
                     if t - complete_at >= opts.hover_measure_s:
                         break
                 else:
@@ -393,7 +396,12 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "max_distance_m": round(float(np.max(hover_d)), 3),
                                         # The hold's own share: how far the estimate strayed.
                                         "estimate_max_distance_m": round(float(np.max(hover_est_d)), 3)
-                                        if hover_est_d else None},
+                                        if hover_est_d else None,
+                                        # After the arrival (the estimate first within thr2): the hold alone.
+                                        "arrived_after_s": round((len(hover_d) - len(hover_arrived_d))
+                                                                 / max(1, len(hover_d)) * opts.hover_measure_s, 2),
+                                        "arrived_max_distance_m": round(float(np.max(hover_arrived_d)), 3)
+                                        if hover_arrived_d else None},
         dynamics=opts.dynamics,
         map_gap=scenario.map_gap,
         compass_bias_deg=opts.compass_bias_deg,
