@@ -131,10 +131,6 @@ class NavConfig:
     #: daemon sends as a position target in the autopilot's frame: the autopilot's own position
     #: controller then holds it, instead of our velocity loop through its lag. False: velocity only.
     hold_by_position: bool = True
-    #: ... and the last waypoint is approached that way from this close (m): the autopilot brakes
-    #: on its own state, where our braking profile, flown through its 1-2 s lag, overshot by
-    #: 3-5 m (seed 11: 4.5 m/s over the point with 2.6 m/s commanded). 0: only the hover.
-    final_approach_m: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -601,10 +597,7 @@ class Navigator:
         # from); the yaw target goes to the autopilot in its own heading frame: the AHRS's, or,
         # when the autopilot takes its heading from us (streetnavd.onboard.yaw_source), ours.
         yaw_sp = sp.yaw_rad if self.autopilot_heading_is_ours else sp.yaw_rad - est.yaw_offset_rad
-        final = (last and self._hold_by_position()
-                 and math.hypot(wp.north_m - est.north_m, wp.east_m - est.east_m) < self.config.final_approach_m)
-        hold_at = HoldPoint(wp.north_m, wp.east_m, self.mission.altitude_m) if final else None
-        setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp), hold_at)
+        setpoint = Setpoint(sp.vn_m_s, sp.ve_m_s, sp.vd_m_s, wrap_angle_rad(yaw_sp))
         self._last_yaw = setpoint.yaw_rad
         return setpoint
 

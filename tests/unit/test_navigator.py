@@ -356,7 +356,7 @@ def test_the_height_above_the_ground_is_learnt_from_the_fixes_and_the_baro_heigh
 def test_a_hold_carries_the_point_it_holds_unless_told_to_fly_it_by_velocity(by_position):
     """Waiting at a landmark that never matches, and hovering at the end: the setpoints carry the
     point (the daemon sends it as a position target, streetnavd.onboard.hold_target); in flight
-    between waypoints they never do."""
+    to a waypoint they never do (the final approach by position target overshot more, not kept)."""
     nav, log, mission = _fly(use_landmarks=True, blind_waypoint="wp2", after_s=3.0, hold_by_position=by_position)
     assert nav.complete
     wp2, last = mission.waypoints[1], mission.waypoints[-1]
@@ -367,6 +367,19 @@ def test_a_hold_carries_the_point_it_holds_unless_told_to_fly_it_by_velocity(by_
     if not by_position:
         assert not waiting and all(r.setpoint.hold_at is None for r in hover)
         return
+    # Not complete and carrying a point: only while waiting at wp2 for its fix.
+    assert all(r.waypoint_index == 1 for r, _ in log if r.setpoint.hold_at is not None and not r.mission_complete)
     assert waiting and {(r.setpoint.hold_at.north_m, r.setpoint.hold_at.east_m) for r in waiting} == {
         (wp2.north_m, wp2.east_m)}
     assert all(r.setpoint.hold_at == HoldPoint(last.north_m, last.east_m, mission.altitude_m) for r in hover)
+
+
+def test_a_hold_is_left_to_our_velocity_loop_when_the_autopilots_heading_is_off():
+    """An AHRS 12 deg off (learnt from the fixes): the autopilot would fly its own accelerations
+    through that error (the toilet bowl), so the hold stays ours, limited by the heading error."""
+    nav, log, _ = _fly(use_landmarks=True, ahrs_yaw_bias_deg=12.0, after_s=3.0)
+    assert nav.complete and abs(math.degrees(nav.estimator.yaw_offset_rad)) > 10.0
+    hover = [r for r, _ in log if r.mission_complete]
+    assert hover and all(r.setpoint.hold_at is None for r in hover)
+    nav.autopilot_heading_is_ours = True  # EK3_SRC1_YAW 6: its heading is the one we measure
+    assert nav._hold_by_position()

@@ -135,3 +135,40 @@ def test_the_pose_covariance_tells_the_ekf_at_least_the_error_floor():
     raw = pose_covariance(np.diag([0.2, 0.3]), 1.0, 0.05)
     diagonal = (raw[0], raw[6], raw[11], raw[15], raw[18], raw[20])
     assert diagonal == pytest.approx((0.2, 0.3, 1.0, 0.0025, 0.0025, 0.0025))
+
+
+def _lpn(component, t_ms, n, e, d, vn, ve):
+    return _msg(component, lambda m: m.local_position_ned_encode(t_ms, n, e, d, vn, ve, 0.0))
+
+
+def test_the_ekf_position_is_kept_with_its_velocity_on_the_daemons_clock(link):
+    """LOCAL_POSITION_NED is stamped like ATTITUDE: its time_boot_ms on our clock (the hold target
+    pairs it with the estimate's exposure time, streetnavd.onboard.hold_target)."""
+    link._handle(_attitude(1, 5000, 0.0), 105.02)  # boot 5.000 s arrives at 105.02 s: offset 100.02 s
+    link._handle(_lpn(1, 5100, 12.0, -3.0, -99.0, 1.5, -0.5), 105.13)
+    ekf = link.state.ekf_position
+    assert ekf.t_s == pytest.approx(105.12)  # 5.1 s on the boot clock, the link's latency taken out
+    got = (ekf.north_m, ekf.east_m, ekf.down_m, ekf.vn_m_s, ekf.ve_m_s)
+    assert got == pytest.approx((12.0, -3.0, -99.0, 1.5, -0.5))
+    assert link.state.local_position_ned == pytest.approx((12.0, -3.0, -99.0))
+
+
+def test_a_hold_goes_out_as_position_and_yaw_in_local_ned():
+    from streetnavd.mavlink.constants import TYPE_MASK_POSITION_YAW
+
+    rx = VehicleLink("udpin:127.0.0.1:0")
+    tx = VehicleLink(f"udpout:127.0.0.1:{rx.conn.port.getsockname()[1]}")
+    try:
+        tx.send_position_target(12.5, -3.0, -100.0, 0.7, 1234)
+        got = []
+        for _ in range(100):
+            got += [m for m in rx.poll(0.0) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+            if got:
+                break
+        m = got[0]
+        assert m.type_mask == TYPE_MASK_POSITION_YAW == 2552 and m.coordinate_frame == 1
+        assert (m.x, m.y, m.z, m.yaw) == pytest.approx((12.5, -3.0, -100.0, 0.7))
+        assert tx.sent["SET_POSITION_TARGET_LOCAL_NED"] == 1
+    finally:
+        rx.conn.close()
+        tx.close()
