@@ -25,7 +25,7 @@ flight:
   auto_takeoff: false              # arm and take off by itself (only when you mean it)
   takeoff_alt_m: null              # default: the mission altitude
   on_complete: null                # hover | land (default: the mission's)
-  hold: position                   # a hold over a point: position target (the autopilot holds it) | velocity
+  hold: velocity                   # a hold over a point: velocity (ours) | position (a target the autopilot holds)
 safety:                            # README "Failure behaviour"
   resume_on_guided: true           # after a pilot takeover, fly on when GUIDED returns (false: stay silent)
   camera_timeout_s: 0.5            # no frame for this long is a camera failure
@@ -112,7 +112,7 @@ class FlightConfig:
     #: A hold over a point (waiting for a fix, the hover at the end): "position" sends it as a
     #: position target the autopilot's own controller holds (streetnavd.onboard.hold_target),
     #: "velocity" as our velocity commands.
-    hold: str = "position"
+    hold: str = "velocity"
 
 
 @dataclass(frozen=True)

@@ -123,9 +123,9 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
-    g.add_argument("--hold", choices=("position", "velocity"), default="position",
-                   help="how a hold over a point is flown: a position target in the autopilot's frame, which its "
-                        "own position controller holds (the default), or our velocity commands "
+    g.add_argument("--hold", choices=("position", "velocity"), default="velocity",
+                   help="how a hold over a point is flown: our velocity commands (the default), or a position "
+                        "target in the autopilot's frame, which its own position controller holds "
                         "(streetnavd.onboard.hold_target)")
     g.add_argument("--hold-error-floor-m", type=bounded_float(0.0, 100.0), default=None,
                    help="while holding by position target, the least position error the EKF is told "

@@ -129,8 +129,10 @@ class NavConfig:
     hold_trim: TrimParams = field(default_factory=TrimParams)
     #: Holding over a point, the setpoint also carries the point (Setpoint.hold_at), which the
     #: daemon sends as a position target in the autopilot's frame: the autopilot's own position
-    #: controller then holds it, instead of our velocity loop through its lag. False: velocity only.
-    hold_by_position: bool = True
+    #: controller then holds it, instead of our velocity loop through its lag (docs/arducopter.md
+    #: 4c: better over 20 seeds' hovers, worse at the end of the suite's seed-0 flights; off until
+    #: that is understood). False: velocity only.
+    hold_by_position: bool = False
 
 
 @dataclass(frozen=True)

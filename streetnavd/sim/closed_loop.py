@@ -141,7 +141,7 @@ class SimOptions:
     hold_trim: bool = True
     #: A hold over a point: "position" (a position target the autopilot holds) or "velocity"
     #: (NavConfig.hold_by_position).
-    hold: str = "position"
+    hold: str = "velocity"
     #: While holding by position target, the least position error the EKF is told (None: the floor).
     hold_error_floor_m: float | None = None
 

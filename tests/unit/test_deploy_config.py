@@ -97,10 +97,10 @@ def test_the_hold_keys_reach_the_navigator_and_the_daemon(tmp_path):
     from streetnavd.commands.run import nav_config_of
 
     cfg_file = tmp_path / "c.yaml"
-    cfg_file.write_text("mavlink: {hold_error_floor_m: 9}\nflight: {hold: velocity}\n")
+    cfg_file.write_text("mavlink: {hold_error_floor_m: 9}\nflight: {hold: position}\n")
     cfg = load_config(cfg_file)
-    assert cfg.mavlink.hold_error_floor_m == 9.0 and not nav_config_of(cfg).hold_by_position
-    assert nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
+    assert cfg.mavlink.hold_error_floor_m == 9.0 and nav_config_of(cfg).hold_by_position
+    assert not nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
     cfg_file.write_text("flight: {hold: loiter}\n")
     with pytest.raises(ValidationError, match=r"flight\.hold"):
         load_config(cfg_file)

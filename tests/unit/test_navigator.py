@@ -377,7 +377,7 @@ def test_a_hold_carries_the_point_it_holds_unless_told_to_fly_it_by_velocity(by_
 def test_a_hold_is_left_to_our_velocity_loop_when_the_autopilots_heading_is_off():
     """An AHRS 12 deg off (learnt from the fixes): the autopilot would fly its own accelerations
     through that error (the toilet bowl), so the hold stays ours, limited by the heading error."""
-    nav, log, _ = _fly(use_landmarks=True, ahrs_yaw_bias_deg=12.0, after_s=3.0)
+    nav, log, _ = _fly(use_landmarks=True, ahrs_yaw_bias_deg=12.0, after_s=3.0, hold_by_position=True)
     assert nav.complete and abs(math.degrees(nav.estimator.yaw_offset_rad)) > 10.0
     hover = [r for r, _ in log if r.mission_complete]
     assert hover and all(r.setpoint.hold_at is None for r in hover)
