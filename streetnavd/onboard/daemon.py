@@ -508,8 +508,9 @@ class DaemonCore:
 
     def _hold_target(self, sp: Setpoint) -> tuple[float, float, float] | None:
         """A hold over a point as a position target in the autopilot's frame (onboard.hold_target),
-        or None: then the velocity command goes (no point, no camera, or no fresh EKF position)."""
-        if sp.hold_at is None or self.camera_fault is not None or self._setpoint_estimate is None:
+        or None: then the velocity command goes (no point, or no fresh EKF position). A camera
+        failure has already made ``sp`` a plain stop."""
+        if sp.hold_at is None or self._setpoint_estimate is None:
             return None
         st = self.link.state
         return position_target_ned(sp.hold_at, *self._setpoint_estimate, st.ekf_position, st.alt_m)

@@ -84,8 +84,8 @@ class AutopilotState:
     time_boot_ms: int | None = None
     reboots: int = 0
     origin_acknowledged: bool = False
-    local_position_ned: tuple[float, float, float] | None = None
-    #: The same message with its velocity, stamped on the daemon's clock (onboard.hold_target).
+    #: The last LOCAL_POSITION_NED: the EKF's position and velocity, stamped on the daemon's clock
+    #: (onboard.hold_target).
     ekf_position: EkfPosition | None = None
     statustext: deque = field(default_factory=lambda: deque(maxlen=20))
     acks: deque = field(default_factory=lambda: deque(maxlen=20))
@@ -101,6 +101,12 @@ class AutopilotState:
     boot_ms_high: int | None = None
     autopilot_type: int | None = None  # HEARTBEAT.autopilot (3 ArduPilot, 12 PX4)
     params: dict = field(default_factory=dict)  # PARAM_VALUE answers: name -> value
+
+    @property
+    def local_position_ned(self) -> tuple[float, float, float] | None:
+        """The last LOCAL_POSITION_NED's position (x, y, z), or None before the first."""
+        e = self.ekf_position
+        return None if e is None else (e.north_m, e.east_m, e.down_m)
 
     @property
     def mode_name(self) -> str:
@@ -330,7 +336,6 @@ class VehicleLink:
         elif kind == "GPS_GLOBAL_ORIGIN":
             st.origin_acknowledged = True
         elif kind == "LOCAL_POSITION_NED":
-            st.local_position_ned = (float(msg.x), float(msg.y), float(msg.z))
             clock = self._attitude.clock
             t_s = clock.to_local(int(msg.time_boot_ms) / 1000.0) if clock.ready else now_s
             st.ekf_position = EkfPosition(t_s, float(msg.x), float(msg.y), float(msg.z),
