@@ -557,7 +557,18 @@ class Navigator:
         frame.diag["speed_target_m_s"] = setpoint.speed_m_s  # Eq. 4 (and the braking cap), before the slew limit
         return slew_limited(setpoint, self._last_setpoint,
                             frame.t_s - self._last_t_s if self._last_t_s is not None else 0.0, guidance,
-                            guidance.stop_decel_m_s2 if hold else None)
+                            guidance.stop_decel_m_s2 if hold or self._stopping(setpoint, waiting) else None)
+
+    def _stopping(self, setpoint: Setpoint, waiting: bool) -> bool:
+        """Is ``setpoint`` a slow-down where the vehicle must stop (the last waypoint's approach,
+        the hover after it, a wait for a fix)? Such a command may fall at ``stop_decel_m_s2``: at
+        ``max_accel_m_s2`` a fix that moved the estimate 1.7 m closer to the last waypoint left the
+        command 0.9 m/s above the braking profile, the vehicle (1 s behind it) crossed the point at
+        4.2 m/s and the hover ran 6.4 m past it (seed 11)."""
+        prev = self._last_setpoint
+        if prev is None or setpoint.speed_m_s >= prev.speed_m_s:
+            return False
+        return self.complete or waiting or self.waypoint_index == len(self.mission.waypoints) - 1
 
     def _hold_by_position(self) -> bool:
         """A hold goes to the autopilot's position controller (NavConfig.hold_by_position) unless its

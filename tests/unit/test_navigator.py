@@ -244,10 +244,15 @@ def test_speed_profile_follows_eq4_and_brakes_to_arrive():
     truth = np.array([p for _, p in log])
     speed = np.hypot(*np.diff(truth, axis=0).T) / 0.05
     assert 9.0 < speed.max() <= 10.0 + 1e-9
-    # The command follows the target at most 1.5 m/s^2 (no step: no tilt spike).
+    # The command follows the target at most 1.5 m/s^2 (no step: no tilt spike); only a slow-down
+    # where the vehicle must stop (the last leg, the hover) may fall at stop_decel_m_s2 (3.0).
+    last_leg = len(mission.waypoints) - 1
     for (a, _), (b, _) in itertools.pairwise(log):
         dv = math.hypot(b.setpoint.vn_m_s - a.setpoint.vn_m_s, b.setpoint.ve_m_s - a.setpoint.ve_m_s)
-        assert dv <= 1.5 * (b.t_s - a.t_s) + 1e-9
+        dt = b.t_s - a.t_s
+        if dv > 1.5 * dt + 1e-9:
+            assert b.waypoint_index >= last_leg and b.setpoint.speed_m_s < a.setpoint.speed_m_s
+            assert dv <= g.stop_decel_m_s2 * dt + 1e-9
     # The vehicle arrives: braked to the last waypoint, it is still doing 2.8 m/s where the mission
     # completes (measured; 0.9 m from it), and 20 s of the hold later it is at rest over it
     # (measured: 0.28 m from it, 0.6 mm/s; the hold's dead band is 0.3 m, the fixes' noise 0.1 m).
@@ -317,7 +322,11 @@ def test_a_waypoint_the_vehicle_circles_is_passed_after_one_turn():
     instead of reaching them; after one turn around a waypoint it is passed and counted."""
     _, log0, mission = _fly(use_landmarks=True, response_rotation_deg=30.0, orbit_pass_turns=0.0)
     circled = _turns_swept(log0, mission)
-    assert min(circled.values()) > 1.25  # the vehicle as it flies truly circled each (1.30-1.48 turns)
+    # The vehicle as it flies truly circled each waypoint it flies through (1.30-1.48 turns); the
+    # last one, where the command may brake at stop_decel_m_s2, it reaches (0.27 turn; 1.45 at 1.5).
+    last = mission.waypoints[-1].name
+    assert min(v for k, v in circled.items() if k != last) > 1.25
+    assert circled[last] < 0.5
     nav, log, _ = _fly(use_landmarks=True, response_rotation_deg=30.0)
     assert nav.complete
     h = nav.health_report()
