@@ -127,6 +127,10 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                    help="how a hold over a point is flown: our velocity commands (the default), or a position "
                         "target in the autopilot's frame, which its own position controller holds "
                         "(streetnavd.onboard.hold_target)")
+    g.add_argument("--match-viso-delay", action="store_true",
+                   help="the autopilot is told the estimate's delay, as docs/deployment.md asks: VISO_DELAY_MS = "
+                        "the camera's latency + 10 ms of processing (default: ArduPilot's 10 ms, an unconfigured "
+                        "autopilot; --autopilot-param VISO_DELAY_MS=N wins); report key viso_delay_ms")
     g.add_argument("--hold-error-floor-m", type=bounded_float(0.0, 100.0), default=None,
                    help="while holding by position target, the least position error the EKF is told "
                         "(mavlink.hold_error_floor_m; default: the estimate's floor)")
@@ -179,6 +183,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "core_overrides": core, "estimate_message": args.estimate,
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
             "hold": "velocity" if args.legacy else args.hold, "hold_error_floor_m": args.hold_error_floor_m,
+            "match_viso_delay": args.match_viso_delay,
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
             "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,

@@ -51,6 +51,10 @@ log = get_logger("streetnavd.sim")
 #: The guidance as flown against real ArduCopter SITL (main ec9dd12, ../shared/data/sitl): a
 #: waypoint passed only inside thr2, braking without the response lag, a stiffer hold. For
 #: showing what the fake autopilot does with it (``streetnavd sim --legacy-guidance``).
+#: What the daemon adds to the camera's latency before its estimate goes out (ms): a frame's
+#: processing, p50 5-12 ms here (``estimate_delay.processing_ms`` in the report). With
+#: ``SimOptions.match_viso_delay`` the autopilot's VISO_DELAY_MS is the latency plus this.
+VISO_PROCESSING_MS = 10.0
 LEGACY_GUIDANCE = {"capture_radius_m": 0.0, "response_lag_s": 0.0, "hold_gain_1_s": 0.6, "hold_deadband_m": 0.0}
 
 
@@ -111,6 +115,11 @@ class SimOptions:
     camera_latency_s: float | None = None
     camera_latency_range_s: tuple[float, float] = (0.03, 0.12)
     camera_latency_jitter_s: float = 0.003  # plus up to this much (uniform) per frame
+    #: The autopilot told the estimate's delay, as docs/deployment.md asks and the daemon's
+    #: ``estimate_delay_mismatch`` hint says: VISO_DELAY_MS = the camera's latency + the frame's
+    #: processing (``VISO_PROCESSING_MS``). False: ArduPilot's default (10 ms), an unconfigured
+    #: autopilot. An explicit ``autopilot_params`` VISO_DELAY_MS wins.
+    match_viso_delay: bool = False
     #: The AHRS model's wandering roll/pitch bias (sim/sensors.py). Since issue 16 the roll and
     #: pitch the fake autopilot reports are its EKF's (truth + the filter's own tilt error, fitted
     #: to ArduCopter SITL) and that bias no longer enters them: False changes nothing any more.
@@ -187,6 +196,12 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         # gyro rates with every frame, streetnavd.onboard.daemon).
         camera = dataclasses.replace(camera, readout_s=opts.rolling_shutter_s)
     clock = ManualClock()
+    latency_s = opts.camera_latency_s
+    if latency_s is None:
+        latency_s = float(np.random.default_rng([opts.seed, 9002]).uniform(*opts.camera_latency_range_s))
+    params = dict(opts.autopilot_params)
+    if opts.match_viso_delay:
+        params.setdefault("VISO_DELAY_MS", float(round(latency_s * 1e3 + VISO_PROCESSING_MS)))
     # The vehicle is set down facing the mission's start heading, as well as a person can align it.
     align_err_rad = math.radians(float(np.random.default_rng(opts.seed + 7).normal(0.0, opts.start_align_sigma_deg)))
     ap_cfg = FakeAutopilotConfig(
@@ -196,7 +211,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         start_north_m=mission.start_north_m, start_east_m=mission.start_east_m,
         start_yaw_rad=mission.start_yaw_rad + align_err_rad,
         unix_time_at_start_s=1_700_000_000.0 + opts.seed,
-        params=dict(opts.autopilot_params),
+        params=params,
     )
     if not opts.wind:
         ap_cfg = dataclasses.replace(ap_cfg, wind=WindConfig())
@@ -233,9 +248,6 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         tr = ap.truth()
         return tr.t_s, tr.pose, tr.velocity_ned_m_s
 
-    latency_s = opts.camera_latency_s
-    if latency_s is None:
-        latency_s = float(np.random.default_rng([opts.seed, 9002]).uniform(*opts.camera_latency_range_s))
     sim_cam = cam = SimCameraSource(renderer, truth, fps=opts.frame_rate_hz, latency_s=latency_s,
                                     jitter_s=opts.camera_latency_jitter_s if latency_s > 0 else 0.0, seed=opts.seed,
                                     rolling_shutter_s=opts.rolling_shutter_s)
@@ -389,6 +401,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         **({"rolling_shutter_model": opts.rolling_shutter_model} if opts.rolling_shutter_s > 0.0 else {}),
         rotation_blur=opts.rotation_blur,
         camera_latency_true_ms=round(latency_s * 1e3, 2),
+        viso_delay_ms=float(ap.params.get("VISO_DELAY_MS")),
         estimate_delay=core.delay_check.report(),
         **(core.camera_timing.report() if core.camera_timing is not None else {}),
         hover=None if not hover_d else {"duration_s": opts.hover_measure_s,
