@@ -181,6 +181,15 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(m_trim_threshold, 512 << 20)) and bool(ok)  # and hand back only past 512 MB free
 
 
+def autopilot_params_for(opts: SimOptions, camera_latency_s: float) -> dict[str, float]:
+    """The fake autopilot's parameter overrides: ``opts.autopilot_params``, and with
+    ``match_viso_delay`` VISO_DELAY_MS = the camera's latency + ``VISO_PROCESSING_MS`` unless given."""
+    params = dict(opts.autopilot_params)
+    if opts.match_viso_delay:
+        params.setdefault("VISO_DELAY_MS", float(round(camera_latency_s * 1e3 + VISO_PROCESSING_MS)))
+    return params
+
+
 def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimResult:
     t_wall = time.perf_counter()
     cv2.setNumThreads(1)
@@ -199,9 +208,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     latency_s = opts.camera_latency_s
     if latency_s is None:
         latency_s = float(np.random.default_rng([opts.seed, 9002]).uniform(*opts.camera_latency_range_s))
-    params = dict(opts.autopilot_params)
-    if opts.match_viso_delay:
-        params.setdefault("VISO_DELAY_MS", float(round(latency_s * 1e3 + VISO_PROCESSING_MS)))
+    params = autopilot_params_for(opts, latency_s)
     # The vehicle is set down facing the mission's start heading, as well as a person can align it.
     align_err_rad = math.radians(float(np.random.default_rng(opts.seed + 7).normal(0.0, opts.start_align_sigma_deg)))
     ap_cfg = FakeAutopilotConfig(
