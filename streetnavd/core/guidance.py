@@ -46,7 +46,9 @@ class GuidanceParams:
     #: Commanded horizontal velocity changes at most this fast (a step at a waypoint would tilt
     #: a copter by 20+ deg: the camera looks 40 m ahead and VO loses its features).
     max_accel_m_s2: float = 1.5
-    #: ... except when stopping because the navigation is lost (VO outage): brake harder.
+    #: ... except when stopping because the navigation is lost (VO outage), or slowing down where
+    #: the vehicle must stop (the last leg, the hover, a wait for a fix: Navigator._stopping):
+    #: brake harder. The autopilot itself then brakes at its own limit (2.5 m/s^2 on ArduCopter).
     stop_decel_m_s2: float = 3.0
     #: An autopilot whose heading is off (a compass disturbed in flight) takes part of every
     #: acceleration for tilt (:func:`heading_error_accel_m_s2`). Up to ``heading_error_free_rad``
