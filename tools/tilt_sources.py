@@ -30,6 +30,7 @@ import argparse
 import dataclasses
 import json
 import math
+import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -52,6 +53,7 @@ def _case_settings(case: str) -> dict:
 def run_case(seed: int, case: str, viso_delay_ms: float | None = None) -> dict:
     """One flight with ``case``'s sources removed: its report figures and the EKF's lean at the start."""
     from streetnavd.core import navigator as navmod
+    from streetnavd.log import configure_logging
     from streetnavd.onboard import daemon as daemon_mod
     from streetnavd.onboard import vehicle_link as link_mod
     from streetnavd.sim import fake_autopilot as fa
@@ -59,6 +61,7 @@ def run_case(seed: int, case: str, viso_delay_ms: float | None = None) -> dict:
     from streetnavd.sim.scenarios import build_scenario
     from streetnavd.sim.sensors import AhrsErrorConfig
 
+    configure_logging("warning", json=True, stream=sys.stderr)  # the flights' warnings, not their progress
     cs = _case_settings(case)
     autopilots: list = []
     original_init = fa.FakeAutopilot.__init__
@@ -128,11 +131,13 @@ def main() -> int:
         ap.error(f"unknown case(s) {bad}; choose from {', '.join(CASES)}")
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
+    # Each case patches the simulator's classes: each runs in a fresh interpreter of its own.
     # The tight cases match VISO_DELAY_MS to what the flown case's daemon recommends.
-    first = run_case(args.seed, "flown")
-    delay = first.get("recommended_viso_delay_ms")
-    rest = [c for c in cases if c != "flown"]
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, max_tasks_per_child=1) as pool:
+        first = pool.submit(run_case, args.seed, "flown").result()
+        delay = first.get("recommended_viso_delay_ms")
+        rest = [c for c in cases if c != "flown"]
         results = [first, *pool.map(run_case, [args.seed] * len(rest), rest, [delay] * len(rest))]
     results = [r for r in results if r["case"] in cases]
     if args.json:
