@@ -29,5 +29,5 @@ def test_the_cases_remove_one_source_after_another():
 
 def test_an_unknown_case_is_refused_at_once():
     out = subprocess.run([sys.executable, str(ROOT / "tools" / "tilt_sources.py"), "--cases", "flown,nope"],
-                         capture_output=True, text=True, timeout=60)
+                         check=False, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "nope" in out.stderr
