@@ -48,13 +48,13 @@ from streetnavd.sim.vehicle_wind import WindConfig
 log = get_logger("streetnavd.sim")
 
 
-#: The guidance as flown against real ArduCopter SITL (main ec9dd12, ../shared/data/sitl): a
-#: waypoint passed only inside thr2, braking without the response lag, a stiffer hold. For
-#: showing what the fake autopilot does with it (``streetnavd sim --legacy-guidance``).
 #: What the daemon adds to the camera's latency before its estimate goes out (ms): a frame's
 #: processing, p50 5-12 ms here (``estimate_delay.processing_ms`` in the report). With
 #: ``SimOptions.match_viso_delay`` the autopilot's VISO_DELAY_MS is the latency plus this.
 VISO_PROCESSING_MS = 10.0
+#: The guidance as flown against real ArduCopter SITL (main ec9dd12, ../shared/data/sitl): a
+#: waypoint passed only inside thr2, braking without the response lag, a stiffer hold. For
+#: showing what the fake autopilot does with it (``streetnavd sim --legacy-guidance``).
 LEGACY_GUIDANCE = {"capture_radius_m": 0.0, "response_lag_s": 0.0, "hold_gain_1_s": 0.6, "hold_deadband_m": 0.0}
 
 
