@@ -568,7 +568,12 @@ class Navigator:
         prev = self._last_setpoint
         if prev is None or setpoint.speed_m_s >= prev.speed_m_s:
             return False
-        return self.complete or waiting or self.waypoint_index == len(self.mission.waypoints) - 1
+        return self.complete or waiting or self._on_last_leg
+
+    @property
+    def _on_last_leg(self) -> bool:
+        """Is the current waypoint the mission's last?"""
+        return self.waypoint_index == len(self.mission.waypoints) - 1
 
     def _hold_by_position(self) -> bool:
         """A hold goes to the autopilot's position controller (NavConfig.hold_by_position) unless its
@@ -598,7 +603,7 @@ class Navigator:
         est = self.estimator
         wp = self.mission.waypoints[self.waypoint_index]
         pn, pe = self._previous_point()
-        last = self.waypoint_index == len(self.mission.waypoints) - 1
+        last = self._on_last_leg
         # Closed loop, every waypoint is approached within the braking distance: at Eq. 4's
         # lower bound the vehicle cannot turn inside thr2 after a fix moves the estimate, and
         # orbits the waypoint (yawing through 360 deg, which also starves VO). Replay flies no
