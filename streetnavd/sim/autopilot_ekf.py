@@ -8,10 +8,11 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
   (``accel_bias_std_m_s2``) and white noise (``dead_reckoning_walk_m_s_per_sqrt_s``, the velocity random
   walk), and the filter rotates it to NED with *its own* attitude: its own yaw, and its own tilt. States:
   position, velocity, **lean** (the tilt error) per horizontal axis, and the accelerometer bias in body axes
-  as EKF3's delta-velocity bias (EK3_ACC_P_NSE, EK3_GYRO_P_NSE, EK3_ABIAS_P_NSE, EK3_ACC_BIAS_LIM). Both axes
-  see the same measurements through the same dynamics, but for the yaw that turns the body bias into NED:
-  one 4x4 Hermitian covariance over complex north + i east states is the whole 8x8
-  (:func:`predict_pvlb_covariance`). On the ground the horizontal bias is not learnt (EKF3's
+  as EKF3's delta-velocity bias (EK3_ACC_P_NSE, EK3_GYRO_P_NSE, EK3_ABIAS_P_NSE, EK3_ACC_BIAS_LIM), and
+  the x/y gyro bias in body axes as EKF3's delta-angle bias (EK3_GBIAS_P_NSE, its initial 2.5 deg/s, the
+  0.5 rad/s limit). Both axes see the same measurements through the same dynamics, but for the yaw that
+  turns the body biases into NED: one 5x5 Hermitian covariance over complex north + i east states is the
+  whole 10x10 (:func:`predict_ekf_covariance`). On the ground the horizontal bias is not learnt (EKF3's
   dvelBiasAxisInhibit): the tilt alone takes the position corrections there, and the bias is left
   uncorrelated with it for the flight, where yaw turns and the changing lift separate the two. (A bias in
   NED, or one learnt on the ground, stays locked to the tilt: the f1 replay's tilt error then came out
@@ -27,10 +28,11 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
   position is partly explained as tilt (EK3_GYRO_P_NSE 0.015 rad/s per EKF step lets the tilt move), and
   that tilt is what ATTITUDE reports (:meth:`FakeEkf.attitude_error_rad`): the loop a camera that levels its
   images with ATTITUDE closes through the EKF. The tilt starts levelled on the accelerometer (its error is
-  ``-bias / g``) with EKF3's initial 0.1 rad uncertainty. Not modelled: the tilt's coupling into the
-  vertical channel through the horizontal specific force (height is not in the filter), the x/y gyro bias
-  states (EK3_GBIAS_P_NSE acts on the heading only), and the yaw's share in explaining position
-  innovations (the heading below is corrected by its yaw source only).
+  ``-bias / g``) with EKF3's initial 0.1 rad uncertainty. The x/y gyro bias state
+  learns what the gyros' turn-on bias does to the lean (a tilt that grows while the position aiding is
+  weak: the climb, a large reported error). Not modelled: the tilt's coupling into the vertical channel
+  through the horizontal specific force (height is not in the filter), and the yaw's share in explaining
+  position innovations (the heading below is corrected by its yaw source only).
 - **Delayed fusion horizon.** EKF3 runs its filter behind real time, at the oldest sample of its IMU
   buffer (the longest sensor delay: VISO_DELAY_MS or EK3_HGT_DELAY, plus one EKF step), and fuses each
   measurement when the horizon reaches the time it was valid. An external-navigation sample is taken as
@@ -131,8 +133,12 @@ class EkfConfig:
     #: EKF3 CovarianceInit: the initial rotation-vector uncertainty (0.1 rad per axis); the tilt starts
     #: levelled on the accelerometer (its error is what the accelerometer bias makes of it).
     tilt_init_std_rad: float = 0.1
-    #: EKF3's initial gyro bias uncertainty (InitialGyroBiasUncertainty, 2.5 deg/s).
+    #: EKF3's initial gyro bias uncertainty (InitialGyroBiasUncertainty, 2.5 deg/s), heading and x/y.
     gyro_bias_init_std_rad_s: float = math.radians(2.5)
+    #: Learn the x/y gyro bias as EKF3 does (its delta-angle bias states, AP_NavEKF3_GyroBias.cpp; process
+    #: noise EK3_GBIAS_P_NSE). False: the x/y gyro errors move the lean with nothing to learn them (the
+    #: filter before session 21; ``tools/tilt_sources.py`` compares).
+    learn_xy_gyro_bias: bool = True
     #: EKF3's prediction step (EKF_TARGET_DT, 12 ms): its process noises are per step of this length.
     ekf_dt_s: float = 0.012
     #: EK3_POS_I_GATE, EK3_VEL_I_GATE, EK3_YAW_I_GATE (percent of a sigma).
@@ -265,59 +271,81 @@ def gate_sigma(gate_percent: float) -> float:
     return max(0.01 * gate_percent, 1.0)
 
 
-def predict_pvlb_covariance(p: tuple[complex, ...], dt_s: float, lift_m_s2: float, bias_to_ned: complex,
-                            q_vel: float, q_lean: float, q_bias: float) -> tuple[complex, ...]:
-    """P' = F P F^H + Q for the horizontal state (position, velocity, lean, accelerometer bias).
-
-    Both horizontal axes at once as complex numbers (north + i east; the bias in body axes, forward + i
-    right): the two axes see the same measurements through the same dynamics except for the yaw that turns
-    the body-frame bias into NED, a multiplication by ``bias_to_ned`` = exp(i yaw). The errors stay circular
-    (no axis is special), so a 4x4 Hermitian ``P`` (the per-axis covariance; imaginary parts are the N-E
-    cross terms, ``E[x x^H] / 2``) is the whole 8x8 covariance. F = [[1, dt, L dt^2/2, -w dt^2/2],
-    [0, 1, L dt, -w dt], [0, 0, 1, 0], [0, 0, 0, 1]] with L = ``lift_m_s2`` (the upward specific force,
-    g - a_down: a lean makes an acceleration error L * lean, :func:`lean_accel_error_ned`) and w =
-    ``bias_to_ned`` (the bias is subtracted from the measured acceleration before it is rotated). ``p`` and
-    the result are the upper triangle row by row (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33).
-    """
-    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
-    d = dt_s
-    h = 0.5 * d * d
-    hl, dl = h * lift_m_s2, d * lift_m_s2
-    hw, dw = h * bias_to_ned, d * bias_to_ned
-    hwc, dwc = hw.conjugate(), dw.conjugate()
-    # A = F P (rows 0 and 1; rows 2 and 3 are P's own); P is Hermitian, P[j][i] = conj(P[i][j]).
-    a00 = p00 + d * p01.conjugate() + hl * p02.conjugate() - hw * p03.conjugate()
-    a01 = p01 + d * p11 + hl * p12.conjugate() - hw * p13.conjugate()
-    a02 = p02 + d * p12 + hl * p22 - hw * p23.conjugate()
-    a03 = p03 + d * p13 + hl * p23 - hw * p33
-    a11 = p11 + dl * p12.conjugate() - dw * p13.conjugate()
-    a12 = p12 + dl * p22 - dw * p23.conjugate()
-    a13 = p13 + dl * p23 - dw * p33
-    n00 = a00 + d * a01 + hl * a02 - hwc * a03
-    n11 = a11 + dl * a12 - dwc * a13 + q_vel
-    return (complex(n00.real, 0.0), a01 + dl * a02 - dwc * a03, a02, a03,
-            complex(n11.real, 0.0), a12, a13,
-            p22 + q_lean, p23, p33 + q_bias)
-
-
-#: Index of element (i, j), i <= j, of the Hermitian 4x4 in the upper-triangle tuple.
-_UT = ((0, 1, 2, 3), (1, 4, 5, 6), (2, 5, 7, 8), (3, 6, 8, 9))
+#: The horizontal states per axis (north + i east; the biases in body axes, forward + i right).
+STATES = ("position", "velocity", "lean", "accel_bias", "gyro_bias")
+_N = len(STATES)
+#: Index of element (i, j), i <= j, of the Hermitian 5x5 in the upper-triangle tuple (row by row).
+_UT = tuple(tuple(sum(_N - r for r in range(min(i, j))) + max(i, j) - min(i, j) for j in range(_N))
+            for i in range(_N))
 
 
 def _element(p: tuple[complex, ...], i: int, j: int) -> complex:
     return p[_UT[i][j]] if i <= j else p[_UT[j][i]].conjugate()
 
 
-def fuse_pvlb_covariance(p: tuple[complex, ...], index: int, r: float
-                         ) -> tuple[tuple[complex, ...], float, tuple[complex, ...]]:
+def gyro_bias_lean_rate(bias_body_rad_s: complex, yaw_rad: float) -> complex:
+    """What x/y gyro rates ``bias_body_rad_s`` (forward + i right) turn the attitude by per second, as lean
+    (lean_n + i lean_e): the NED rotation vector phi = exp(i yaw) * rate, and the lean is (-phi_e, phi_n),
+    i.e. i * phi (:meth:`FakeEkf._gyro_lean_increment` for the true gyro errors)."""
+    return 1j * complex(math.cos(yaw_rad), math.sin(yaw_rad)) * bias_body_rad_s
+
+
+def predict_ekf_covariance(p: tuple[complex, ...], dt_s: float, lift_m_s2: float, bias_to_ned: complex,
+                           q_vel: float, q_lean: float, q_abias: float, q_gbias: float) -> tuple[complex, ...]:
+    """P' = F P F^H + Q for the horizontal state (position, velocity, lean, accelerometer bias, gyro bias).
+
+    Both horizontal axes at once as complex numbers (north + i east; the biases in body axes, forward + i
+    right): the two axes see the same measurements through the same dynamics except for the yaw that turns
+    the body-frame biases into NED, a multiplication by ``bias_to_ned`` = w = exp(i yaw). The errors stay
+    circular (no axis is special), so a 5x5 Hermitian ``P`` (the per-axis covariance; imaginary parts are
+    the N-E cross terms, ``E[x x^H] / 2``) is the whole 10x10 covariance. F = [[1, dt, L dt^2/2, -w dt^2/2,
+    0], [0, 1, L dt, -w dt, 0], [0, 0, 1, 0, -i w dt], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1]] with L =
+    ``lift_m_s2`` (the upward specific force, g - a_down: a lean makes an acceleration error L * lean,
+    :func:`lean_accel_error_ned`); the accelerometer bias is subtracted from the measured acceleration
+    before it is rotated, the gyro bias from the measured rates (:func:`gyro_bias_lean_rate`); the gyro
+    bias's second-order effect on velocity and position over one step is left out, as in EKF3's
+    first-order state transition. ``p`` and the result are the upper triangle row by row (:data:`_UT`).
+    """
+    e = [[_element(p, i, j) for j in range(_N)] for i in range(_N)]
+    d = dt_s
+    h = 0.5 * d * d
+    hl, dl = h * lift_m_s2, d * lift_m_s2
+    hw, dw = h * bias_to_ned, d * bias_to_ned
+    g = -1j * bias_to_ned * d
+    # A = F P, row by row (rows 3 and 4 are P's own).
+    a0 = [e[0][j] + d * e[1][j] + hl * e[2][j] - hw * e[3][j] for j in range(_N)]
+    a1 = [e[1][j] + dl * e[2][j] - dw * e[3][j] for j in range(_N)]
+    a2 = [e[2][j] + g * e[4][j] for j in range(_N)]
+    rows = (a0, a1, a2, e[3], e[4])
+    hwc, dwc, gc = hw.conjugate(), dw.conjugate(), g.conjugate()
+    q = (0.0, q_vel, q_lean, q_abias, q_gbias)
+    out = []
+    for i in range(_N):
+        a = rows[i]
+        # N = A F^H: column j of F^H is the conjugate of row j of F.
+        cols = (a[0] + d * a[1] + hl * a[2] - hwc * a[3], a[1] + dl * a[2] - dwc * a[3], a[2] + gc * a[4],
+                a[3], a[4])
+        for j in range(i, _N):
+            v = cols[j]
+            out.append(complex(v.real + q[i], 0.0) if i == j else v)
+    return tuple(out)
+
+
+def fuse_ekf_covariance(p: tuple[complex, ...], index: int, r: float
+                        ) -> tuple[tuple[complex, ...], float, tuple[complex, ...]]:
     """A measurement of state ``index`` (0 position, 1 velocity) on both axes, variance ``r`` per axis:
-    (Kalman gain over the four states, the same for both axes as a complex number; innovation variance per
+    (Kalman gain over the states, the same for both axes as a complex number; innovation variance per
     axis; updated covariance). Correct with ``state += gain * (innovation north + i innovation east)``."""
-    col = tuple(_element(p, j, index) for j in range(4))
+    col = tuple(_element(p, j, index) for j in range(_N))
     s = col[index].real + r
     k = tuple(c / s for c in col)
-    new = tuple(_element(p, i, j) - col[i] * col[j].conjugate() / s for i in range(4) for j in range(i, 4))
+    new = tuple(_element(p, i, j) - col[i] * col[j].conjugate() / s for i in range(_N) for j in range(i, _N))
     return k, s, new
+
+
+def _diagonal(variances: Sequence[float]) -> tuple[complex, ...]:
+    """The upper-triangle tuple of a diagonal covariance."""
+    return tuple(complex(variances[i], 0.0) if i == j else 0.0 for i in range(_N) for j in range(i, _N))
 
 
 def lean_accel_error_ned(lean_n_rad: float, lean_e_rad: float, lift_m_s2: float) -> tuple[float, float]:
@@ -423,6 +451,7 @@ class FakeEkf:
         self.gyro_bias_body_rad_s = (tuple(float(b) for b in gyro_rng.normal(0.0, g_std, 2)) if g_std > 0
                                      else (0.0, 0.0))
         self._gyro_normals = _NormalBlock(gyro_rng) if config.gyro_noise_rad_s_per_sqrt_hz > 0 else None
+        self._learn_gyro_bias = config.learn_xy_gyro_bias
         self.reset()
 
     # ----------------------------------------------------------------- lifecycle
@@ -441,8 +470,9 @@ class FakeEkf:
         # Delayed filter: per axis (position, velocity, lean, accel bias), one covariance for both axes. The
         # lean is the filter's attitude error itself (error-state: its attitude is truth + lean).
         # The accelerometer bias is in body axes (forward, right), as EKF3's delta-velocity bias states.
-        self._x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # pn, pe, vn, ve, lean_n, lean_e, bx, by
-        self._p: tuple[complex, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.01, 0.0, 0.01)
+        # The x/y gyro bias is in body axes too (EKF3's delta-angle bias states 10-11).
+        self._x = [0.0] * (2 * _N)  # pn, pe, vn, ve, lean_n, lean_e, bx, by, gx, gy
+        self._p: tuple[complex, ...] = _diagonal((1.0, 1.0, 0.01, 0.01, 0.0))
         #: EKF3's on-ground inhibition of the horizontal accelerometer bias: the variance set aside, or None.
         self._bias_var_held: float | None = None
         self._t_h_s: float | None = None
@@ -699,6 +729,10 @@ class FakeEkf:
         o[5] += dln
         o[6] += dle
         an, ae = body_to_ned_2d(fx - self._x[6], fy - self._x[7], o[4])
+        if self._learn_gyro_bias:
+            rate = gyro_bias_lean_rate(complex(self._x[8], self._x[9]), o[4])
+            o[5] -= rate.real * dt_s
+            o[6] -= rate.imag * dt_s
         an += lift * o[5]
         ae += lift * o[6]
         vn0, ve0 = o[2], o[3]
@@ -732,11 +766,16 @@ class FakeEkf:
             x[3] += ae * dt
             x[4] += imu.d_lean_n_rad
             x[5] += imu.d_lean_e_rad
+            if self._learn_gyro_bias:
+                rate = gyro_bias_lean_rate(complex(x[8], x[9]), self._yaw)
+                x[4] -= rate.real * dt
+                x[5] -= rate.imag * dt
             q_vel = (cfg.acc_p_nse_m_s2**2 + cfg.unmodelled_accel_noise_m_s2**2) * cfg.ekf_dt_s * dt
             q_lean = cfg.gyro_p_nse_rad_s**2 * cfg.ekf_dt_s * dt
             q_bias = cfg.abias_p_nse_m_s3**2 * cfg.ekf_dt_s * dt
-            self._p = predict_pvlb_covariance(self._p, dt, lift, complex(math.cos(self._yaw), math.sin(self._yaw)),
-                                              q_vel, q_lean, q_bias)
+            q_gbias = cfg.gbias_p_nse_rad_s2**2 * cfg.ekf_dt_s * dt if self._learn_gyro_bias else 0.0
+            self._p = predict_ekf_covariance(self._p, dt, lift, complex(math.cos(self._yaw), math.sin(self._yaw)),
+                                             q_vel, q_lean, q_bias, q_gbias)
             self._inhibit_bias_on_ground(imu.on_ground)
         while self._pending and self._pending[0].t_s <= imu.t_s + 1e-9:
             self._fuse(self._pending.pop(0), imu.t_s)
@@ -746,13 +785,19 @@ class FakeEkf:
         """EKF3 CovariancePrediction: on the ground the horizontal accelerometer bias is not observable, so it
         is not learnt: its variance is set aside and its correlations zeroed (no gain), and the variance is
         put back once airborne (dvelBiasAxisInhibit / dvelBiasAxisVarPrev)."""
-        p = self._p
+        b = _UT[3][3]
         if on_ground:
             if self._bias_var_held is None:
-                self._bias_var_held = p[9].real
-            self._p = (*p[:3], 0.0, *p[4:6], 0.0, p[7], 0.0, complex(self._bias_var_held, 0.0))
+                self._bias_var_held = self._p[b].real
+            p = list(self._p)
+            for j in range(_N):
+                p[_UT[min(j, 3)][max(j, 3)]] = 0.0
+            p[b] = complex(self._bias_var_held, 0.0)
+            self._p = tuple(p)
         elif self._bias_var_held is not None:
-            self._p = (*p[:9], complex(self._bias_var_held, 0.0))
+            p = list(self._p)
+            p[b] = complex(self._bias_var_held, 0.0)
+            self._p = tuple(p)
             self._bias_var_held = None
 
     def _correct_output(self, imu: _ImuSample) -> None:
@@ -820,7 +865,7 @@ class FakeEkf:
         if not passed:
             self.pos_rejected += 1
             return
-        k, _, self._p = fuse_pvlb_covariance(self._p, 0, r)
+        k, _, self._p = fuse_ekf_covariance(self._p, 0, r)
         self._apply_gain(k, inn_n, inn_e)
         self.pos_fused += 1
 
@@ -829,17 +874,18 @@ class FakeEkf:
         x = self._x
         r = noise_m_s * noise_m_s
         inn_n, inn_e = values[0] - x[2], values[1] - x[3]
-        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.vel_i_gate) ** 2 * 2.0 * (self._p[4].real + r))
+        var = self._p[_UT[1][1]].real + r
+        ratio = (inn_n * inn_n + inn_e * inn_e) / (gate_sigma(cfg.vel_i_gate) ** 2 * 2.0 * var)
         if ratio >= 1.0:
             self.vel_rejected += 1
             return
-        k, _, self._p = fuse_pvlb_covariance(self._p, 1, r)
+        k, _, self._p = fuse_ekf_covariance(self._p, 1, r)
         self._apply_gain(k, inn_n, inn_e)
         self._last_vel_fuse_t_s = t_h_s
         self.vel_fused += 1
 
     def _apply_gain(self, k: tuple[complex, ...], inn_n: float, inn_e: float) -> None:
-        """The correction, both axes as one complex number (:func:`fuse_pvlb_covariance`). The lean's share
+        """The correction, both axes as one complex number (:func:`fuse_ekf_covariance`). The lean's share
         is the tilt the innovation is explained by: the filter's attitude error changes by what the
         correction does to its attitude. The bias correction is in body axes."""
         x = self._x
@@ -852,12 +898,15 @@ class FakeEkf:
         c = k[3] * inn
         x[6] = min(max(x[6] + c.real, -lim), lim)
         x[7] = min(max(x[7] + c.imag, -lim), lim)
+        c = k[4] * inn
+        x[8] = min(max(x[8] + c.real, -GYRO_BIAS_LIMIT_RAD_S), GYRO_BIAS_LIMIT_RAD_S)
+        x[9] = min(max(x[9] + c.imag, -GYRO_BIAS_LIMIT_RAD_S), GYRO_BIAS_LIMIT_RAD_S)
 
     def _reset_position(self, north_m: float, east_m: float, variance_m2: float) -> None:
         """ResetPositionNE: the filter jumps to the measurement and the output history moves with it."""
         dn, de = north_m - self._x[0], east_m - self._x[1]
         self._x[0], self._x[1] = north_m, east_m
-        self._p = (variance_m2, 0.0, 0.0, 0.0, *self._p[4:])
+        self._p = (complex(variance_m2, 0.0), *([0.0] * (_N - 1)), *self._p[_N:])
         for i, delta in ((0, dn), (1, de)):
             self._out[i] += delta
             self._corr[i] += delta
@@ -885,10 +934,11 @@ class FakeEkf:
         cfg = self.config
         self._have_position = True
         lean_n, lean_e = self._levelled_lean()
-        self._x = [meas[0], meas[1], 0.0, 0.0, lean_n, lean_e, 0.0, 0.0]
+        self._x = [meas[0], meas[1], 0.0, 0.0, lean_n, lean_e, 0.0, 0.0, 0.0, 0.0]
         bias0 = 0.2 * cfg.acc_bias_lim_m_s2
-        self._p = (noise_m * noise_m, 0.0, 0.0, 0.0, cfg.velne_m_nse_m_s**2, 0.0, 0.0,
-                   cfg.tilt_init_std_rad**2, 0.0, bias0 * bias0)
+        gbias0 = cfg.gyro_bias_init_std_rad_s if self._learn_gyro_bias else 0.0
+        self._p = _diagonal((noise_m * noise_m, cfg.velne_m_nse_m_s**2, cfg.tilt_init_std_rad**2, bias0 * bias0,
+                             gbias0 * gbias0))
         self._bias_var_held = None
         self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
         self._out[5:7] = [lean_n, lean_e]
@@ -1001,6 +1051,11 @@ class FakeEkf:
     @property
     def accel_bias_estimate_body_m_s2(self) -> tuple[float, float]:
         return self._x[6], self._x[7]
+
+    @property
+    def xy_gyro_bias_estimate_body_rad_s(self) -> tuple[float, float]:
+        """The learnt x/y gyro bias (forward, right; rad/s); zeros with ``learn_xy_gyro_bias`` off."""
+        return self._x[8], self._x[9]
 
     def lean_rad(self) -> tuple[float, float]:
         """The reported attitude's tilt error (output predictor): how far its up axis leans towards north /

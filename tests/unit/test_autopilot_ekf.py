@@ -22,10 +22,11 @@ from streetnavd.sim.autopilot_ekf import (
     GeoOrigin,
     ardupilot_pose_errors,
     euler_error_from_lean,
-    fuse_pvlb_covariance,
+    fuse_ekf_covariance,
+    gyro_bias_lean_rate,
     lean_accel_error_ned,
     lean_from_euler_error,
-    predict_pvlb_covariance,
+    predict_ekf_covariance,
 )
 from streetnavd.sim.autopilot_params import EK3_SRC_BARO, EK3_SRC_COMPASS, EK3_SRC_EXTNAV
 
@@ -222,7 +223,7 @@ def test_pose_errors_as_gcs_mavlink_derives_them():
     assert ang == pytest.approx(math.cbrt(3.0 * 0.05**4))
 
 
-_PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
+_PAIRS = [(i, j) for i in range(5) for j in range(i, 5)]
 
 
 def _upper(m: np.ndarray) -> tuple[complex, ...]:
@@ -230,45 +231,55 @@ def _upper(m: np.ndarray) -> tuple[complex, ...]:
 
 
 def _full(upper: tuple[complex, ...]) -> np.ndarray:
-    m = np.zeros((4, 4), dtype=complex)
+    m = np.zeros((5, 5), dtype=complex)
     for (i, j), v in zip(_PAIRS, upper, strict=True):
         m[i, j], m[j, i] = v, np.conj(v)
     return m
 
 
 def _real_form(m: np.ndarray) -> np.ndarray:
-    """A circular complex covariance / map (north + i east) as the 8x8 real one (re parts, then im parts)."""
+    """A circular complex covariance / map (north + i east) as the 10x10 real one (re parts, then im parts)."""
     return np.block([[m.real, -m.imag], [m.imag, m.real]])
 
 
-def test_covariance_helpers_match_the_8x8_real_matrix_algebra():
-    """Both horizontal axes as complex numbers: the same as the full 8x8 covariance of (north, east) states
-    with the body-frame bias turned into NED by the yaw."""
+def test_covariance_helpers_match_the_10x10_real_matrix_algebra():
+    """Both horizontal axes as complex numbers: the same as the full 10x10 covariance of (north, east) states
+    with the body-frame biases turned into NED by the yaw, and the gyro bias turning the lean."""
     rng = np.random.default_rng(5)
-    a = rng.normal(size=(4, 4)) + 1j * rng.normal(size=(4, 4))
-    p = a @ a.conj().T + np.eye(4)
-    dt, lift, qv, ql, qb, yaw = 0.01, 9.3, 0.003, 2e-6, 0.0001, 0.7
+    a = rng.normal(size=(5, 5)) + 1j * rng.normal(size=(5, 5))
+    p = a @ a.conj().T + np.eye(5)
+    dt, lift, qv, ql, qb, qg, yaw = 0.01, 9.3, 0.003, 2e-6, 0.0001, 3e-8, 0.7
     w = complex(math.cos(yaw), math.sin(yaw))
     h = 0.5 * dt * dt
-    f = np.array([[1.0, dt, lift * h, -h * w], [0.0, 1.0, lift * dt, -dt * w], [0.0, 0.0, 1.0, 0.0],
-                  [0.0, 0.0, 0.0, 1.0]])
-    q = np.diag([0.0, qv, ql, qb])
+    f = np.array([[1.0, dt, lift * h, -h * w, 0.0], [0.0, 1.0, lift * dt, -dt * w, 0.0],
+                  [0.0, 0.0, 1.0, 0.0, -1j * w * dt], [0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0]])
+    q = np.diag([0.0, qv, ql, qb, qg])
     expect = _real_form(f) @ _real_form(p) @ _real_form(f).T + np.kron(np.eye(2), q)
-    got = _full(predict_pvlb_covariance(_upper(p), dt, lift, w, qv, ql, qb))
+    got = _full(predict_ekf_covariance(_upper(p), dt, lift, w, qv, ql, qb, qg))
     assert _real_form(got) == pytest.approx(expect)
     for index in (0, 1):
-        hm = np.zeros((2, 8))
-        hm[0, index], hm[1, 4 + index] = 1.0, 1.0
+        hm = np.zeros((2, 10))
+        hm[0, index], hm[1, 5 + index] = 1.0, 1.0
         sigma = _real_form(p)
         s = hm @ sigma @ hm.T + 0.04 * np.eye(2)
         k_real = sigma @ hm.T @ np.linalg.inv(s)
         post = sigma - k_real @ s @ k_real.T
-        gain, s_got, p_got = fuse_pvlb_covariance(_upper(p), index, 0.04)
+        gain, s_got, p_got = fuse_ekf_covariance(_upper(p), index, 0.04)
         assert s_got == pytest.approx(s[0, 0])
         k = np.array(gain)
         assert k_real[:, 0] == pytest.approx(np.concatenate([k.real, k.imag]))
         assert k_real[:, 1] == pytest.approx(np.concatenate([-k.imag, k.real]))
         assert _real_form(_full(p_got)) == pytest.approx(post)
+
+
+def test_the_gyro_bias_lean_rate_is_the_rotation_the_true_gyro_errors_make():
+    """The filter takes off its gyro-bias estimate in the same frame the true gyro error turns its attitude."""
+    ekf = FakeEkf(EkfConfig(gyro_noise_rad_s_per_sqrt_hz=0.0, gyro_bias_std_rad_s=0.0), np.random.default_rng(0))
+    for yaw in (0.0, 0.7, -2.1):
+        ekf.gyro_bias_body_rad_s = (0.003, -0.002)
+        dln, dle = ekf._gyro_lean_increment(yaw, 0.5)
+        rate = gyro_bias_lean_rate(complex(0.003, -0.002), yaw)
+        assert (rate.real * 0.5, rate.imag * 0.5) == pytest.approx((dln, dle))
 
 
 # ============================================================== heading
@@ -441,8 +452,13 @@ def rms_deg(x: np.ndarray) -> float:
 
 
 def test_a_perfect_position_keeps_the_tilt_through_3_m_s2_manoeuvres():
+    """SITL's EKF3 with a perfect external position (sysid F2, manoeuvres to 30 deg): 0.06 / 0.05 deg rms.
+    The x/y gyro bias states, learning from 2.5 deg/s of initial uncertainty, take the first tens of
+    seconds to settle (0.2 deg after 20 s, under 0.08 deg from 40 s); without them 0.03 deg."""
     err = fly_tilt(0.2, 0.0, duration_s=60.0)
-    assert np.degrees(np.max(np.abs(err))) < 0.1
+    assert rms_deg(err) < 0.1
+    assert np.degrees(np.max(np.abs(err))) < 0.3
+    assert np.degrees(np.max(np.abs(err[len(err) // 2:]))) < 0.1
 
 
 @pytest.mark.slow
