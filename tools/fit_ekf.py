@@ -22,13 +22,14 @@ F4 0.098 m (0.138); F3 gate: 0 rejections in both, sqrt test ratio max 0.80 / p9
 0.82, p99 0.62).
 
 The EKF's tilt error (ATTITUDE roll/pitch - SIM_STATE's, rms in the sequence window, where the sysid
-flights lean to 30 deg): F2 0.03 / 0.04 deg (SITL 0.06 / 0.05), F3 0.15 / 0.21 (0.19 / 0.30), F4 0.03 / 0.05
+flights lean to 30 deg): F2 0.03 / 0.05 deg (SITL 0.06 / 0.05), F3 0.16 / 0.27 (0.19 / 0.30), F4 0.03 / 0.06
 (0.07 / 0.08). And the point of it, the streetnavd flight f1 (``--no-f1`` skips it): the daemon's own
 VISION_POSITION_ESTIMATE messages from ``f1-shipped/mavlink.tlog.gz`` (at their send times, with the posErr
 their covariance gives) replayed open loop through the fake EKF driven by SIM_STATE's motion (timed like
-the truth below): its tilt error in flight is 0.98 / 0.90 deg rms roll / pitch against SITL's own ATTITUDE
-error of 1.22 / 1.07 deg (-20 / -15 %), correlated with it at 0.89 / 0.87; its position 4.99 m rms above
-90 m (SITL's EKF 5.11 m), innovations 2.15 / 2.19 m rms (SITL 2.16 / 2.20).
+the truth below): its tilt error in flight is 1.32 / 1.27 deg rms roll / pitch against SITL's own ATTITUDE
+error of 1.22 / 1.07 deg (+9 / +19 %), correlated with it at 0.96 / 0.95; its position 5.26 m rms above
+90 m (SITL's EKF 5.11 m), innovations 2.14 / 2.21 m rms (SITL 2.16 / 2.20). (Before the fake learnt the
+x/y gyro bias as EKF3 does, session 21: 0.98 / 0.90 deg, correlated at 0.89 / 0.87; F3 0.15 / 0.21.)
 
 Then (``--no-sim-state`` skips it) the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the daemon's
 received messages with receive times): ATTITUDE is stamped by time_boot_ms; the drift-corrected lower

@@ -20,8 +20,9 @@ Cases (diagnostics only; the daemon never sees truth in a real flight or in ``st
   ``VISO_DELAY_MS`` matched to the measured latency + processing: the best position an EKF gets.
 - ``no_compass_error``: ``truth_tight`` with a perfect AHRS heading (no offset, wander, field).
 - ``perfect_imu``: ``no_compass_error`` with no accelerometer or gyro bias or noise.
-- ``no_gyro_bias``: the default simulation with the x/y gyros' turn-on bias at zero (the fake's
-  EKF, unlike EKF3, has no x/y gyro bias states: docs/evaluation.md, session 20).
+- ``no_gyro_bias``: the default simulation with the x/y gyros' turn-on bias at zero.
+- ``no_bias_states``: the default simulation with an EKF that does not learn the x/y gyro bias (the
+  fake's filter before session 21; EKF3 has the states: docs/arducopter.md 4e).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-CASES = ("flown", "truth_sent", "truth_tight", "no_compass_error", "perfect_imu", "no_gyro_bias")
+CASES = ("flown", "truth_sent", "truth_tight", "no_compass_error", "perfect_imu", "no_gyro_bias", "no_bias_states")
 PERFECT_IMU = {"gyro_bias_std_rad_s": 0.0, "gyro_noise_rad_s_per_sqrt_hz": 0.0, "accel_bias_std_m_s2": 0.0}
 
 
@@ -46,8 +47,8 @@ def _case_settings(case: str) -> dict:
     tight = case in ("truth_tight", "no_compass_error", "perfect_imu")
     return {"truth": truth, "tight": tight,
             "perfect_compass": case in ("no_compass_error", "perfect_imu"),
-            "ekf": PERFECT_IMU if case == "perfect_imu" else
-            ({"gyro_bias_std_rad_s": 0.0} if case == "no_gyro_bias" else {})}
+            "ekf": {"perfect_imu": PERFECT_IMU, "no_gyro_bias": {"gyro_bias_std_rad_s": 0.0},
+                    "no_bias_states": {"learn_xy_gyro_bias": False}}.get(case, {})}
 
 
 def run_case(seed: int, case: str, viso_delay_ms: float | None = None) -> dict:

@@ -89,6 +89,10 @@ class SimOptions:
     terrain_relief_m: float | None = None
     motion_blur: bool = True
     start_align_sigma_deg: float = 1.5
+    #: The fake autopilot refuses to arm this soon after boot, as ArduCopter SITL did (its IMU
+    #: consistency checks: 24.2 s in flight f1, FakeAutopilotConfig.arm_after_boot_s); its EKF sits on
+    #: the start point meanwhile. 0: armable at once (before session 21).
+    arm_after_boot_s: float = 24.2
     #: The camera renders with a model slightly off the calibrated one the navigator is given
     #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
     calibration_error: bool = True
@@ -219,6 +223,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         start_yaw_rad=mission.start_yaw_rad + align_err_rad,
         unix_time_at_start_s=1_700_000_000.0 + opts.seed,
         params=params,
+        arm_after_boot_s=opts.arm_after_boot_s,
     )
     if not opts.wind:
         ap_cfg = dataclasses.replace(ap_cfg, wind=WindConfig())

@@ -157,6 +157,13 @@ class FakeAutopilotConfig:
     #: SIM_STATE / SIMSTATE on the links carry the truth of this long ago, older than the ATTITUDE sent with
     #: them (default: as SITL, see SIM_STATE_DELAY_S). ``truth()`` in-process is always current.
     sim_state_delay_s: float = SIM_STATE_DELAY_S
+    #: ArduCopter refuses to arm this soon after boot (vehicle time 0), with AP_Arming's IMU consistency
+    #: texts: the accelerometers until half of it, the gyros until all of it. SITL f1 (the tlog's
+    #: STATUSTEXT): "Arm: Accels inconsistent" until 12.1 s, "Arm: Gyros inconsistent" until 24.2 s after
+    #: boot, 18.4 s after its EKF began using external navigation. Meanwhile the EKF sits on the ground on
+    #: the start point (learning its tilt and gyro biases). 0 (the default, for quick tests): at once;
+    #: ``streetnavd sim`` sets SITL's (streetnavd.sim.closed_loop.SimOptions.arm_after_boot_s).
+    arm_after_boot_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.physics_dt_s <= 0.02:

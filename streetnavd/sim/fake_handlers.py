@@ -207,6 +207,11 @@ class AutopilotMessageHandlers:
                 failures.append("PreArm: AHRS: EK3 sources require GPS")
         if not self._snapshot().horizontal_valid:
             failures.append("PreArm: Need Position Estimate")
+        settle_s = self.config.arm_after_boot_s
+        if self._t_s < 0.5 * settle_s:
+            failures.append("Arm: Accels inconsistent")
+        elif self._t_s < settle_s:
+            failures.append("Arm: Gyros inconsistent")
         return failures
 
     def _cmd_arm(self, arm: bool, force: bool, belief: Belief) -> MavResult:

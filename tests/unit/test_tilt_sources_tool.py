@@ -25,6 +25,7 @@ def test_the_cases_remove_one_source_after_another():
     assert cs["perfect_imu"]["ekf"] == t.PERFECT_IMU and cs["perfect_imu"]["perfect_compass"]
     assert cs["no_gyro_bias"] == {"truth": False, "tight": False, "perfect_compass": False,
                                   "ekf": {"gyro_bias_std_rad_s": 0.0}}
+    assert cs["no_bias_states"]["ekf"] == {"learn_xy_gyro_bias": False} and not cs["no_bias_states"]["truth"]
 
 
 def test_an_unknown_case_is_refused_at_once():
