@@ -154,6 +154,12 @@ class EkfConfig:
     #: posRetryTimeNoVel_ms / posRetryTimeUseVel_ms: position reset after this long without a passed fix.
     pos_retry_no_vel_s: float = 7.0
     pos_retry_use_vel_s: float = 10.0
+    #: EKF3's constant-position mode (AID_NONE, before the first position): a synthetic measurement of the
+    #: last known position every 200 ms, with 0.5 m noise on the ground and EK3_NOAID_M_NSE (10 m) in the
+    #: air (FuseVelPosNED). It is what levels the tilt and learns the gyro bias before external navigation.
+    const_pos_interval_s: float = 0.2
+    const_pos_noise_ground_m: float = 0.5
+    noaid_m_nse_m: float = 10.0
     #: EK3_VELNE_M_NSE: initial velocity uncertainty (m/s); EK3_POSNE_M_NSE: GPS position noise (m).
     velne_m_nse_m_s: float = 0.3
     posne_m_nse_m: float = 0.5
@@ -461,6 +467,10 @@ class FakeEkf:
         self.origin = None
         self._t_s: float | None = None
         self._have_position = False
+        #: The delayed filter runs (from the first IMU sample: EKF3 starts in constant-position mode).
+        self._running = False
+        self._next_const_pos_s = 0.0
+        self._last_known = (0.0, 0.0)
         self._last_ext_t_s: float | None = None
         self._last_reset_counter: int | None = None
         self._last_ext_meas: tuple[float, float, float] | None = None
@@ -675,6 +685,8 @@ class FakeEkf:
         self._predict_height(dt_s, baro_alt_m, noise[2])
         if not self._yaw_started:
             self._start_yaw(true_yaw_rad if compass_yaw_rad is None else compass_yaw_rad)
+        if not self._running:
+            self._start_filter(t_s)
         if (compass_yaw_rad is not None and self.tuning.yaw_source != EK3_SRC_EXTNAV
                 and t_s >= self._next_compass_s):
             self._next_compass_s = t_s + cfg.compass_interval_s
@@ -724,7 +736,7 @@ class FakeEkf:
         the output attitude (heading and lean)."""
         o = self._out
         o[4] = wrap_angle_rad(o[4] + (gyro_z - self._gyro_bias) * dt_s)
-        if not self._have_position:
+        if not self._running:
             return
         o[5] += dln
         o[6] += dle
@@ -754,7 +766,7 @@ class FakeEkf:
         qb = cfg.gbias_p_nse_rad_s2**2 * cfg.ekf_dt_s * dt
         self._q = (q00 - 2.0 * dt * q01 + dt * dt * q11 + qy, q01 - dt * q11, q11 + qb)
         # Horizontal: the specific force rotated with the filter's attitude (its yaw and its lean).
-        if self._have_position:
+        if self._running:
             x = self._x
             lift = imu.lift_m_s2
             an, ae = body_to_ned_2d(imu.fx_m_s2 - x[6], imu.fy_m_s2 - x[7], self._yaw)
@@ -777,6 +789,8 @@ class FakeEkf:
             self._p = predict_ekf_covariance(self._p, dt, lift, complex(math.cos(self._yaw), math.sin(self._yaw)),
                                              q_vel, q_lean, q_bias, q_gbias)
             self._inhibit_bias_on_ground(imu.on_ground)
+            if not self._have_position and imu.t_s + 1e-9 >= self._next_const_pos_s:
+                self._fuse_constant_position(imu.on_ground)
         while self._pending and self._pending[0].t_s <= imu.t_s + 1e-9:
             self._fuse(self._pending.pop(0), imu.t_s)
         self._correct_output(imu)
@@ -810,7 +824,7 @@ class FakeEkf:
         dyaw = wrap_angle_rad(self._yaw - past[4]) * att_gain
         self._out[4] = wrap_angle_rad(self._out[4] + dyaw)
         corr[4] += dyaw
-        if not self._have_position:
+        if not self._running:
             return
         for i in (5, 6):
             c = (self._x[i - 1] - past[i]) * att_gain
@@ -868,6 +882,17 @@ class FakeEkf:
         k, _, self._p = fuse_ekf_covariance(self._p, 0, r)
         self._apply_gain(k, inn_n, inn_e)
         self.pos_fused += 1
+
+    def _fuse_constant_position(self, on_ground: bool) -> None:
+        """AID_NONE: the synthetic measurement of the last known position (EKF3 SelectVelPosFusion, every
+        ``const_pos_interval_s``), 0.5 m noise on the ground, EK3_NOAID_M_NSE in the air. A vehicle at rest
+        levels the tilt on it and, through the tilt's drift, learns the x/y gyro bias."""
+        cfg = self.config
+        self._next_const_pos_s += cfg.const_pos_interval_s
+        noise_m = cfg.const_pos_noise_ground_m if on_ground else cfg.noaid_m_nse_m
+        inn_n, inn_e = self._last_known[0] - self._x[0], self._last_known[1] - self._x[1]
+        k, _, self._p = fuse_ekf_covariance(self._p, 0, noise_m * noise_m)
+        self._apply_gain(k, inn_n, inn_e)
 
     def _fuse_velocity(self, values: tuple[float, ...], noise_m_s: float, t_h_s: float) -> None:
         cfg = self.config
@@ -929,27 +954,53 @@ class FakeEkf:
 
     # ----------------------------------------------------------------- starting states
 
-    def _init_position(self, t_s: float, meas: tuple[float, float, float], noise_m: float) -> None:
-        """The first position: filter and output start there at rest (EKF3 ResetPosition/ResetVelocity)."""
+    def _start_filter(self, t_s: float) -> None:
+        """EKF3 start (InitialiseFilterBootstrap, CovarianceInit): the tilt levelled on the accelerometer
+        with 0.1 rad uncertainty, the biases at zero with their initial uncertainties, the position at the
+        last known one (0, 0) in constant-position mode."""
         cfg = self.config
-        self._have_position = True
+        self._running = True
         lean_n, lean_e = self._levelled_lean()
-        self._x = [meas[0], meas[1], 0.0, 0.0, lean_n, lean_e, 0.0, 0.0, 0.0, 0.0]
+        self._x = [0.0, 0.0, 0.0, 0.0, lean_n, lean_e, 0.0, 0.0, 0.0, 0.0]
         bias0 = 0.2 * cfg.acc_bias_lim_m_s2
         gbias0 = cfg.gyro_bias_init_std_rad_s if self._learn_gyro_bias else 0.0
-        self._p = _diagonal((noise_m * noise_m, cfg.velne_m_nse_m_s**2, cfg.tilt_init_std_rad**2, bias0 * bias0,
-                             gbias0 * gbias0))
+        self._p = _diagonal((cfg.const_pos_noise_ground_m**2, cfg.velne_m_nse_m_s**2, cfg.tilt_init_std_rad**2,
+                             bias0 * bias0, gbias0 * gbias0))
+        self._last_known = (0.0, 0.0)
+        self._next_const_pos_s = t_s
         self._bias_var_held = None
-        self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
+        self._out[0:4] = [0.0, 0.0, 0.0, 0.0]
         self._out[5:7] = [lean_n, lean_e]
         self._corr[0:4] = [0.0, 0.0, 0.0, 0.0]
         self._corr[5:7] = [0.0, 0.0]
         self._integral = [0.0, 0.0, 0.0, 0.0]
+
+    def _init_position(self, t_s: float, meas: tuple[float, float, float], noise_m: float) -> None:
+        """The first position (AID_NONE to AID_ABSOLUTE): position and velocity reset to it at rest (EKF3
+        ResetPosition/ResetVelocity: their rows and columns of the covariance zeroed, their variances set);
+        the tilt and the biases go on with what the constant-position mode learnt."""
+        cfg = self.config
+        if not self._running:
+            self._start_filter(t_s)
+        self._have_position = True
+        dn, de = meas[0] - self._x[0], meas[1] - self._x[1]
+        self._x[0:4] = [meas[0], meas[1], 0.0, 0.0]
+        p = list(self._p)
+        for i in (0, 1):
+            for j in range(_N):
+                p[_UT[min(i, j)][max(i, j)]] = 0.0
+        p[_UT[0][0]] = complex(noise_m * noise_m, 0.0)
+        p[_UT[1][1]] = complex(cfg.velne_m_nse_m_s**2, 0.0)
+        self._p = tuple(p)
+        self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
+        self._corr[0:4] = [0.0, 0.0, 0.0, 0.0]
+        self._integral = [0.0, 0.0, 0.0, 0.0]
         self._last_pos_pass_t_s = t_s
-        # IMU samples older than the start carry no output state worth comparing against.
+        # The output history moves with the reset (older samples are compared against the new start).
         for imu in self._imu:
-            imu.output = (meas[0], meas[1], 0.0, 0.0, imu.output[4], lean_n, lean_e)
-            imu.corrections = (0.0, 0.0, 0.0, 0.0, imu.corrections[4], 0.0, 0.0)
+            o, c = imu.output, imu.corrections
+            imu.output = (o[0] + dn, o[1] + de, 0.0, 0.0, *o[4:])
+            imu.corrections = (0.0, 0.0, 0.0, 0.0, *c[4:])
         self._pending = [m for m in self._pending if m.kind in ("yaw", "compass")]
 
     def _levelled_lean(self) -> tuple[float, float]:
@@ -1059,8 +1110,8 @@ class FakeEkf:
 
     def lean_rad(self) -> tuple[float, float]:
         """The reported attitude's tilt error (output predictor): how far its up axis leans towards north /
-        east of the true one. Before the first position: the levelled attitude's."""
-        if not self._have_position:
+        east of the true one. Before the first IMU sample: the levelled attitude's."""
+        if not self._running:
             return self._levelled_lean()
         return self._out[5], self._out[6]
 

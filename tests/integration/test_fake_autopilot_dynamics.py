@@ -304,7 +304,10 @@ def test_a_small_jump_without_reset_is_fused_gradually(lockstep):
 def test_a_large_jump_without_reset_is_refused_by_the_gate_then_taken_after_the_retry_time(lockstep):
     offset, reset = [0.0], [0]
     each = lockstep.ready_to_fly(_hover_with_estimates(lockstep, offset, reset))
-    lockstep.run(2.0, each)
+    # On the ground as long as ArduCopter SITL takes to arm (f1: 18 s of external navigation): its EKF3 has
+    # learnt the x/y gyro bias by then (2.6 -> 0.04 deg/s). A filter 3 s old is still so unsure of its tilt
+    # that its position uncertainty grows past the 20 m within 3 s of refused samples, and it takes the jump.
+    lockstep.run(20.0, each)
     before = lockstep.ap.knowledge().position_ned_m
     offset[0] = 20.0
     lockstep.run(6.5, each)

@@ -16,6 +16,10 @@ ORIGIN = GeoOrigin(56.469, 84.948, 120.0)
 EXACT = EkfConfig(velocity_error_std_m_s=0.0, dead_reckoning_walk_m_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0,
                   gyro_noise_rad_s_per_sqrt_hz=0.0, gyro_bias_std_rad_s=0.0)
 DT = 0.005
+#: How long the filters below sit still with a steady position before the test: ArduCopter SITL's EKF3 learns
+#: its x/y gyro bias from 2.6 to 0.06 deg/s in the first 15 s of external navigation on the ground (flight f1's
+#: XKV1; it arms after 18 s of it), the fake's in 14 s; a filter 2 s old still explains a step as tilt.
+ALIGN_S = 20.0
 
 
 def _fly(ekf: FakeEkf, t0_s: float, t1_s: float, meas=None, reset_counter: int = 0, viso_type: int = 3,
@@ -79,7 +83,7 @@ def test_a_small_step_in_the_input_is_followed_smoothly():
     ekf = FakeEkf(EXACT, np.random.default_rng(0))
     ekf.set_origin(ORIGIN)
     ekf.fuse_external(0.0, (0.0, 0.0, 0.0), 0, 3)
-    t = _fly(ekf, 0.0, 2.0, (0.0, 0.0, 0.0))
+    t = _fly(ekf, 0.0, ALIGN_S, (0.0, 0.0, 0.0))
     t = _fly(ekf, t, t + 0.2, (0.5, 0.0, 0.0))
     assert 0.0 < _snap(ekf, t).north_m < 0.4
     t = _fly(ekf, t, t + 1.8, (0.5, 0.0, 0.0))
@@ -94,7 +98,7 @@ def test_reset_counter_absorbed_with_viso_type_3_and_jumps_with_1():
         ekf = FakeEkf(EXACT, np.random.default_rng(0))
         ekf.set_origin(ORIGIN)
         ekf.fuse_external(0.0, (5.0, 0.0, 0.0), 7, viso_type)
-        t = _fly(ekf, 0.0, 2.0, (5.0, 0.0, 0.0), 7, viso_type)
+        t = _fly(ekf, 0.0, ALIGN_S, (5.0, 0.0, 0.0), 7, viso_type)
         result = ekf.fuse_external(t, (15.0, 0.0, 0.0), 8, viso_type)  # restart, 10 m off
         assert result == ("reset_absorbed" if viso_type == 3 else "reset_jump")
         # The reset reaches the filter at its fusion horizon (VISO_TYPE 1: the position jumps, unsmoothed).
