@@ -56,6 +56,7 @@ from streetnavd.onboard.camera.health import FrameHealth, FrameHealthConfig, Fra
 from streetnavd.onboard.camera.sources import Frame
 from streetnavd.onboard.estimate_delay import EstimateDelayCheck
 from streetnavd.onboard.hold_target import position_target_ned
+from streetnavd.onboard.tilt_coupling import TiltCouplingConfig, tilt_coupled_floor_m
 from streetnavd.onboard.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
 log = get_logger("streetnavd.onboard.daemon")
@@ -110,6 +111,9 @@ class CoreSettings:
     #: While a hold goes out as a position target (streetnavd.onboard.hold_target), the least
     #: position error the EKF is told (None: mavlink.estimate_error_floor_m).
     hold_error_floor_m: float | None = None
+    #: The floor raised to what the estimate's share in the EKF's own tilt error is worth
+    #: (streetnavd.onboard.tilt_coupling): height x tilt error x sqrt(correlation time x rate).
+    tilt_coupling: TiltCouplingConfig = field(default_factory=TiltCouplingConfig)
     #: Measure the latency from the images (streetnavd.core.time_offset) and use it once trusted.
     estimate_camera_latency: bool = True
     #: The navigator waits for that (when it would start: climbing past vo_start_alt_m, or the
@@ -191,6 +195,10 @@ class DaemonCore:
         self._setpoint: Setpoint | None = None
         self._setpoint_estimate: tuple[float, float, float] | None = None  # (north, east, t_s) it came with
         self._holding_by_position = False  # the last setpoint sent was a position target
+        self._estimate_rate_hz: float | None = None  # the rate estimates go out at (smoothed)
+        self._last_estimate_t_s: float | None = None
+        #: The tilt-coupled floor (m) of the last estimate sent (streetnavd.onboard.tilt_coupling).
+        self.last_tilt_floor_m = 0.0
         self._last_setpoint_s: float | None = None
         self._origin_sent_s: float | None = None
         self._streams_requested = False
@@ -762,12 +770,29 @@ class DaemonCore:
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,
                                 velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0),
-                                error_floor_m=self.s.hold_error_floor_m if self._holding_by_position else None)
+                                error_floor_m=self._estimate_floor_m(result, t_exp))
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint
         self._setpoint_estimate = (result.north_m, result.east_m, result.t_s)
         if self.flight_log is not None:
             self.flight_log.write(result, frame_ms, truth_ned)
+
+    def _estimate_floor_m(self, result: NavResult, t_exp_s: float) -> float:
+        """The least error this estimate is sent with: the configured floor (the hold's while holding by
+        position target), raised to the tilt-coupled floor at the height and rate the estimates go at."""
+        if self._last_estimate_t_s is not None and t_exp_s > self._last_estimate_t_s:
+            rate = 1.0 / (t_exp_s - self._last_estimate_t_s)
+            self._estimate_rate_hz = rate if self._estimate_rate_hz is None else (
+                self._estimate_rate_hz + 0.1 * (rate - self._estimate_rate_hz))
+        self._last_estimate_t_s = t_exp_s
+        base = float(getattr(self.link, "estimate_error_floor_m", 0.0))
+        if self._holding_by_position and self.s.hold_error_floor_m is not None:
+            base = self.s.hold_error_floor_m
+        height = result.height_above_ground_m
+        if not math.isfinite(height):
+            height = -result.down_m
+        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling)
+        return max(base, self.last_tilt_floor_m)
 
     def _send_static_estimate(self, now_s: float) -> None:
         """Before the navigator runs (on the ground, climbing) the position is the known start point.
