@@ -83,6 +83,10 @@ class MavlinkConfig:
     estimate_error_floor_m: float = 4.0
     #: While a hold over a point goes out as a position target: that floor instead (None: the same).
     hold_error_floor_m: float | None = None
+    #: The floor raised to the estimate's share in the EKF's tilt error (streetnavd.onboard.tilt_coupling):
+    #: height x tilt_error_deg x sqrt(tilt_error_correlation_s x estimate rate); 0 s turns it off.
+    tilt_error_deg: float = 0.5
+    tilt_error_correlation_s: float = 10.0
     signing: SigningConfig = field(default_factory=SigningConfig)
 
 
@@ -182,7 +186,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
         m = chk.mapping(top["mavlink"], "mavlink", set(), {"url", "system_id", "component_id", "estimate",
                                                             "setpoint_rate_hz", "heartbeat_timeout_s", "signing",
                                                             "yaw_source", "estimate_error_floor_m",
-                                                            "hold_error_floor_m"})
+                                                            "hold_error_floor_m", "tilt_error_deg",
+                                                            "tilt_error_correlation_s"})
         if m is not None:
             vals: dict[str, Any] = {}
             if "url" in m and (u := chk.string(m["url"], "mavlink.url")) is not None:
@@ -209,6 +214,9 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                                                                             "mavlink.hold_error_floor_m",
                                                                             minimum=0.0, maximum=100.0)) is not None:
                 vals["hold_error_floor_m"] = v
+            for key, hi in (("tilt_error_deg", 10.0), ("tilt_error_correlation_s", 600.0)):
+                if key in m and (v := chk.number(m[key], f"mavlink.{key}", minimum=0.0, maximum=hi)) is not None:
+                    vals[key] = v
             if "yaw_source" in m and (y := chk.string(m["yaw_source"], "mavlink.yaw_source",
                                                       choices=YAW_SOURCE_CHOICES)):
                 vals["yaw_source"] = y

@@ -167,6 +167,7 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
     from streetnavd.log import configure_logging, get_logger
     from streetnavd.mission import load_mission
     from streetnavd.onboard.daemon import CoreSettings, DaemonCore, run_daemon, safety_settings
+    from streetnavd.onboard.tilt_coupling import TiltCouplingConfig
     from streetnavd.onboard.vehicle_link import VehicleLink
 
     cfg = load_config(args.config)
@@ -202,6 +203,8 @@ def _run(args: argparse.Namespace, notifier, health_file: Path | None) -> int:
                                 camera_latency_s=cfg.camera.latency_ms / 1000.0,
                                 estimate_camera_latency=cfg.camera.estimate_latency,
                                 hold_error_floor_m=cfg.mavlink.hold_error_floor_m,
+                                tilt_coupling=TiltCouplingConfig(cfg.mavlink.tilt_error_deg,
+                                                                 cfg.mavlink.tilt_error_correlation_s),
                                 **safety_settings(cfg.safety))
         core = DaemonCore(mission, Navigator(mission, camera, nav_config_of(cfg)), link, settings,
                           services.flight_log)

@@ -134,6 +134,15 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--hold-error-floor-m", type=bounded_float(0.0, 100.0), default=None,
                    help="while holding by position target, the least position error the EKF is told "
                         "(mavlink.hold_error_floor_m; default: the estimate's floor)")
+    g.add_argument("--tilt-error-deg", type=bounded_float(0.0, 10.0), default=None,
+                   help="the autopilot EKF's tilt error the estimates share (mavlink.tilt_error_deg; default 0.5): "
+                        "the EKF is told at least height x it x sqrt(correlation x rate)")
+    g.add_argument("--tilt-error-correlation-s", type=bounded_float(0.0, 600.0), default=None,
+                   help="how long that error lasts (mavlink.tilt_error_correlation_s; default 10; 0: the fixed "
+                        "floor alone, as before session 22)")
+    g.add_argument("--ekf-without-gyro-bias", action="store_true",
+                   help="the fake autopilot's EKF without EKF3's x/y gyro bias states (the stand-in before "
+                        "session 21, for comparison; docs/arducopter.md 4e)")
     g.add_argument("--lens-distortion", dest="lens_distortion", action="store_true", default=True,
                    help="a distorting lens (barrel, k1 -0.1..-0.3 drawn per seed): the navigator is given its "
                         "calibration and undoes it (the default)")
@@ -171,9 +180,11 @@ def vehicle_options(args: argparse.Namespace) -> dict:
     if args.no_latency_estimation:
         core["estimate_camera_latency"] = False
     floor = args.estimate_error_floor_m
+    tilt_corr = args.tilt_error_correlation_s
     if args.legacy:
         core["climb_drift_m_s"] = 0.0
         floor = 0.0 if floor is None else floor
+        tilt_corr = 0.0 if tilt_corr is None else tilt_corr
     from streetnavd.sim.closed_loop import LEGACY_GUIDANCE
 
     return {"dynamics": args.dynamics, "guidance_overrides": dict(LEGACY_GUIDANCE) if args.legacy else {},
@@ -184,6 +195,8 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "estimate_error_floor_m": floor, "hold_trim": not (args.no_hold_trim or args.legacy),
             "hold": "velocity" if args.legacy else args.hold, "hold_error_floor_m": args.hold_error_floor_m,
             "match_viso_delay": args.match_viso_delay,
+            "ekf_learn_gyro_bias": not args.ekf_without_gyro_bias,
+            "tilt_error_deg": args.tilt_error_deg, "tilt_error_correlation_s": tilt_corr,
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
             "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,

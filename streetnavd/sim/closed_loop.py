@@ -29,6 +29,7 @@ from streetnavd.logs.flightlog import FlightLog
 from streetnavd.logs.recording import RecordingWriter, TelemetrySample
 from streetnavd.onboard.camera.sources import SimCameraSource
 from streetnavd.onboard.daemon import PHASE_COMPLETE, CoreSettings, DaemonCore
+from streetnavd.onboard.tilt_coupling import TiltCouplingConfig
 from streetnavd.onboard.vehicle_link import VehicleLink
 from streetnavd.sim.fake_autopilot import FakeAutopilot, FakeAutopilotConfig
 from streetnavd.sim.fake_clock import ManualClock
@@ -93,6 +94,9 @@ class SimOptions:
     #: consistency checks: 24.2 s in flight f1, FakeAutopilotConfig.arm_after_boot_s); its EKF sits on
     #: the start point meanwhile. 0: armable at once (before session 21).
     arm_after_boot_s: float = 24.2
+    #: The fake EKF learns the x/y gyro bias as EKF3 does (EkfConfig.learn_xy_gyro_bias). False: the
+    #: stand-in before session 21 (``sim --ekf-without-gyro-bias``), for comparison.
+    ekf_learn_gyro_bias: bool = True
     #: The camera renders with a model slightly off the calibrated one the navigator is given
     #: (streetnavd.sim.lens: focal length, principal point). False: the navigator's model is exact.
     calibration_error: bool = True
@@ -157,6 +161,9 @@ class SimOptions:
     hold: str = "velocity"
     #: While holding by position target, the least position error the EKF is told (None: the floor).
     hold_error_floor_m: float | None = None
+    #: The daemon's tilt-coupled error floor (streetnavd.onboard.tilt_coupling; None: its default).
+    tilt_error_deg: float | None = None
+    tilt_error_correlation_s: float | None = None
 
 
 @dataclass
@@ -227,6 +234,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     )
     if not opts.wind:
         ap_cfg = dataclasses.replace(ap_cfg, wind=WindConfig())
+    if not opts.ekf_learn_gyro_bias:
+        ap_cfg = dataclasses.replace(ap_cfg, ekf=dataclasses.replace(ap_cfg.ekf, learn_xy_gyro_bias=False))
     vehicle = dataclasses.replace(ap_cfg.vehicle, dynamics=opts.dynamics)
     if opts.vibration_deg is not None:
         vehicle = dataclasses.replace(vehicle, vibration_peak_rad=math.radians(opts.vibration_deg))
@@ -268,9 +277,12 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
 
         cam = FaultyCameraSource(cam, opts.camera_faults, seed=opts.seed)
     flight_log = FlightLog(opts.log_dir / "track.csv") if opts.log_dir is not None else None
+    tilt = {k: v for k, v in (("tilt_error_deg", opts.tilt_error_deg),
+                              ("tilt_error_correlation_s", opts.tilt_error_correlation_s)) if v is not None}
     settings = CoreSettings(auto_takeoff=True, takeoff_alt_m=mission.altitude_m,
                             on_complete=mission.guidance.on_complete,
-                            hold_error_floor_m=opts.hold_error_floor_m, **opts.core_overrides)
+                            hold_error_floor_m=opts.hold_error_floor_m,
+                            **({"tilt_coupling": TiltCouplingConfig(**tilt)} if tilt else {}), **opts.core_overrides)
     core = DaemonCore(mission, nav, link, settings, flight_log)
     ev = Evaluator([(w.north_m, w.east_m) for w in mission.waypoints if w.landmark is not None],
                    mission.guidance.thr1_m)
@@ -286,6 +298,7 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     hover_est_d: list[float] = []  # ... the estimate's distance (what the hold steers)
     hover_arrived_d: list[float] = []  # ... true distance once the estimate has first been within thr2
     tilt_deg: list[float] = []  # the true tilt at each navigated mission frame's exposure
+    tilt_floor_m: list[float] = []  # the tilt-coupled error floor of each mission estimate sent
     n_ticks = round(opts.max_time_s / opts.tick_s)
     try:
         for k in range(n_ticks):
@@ -322,6 +335,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                 if r is not None:
                     if mission_start_t is None and r.flying:
                         mission_start_t = t
+                    if r.flying and link.last_estimate_sent is not None:
+                        tilt_floor_m.append(core.last_tilt_floor_m)
                     if r.flying:
                         tilt_deg.append(math.degrees(math.acos(min(1.0, math.cos(pose_exp.roll_rad)
                                                                    * math.cos(pose_exp.pitch_rad)))))
@@ -428,11 +443,18 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
                                         "arrived_max_distance_m": round(float(np.max(hover_arrived_d)), 3)
                                         if hover_arrived_d else None},
         dynamics=opts.dynamics,
+        ekf_learn_gyro_bias=opts.ekf_learn_gyro_bias,
         map_gap=scenario.map_gap,
         compass_bias_deg=opts.compass_bias_deg,
         **_terrain_report(scenario, opts, terrain),
         estimate_message=opts.estimate_message,
         estimate_error_floor_m=link.estimate_error_floor_m,
+        # The floor raised to the estimates' share in the EKF's tilt error (streetnavd.onboard.tilt_coupling).
+        tilt_coupling={"tilt_error_deg": settings.tilt_coupling.tilt_error_deg,
+                       "tilt_error_correlation_s": settings.tilt_coupling.tilt_error_correlation_s,
+                       "floor_m": None if not tilt_floor_m else {
+                           "p50": round(float(np.percentile(tilt_floor_m, 50)), 2),
+                           "max": round(float(np.max(tilt_floor_m)), 2)}},
         # The camera's true tilt over the mission's frames: what the navigator was right at.
         tilt_deg=None if not tilt_deg else {"p50": round(float(np.percentile(tilt_deg, 50)), 2),
                                             "p95": round(float(np.percentile(tilt_deg, 95)), 2),

@@ -22,9 +22,9 @@ def test_a_compass_15_deg_off_in_flight_is_found_from_the_kerbs_before_the_first
     # The tilt error was 2.01 m rms before the guidance limited the acceleration by the learnt
     # heading error (GuidanceParams.heading_error_tilt_budget_m: 0.5 m/s^2 here, not 1.5).
     scenario = build_scenario("paper", 1, map_gap="season")
-    res = run_simulation(scenario, SimOptions(seed=1, compass_bias_deg=15.0, max_time_s=75.0))
+    res = run_simulation(scenario, SimOptions(seed=1, compass_bias_deg=15.0, max_time_s=96.0))
     r = res.report
-    assert r["waypoints_passed"]  # wp1 passed within the 75 s
+    assert r["waypoints_passed"]  # wp1 passed within the 96 s (75 s before the 24.2 s wait to arm)
     assert r["navigation"]["heading_search_frames"] > 0
     assert r["heading_error_deg"]["max"] < 2.0
     assert r["heading_error_deg"]["final"] < 1.0

@@ -21,14 +21,15 @@ from streetnavd.sim.closed_loop import SimOptions, run_simulation
 pytestmark = pytest.mark.slow
 
 #: Mid-leg wp1 -> wp2 on the fitted ArduCopter dynamics (seed 0), 6 s: from 7-8 m/s the stop takes
-#: 1 s (VO lost) + the 3 m/s^2 ramp + the vehicle's lag, so a 4 s fog ended before the hold.
-FOG_S = (62.0, 68.0)
+#: 1 s (VO lost) + the 3 m/s^2 ramp + the vehicle's lag, so a 4 s fog ended before the hold. Since the
+#: fake autopilot arms 24.2 s after boot as ArduCopter SITL does (it armed at 3 s before), 21.2 s later.
+FOG_S = (83.2, 89.2)
 
 
 @pytest.fixture(scope="module")
 def foggy(paper, tmp_path_factory):
     out = tmp_path_factory.mktemp("fog")
-    res = run_simulation(paper, SimOptions(seed=0, max_time_s=85.0, log_dir=out,
+    res = run_simulation(paper, SimOptions(seed=0, max_time_s=106.0, log_dir=out,
                                            camera_faults=(CameraFault("fog", *FOG_S),)))
     with open(out / "track.diagnostics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))

@@ -46,7 +46,7 @@ def test_documented_defaults_are_the_defaults():
     assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
                                     "heartbeat_timeout_s", "yaw_source", "estimate_error_floor_m", "hold_error_floor_m",
-                                    "signing"}
+                                    "tilt_error_deg", "tilt_error_correlation_s", "signing"}
     assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed", "latency_ms",
                                    "estimate_latency", "rolling_shutter_ms"}
     assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete", "hold"}
@@ -101,6 +101,12 @@ def test_the_hold_keys_reach_the_navigator_and_the_daemon(tmp_path):
     cfg = load_config(cfg_file)
     assert cfg.mavlink.hold_error_floor_m == 9.0 and nav_config_of(cfg).hold_by_position
     assert not nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
+    cfg_file.write_text("mavlink: {tilt_error_deg: 0.3, tilt_error_correlation_s: 0}\n")
+    assert (load_config(cfg_file).mavlink.tilt_error_deg, load_config(cfg_file).mavlink.tilt_error_correlation_s) == (
+        0.3, 0.0)
+    cfg_file.write_text("mavlink: {tilt_error_deg: -1}\n")
+    with pytest.raises(ValidationError, match=r"mavlink\.tilt_error_deg"):
+        load_config(cfg_file)
     cfg_file.write_text("flight: {hold: loiter}\n")
     with pytest.raises(ValidationError, match=r"flight\.hold"):
         load_config(cfg_file)
