@@ -29,7 +29,11 @@ their covariance gives) replayed open loop through the fake EKF driven by SIM_ST
 the truth below): its tilt error in flight is 1.32 / 1.27 deg rms roll / pitch against SITL's own ATTITUDE
 error of 1.22 / 1.07 deg (+9 / +19 %), correlated with it at 0.96 / 0.95; its position 5.26 m rms above
 90 m (SITL's EKF 5.11 m), innovations 2.14 / 2.21 m rms (SITL 2.16 / 2.20). (Before the fake learnt the
-x/y gyro bias as EKF3 does, session 21: 0.98 / 0.90 deg, correlated at 0.89 / 0.87; F3 0.15 / 0.21.)
+x/y gyro bias as EKF3 does, session 21: 0.98 / 0.90 deg, correlated at 0.89 / 0.87; F3 0.15 / 0.21.) Its ground
+alignment beside SITL's (dataflash XKV1: gyro bias and tilt variances), 0.2 / 4 / 9 / 14 / 18 s after
+external navigation starts and in flight: x/y gyro bias sd 2.50 / 1.35 / 0.17 / 0.06 / 0.04, flight 0.033
+deg/s (SITL 2.47 / 1.43 / 0.23 / 0.07 / 0.04, flight 0.035); tilt sd 5.7 / 3.5 / 0.85 / 0.40 / 0.32, flight 0.30
+deg (SITL 3.4 / 3.3 / 1.0 / 0.44 / 0.33, flight 0.31). SITL arms 18.4 s after external navigation starts.
 
 Then (``--no-sim-state`` skips it) the streetnavd flight ``f1-shipped/mavlink.tlog.gz`` (the daemon's
 received messages with receive times): ATTITUDE is stamped by time_boot_ms; the drift-corrected lower
@@ -179,7 +183,7 @@ IN_AIR_M = 0.5
 
 def run_ekf(config: EkfConfig, tuning: EkfTuning, truth_t_s: np.ndarray, pos_ned_m: np.ndarray,
             vel_ned_m_s: np.ndarray, yaw_rad: np.ndarray, pitch_rad: np.ndarray, messages: list[tuple],
-            seed: int = 0) -> Replay:
+            seed: int = 0, on_step=None) -> Replay:
     """The fake EKF driven by a true motion (200 Hz accelerometer and gyro from the truth's velocity and yaw,
     no feedback into the motion; on the ground below IN_AIR_M) and fed ``messages``: (receive time,
     (x, y, z), reset_counter, VISO_TYPE, posErr or None, yaw or None, velocity NED or None), sorted by time."""
@@ -206,6 +210,8 @@ def run_ekf(config: EkfConfig, tuning: EkfTuning, truth_t_s: np.ndarray, pos_ned
             if vel_m is not None and tuning.velxy_source == EK3_SRC_EXTNAV:
                 ekf.fuse_external_velocity(float(t), vel_m)
             j += 1
+        if on_step is not None:
+            on_step(float(t), ekf)
         out_p.append(ekf.position_ned_m())
         vn, ve, _ = ekf.velocity_ned_m_s()
         out_v.append((vn, ve))
@@ -482,6 +488,7 @@ def load_tlog_flight(tlog_gz: Path, origin: tuple[float, float, float] = (56.469
                             msg.alt, msg.vn, msg.ve, msg.vd))
             else:
                 lpn.append((msg.time_boot_ms / 1000.0, msg.x, msg.y))
+        m.close()
     a, s = np.array(att), np.array(sim)
     mapping = least_delayed_mapping(a[:, 1], a[:, 0])
     batch = np.searchsorted(a[:, 0], s[:, 0], side="right") - 1
@@ -504,6 +511,90 @@ def load_tlog_flight(tlog_gz: Path, origin: tuple[float, float, float] = (56.469
         ekf_pos_m=lp[:, 1:3],
         messages=sorted(vpe, key=lambda x: x[0]),
     )
+
+
+#: Seconds after external navigation starts at which the ground alignment is compared (f1 arms at +18.4 s).
+ALIGNMENT_AT_S = (0.2, 4.0, 9.0, 14.0, 18.0)
+
+
+def sitl_alignment(dataflash_gz: Path) -> dict[str, list[float]] | None:
+    """SITL f1's EKF3 (lane 0) on the ground and in flight: the x/y gyro bias sd (deg/s, XKV1 V10 is the
+    delta-angle bias variance per EKF step of 12 ms) and the tilt sd (deg, twice the quaternion sd of V01)
+    at ALIGNMENT_AT_S after "is using external nav data", and their medians from 30 s after arming on."""
+    from pymavlink import mavutil
+
+    if not dataflash_gz.is_file():
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "f.BIN"
+        with gzip.open(dataflash_gz, "rb") as fin, open(path, "wb") as fout:
+            shutil.copyfileobj(fin, fout)
+        m = mavutil.mavlink_connection(str(path))
+        t_ext = t_arm = None
+        rows = []
+        while True:
+            msg = m.recv_match(type=["XKV1", "MSG", "ARM"])
+            if msg is None:
+                break
+            d = msg.to_dict()
+            t = d["TimeUS"] / 1e6
+            if msg.get_type() == "MSG":
+                if t_ext is None and "IMU0 is using external nav" in d["Message"]:
+                    t_ext = t
+            elif msg.get_type() == "ARM":
+                if t_arm is None and d["ArmState"]:
+                    t_arm = t
+            elif d["C"] == 0:
+                rows.append((t, math.degrees(math.sqrt(d["V10"]) / 0.012), math.degrees(2 * math.sqrt(d["V01"]))))
+        m.close()
+    if t_ext is None or t_arm is None or not rows:
+        return None
+    a = np.array(rows)
+    at = [float(np.interp(t_ext + dt, a[:, 0], a[:, k])) for k in (1, 2) for dt in ALIGNMENT_AT_S]
+    fly = a[:, 0] > t_arm + 30.0
+    n = len(ALIGNMENT_AT_S)
+    return {"gyro_bias_sd": at[:n], "tilt_sd": at[n:], "flight": [float(np.median(a[fly, 1])),
+                                                                  float(np.median(a[fly, 2]))],
+            "arm_after_ext_s": t_arm - t_ext}
+
+
+def fake_alignment(fl: TlogFlight, config: EkfConfig) -> dict[str, list[float]]:
+    """The same figures for the fake EKF on the f1 replay (time from its first external position)."""
+    from streetnavd.sim.autopilot_ekf import _UT
+
+    samples: list[tuple[float, float, float]] = []
+
+    def probe(t: float, ekf: FakeEkf) -> None:
+        if ekf._have_position:
+            p = ekf._p
+            samples.append((t, math.degrees(math.sqrt(p[_UT[4][4]].real)), math.degrees(math.sqrt(p[_UT[2][2]].real))))
+
+    run_ekf(config, F1_TUNING, fl.t_s, fl.pos_ned_m, fl.vel_ned_m_s, fl.yaw_rad, fl.pitch_rad, fl.messages,
+            on_step=probe)
+    a = np.array(samples)
+    t0 = a[0, 0]
+    at = [float(np.interp(t0 + dt, a[:, 0], a[:, k])) for k in (1, 2) for dt in ALIGNMENT_AT_S]
+    h = -np.interp(a[:, 0], fl.t_s, fl.pos_ned_m[:, 2])
+    fly = h > 90.0
+    n = len(ALIGNMENT_AT_S)
+    return {"gyro_bias_sd": at[:n], "tilt_sd": at[n:], "flight": [float(np.median(a[fly, 1])),
+                                                                  float(np.median(a[fly, 2]))]}
+
+
+def print_f1_alignment(root: Path, fl: TlogFlight) -> None:
+    sitl = sitl_alignment(root / "f1-shipped" / "dataflash.BIN.gz")
+    fake = fake_alignment(fl, EkfConfig())
+    times = " / ".join(f"+{t:g}" for t in ALIGNMENT_AT_S)
+    print(f"  ground alignment, s after external navigation starts ({times}) and in flight (median):")
+    for key, label in (("gyro_bias_sd", "x/y gyro bias sd (deg/s)"), ("tilt_sd", "tilt sd (deg)")):
+        f = " / ".join(f"{v:.3f}" for v in fake[key])
+        line = f"    {label}: fake {f}; flight {fake['flight'][0 if key == 'gyro_bias_sd' else 1]:.3f}"
+        if sitl is not None:
+            s = " / ".join(f"{v:.3f}" for v in sitl[key])
+            line += f"  | SITL (XKV1) {s}; flight {sitl['flight'][0 if key == 'gyro_bias_sd' else 1]:.3f}"
+        print(line)
+    if sitl is not None:
+        print(f"    SITL armed {sitl['arm_after_ext_s']:.1f} s after external navigation started")
 
 
 def f1_replay(fl: TlogFlight, config: EkfConfig, tuning: EkfTuning = F1_TUNING) -> dict[str, float]:
@@ -549,6 +640,7 @@ def print_f1_replay(root: Path, configs: list[tuple[str, EkfConfig]]) -> None:
         print(f"    EKF position rms above 90 m: fake {o['fake_pos_rms_m']:.2f} m, SITL {o['sitl_pos_rms_m']:.2f} m; "
               f"fake innovations rms N/E {o['fake_innovation_rms_n_m']:.2f} / {o['fake_innovation_rms_e_m']:.2f} m "
               f"(SITL 2.16 / 2.20); rejected {o['rejected']} of {o['rejected'] + o['fused']}")
+    print_f1_alignment(root, fl)
 
 
 # ============================================================== main

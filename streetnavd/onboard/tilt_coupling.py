@@ -10,8 +10,10 @@ the vehicle wanders by metres in a hover and flies loops at lower floors (docs/a
 What the samples share is that tilt error: about ``h * sigma_tilt`` with the correlation time ``tau`` of
 the EKF's tilt error. ``n = tau * f`` samples carrying one error are worth one sample, so the honest noise
 of each (the usual inflation for correlated measurement noise fused as white) is
-``h * sigma_tilt * sqrt(tau * f)``. At 100 m with EKF3's in-flight tilt uncertainty (0.46-0.52 deg in
-ArduCopter SITL's XKV1, flight f1), a 10 s correlation and 20 Hz that is about 12 m, at 30 m about 4 m.
+``h * sigma_tilt * sqrt(tau * f)``. With 0.5 deg, a 10 s correlation and 20 Hz that is about 12 m at
+100 m, 4 m at 30 m. 0.5 deg lies between what EKF3 believes of its tilt in flight (0.31 deg, the median
+sd of ArduCopter SITL's XKV1 in flight f1, 0.46-0.52 in its first minute; ``tools/fit_ekf.py``) and what
+it was (ATTITUDE - truth 1.22 / 1.07 deg rms on f1, with the daemon of then); the fake EKF's is 0.3-1 deg.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class TiltCouplingConfig:
-    #: The autopilot EKF's roll/pitch error, one sigma (deg): EKF3's own in flight, SITL f1 XKV1.
+    #: The autopilot EKF's roll/pitch error, one sigma (deg): between EKF3's own belief in flight (0.31)
+    #: and its error on SITL f1 (1.1-1.2).
     tilt_error_deg: float = 0.5
     #: How long that error stays the same (s): the EKF tilt error of the closed-loop flights changes over
     #: 5-15 s (docs/arducopter.md 4f). 0 turns the term off (the fixed floor alone).
