@@ -62,10 +62,17 @@ ArduPilot names (MAVLINK.md "Position estimate to the autopilot"):
 - External navigation is *healthy* while a message arrived within ``ext_nav_timeout_s`` (300 ms);
   without it the position dead-reckons on the IMU and is declared lost after ``dead_reckoning_limit_s``.
 
+- **Constant-position mode** (EKF3's AID_NONE): from the first IMU sample until the first position, a
+  synthetic measurement of the last known position every 200 ms (0.5 m on the ground, EK3_NOAID_M_NSE in
+  the air) levels the tilt and starts learning the gyro bias; the first position then resets position
+  and velocity only.
+
 Checked against ArduCopter SITL (tools/fit_ekf.py): position rms, velocity lag and gate on the sysid flights
-as before; the tilt error with a perfect external position (sysid F2 / F4, 30 deg manoeuvres) 0.03 / 0.04
-and 0.03 / 0.05 deg rms roll / pitch (SITL 0.06 / 0.05, 0.07 / 0.08); and with the daemon's own estimates of
-flight f1 replayed open loop 0.98 / 0.90 deg against SITL's 1.22 / 1.07, correlated with SITL's at 0.9.
+as before; the tilt error with a perfect external position (sysid F2 / F4, 30 deg manoeuvres) 0.03 / 0.05
+and 0.03 / 0.06 deg rms roll / pitch (SITL 0.06 / 0.05, 0.07 / 0.08); with the daemon's own estimates of
+flight f1 replayed open loop 1.32 / 1.27 deg against SITL's 1.22 / 1.07, correlated with SITL's at 0.96 /
+0.95; the gyro bias learnt on the ground as SITL's EKF3 learnt it (sd 2.50 / 1.35 / 0.17 / 0.06 / 0.04 deg/s
+at 0.2 / 4 / 9 / 14 / 18 s after external navigation starts, SITL's XKV1 2.47 / 1.43 / 0.23 / 0.07 / 0.04).
 
 Pure: the truth the IMU model needs (acceleration, yaw, gyro, true vertical velocity), the barometer and
 the AHRS heading are passed in (the true pitch and yaw also to express the lean as roll/pitch errors);
