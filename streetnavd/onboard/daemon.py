@@ -791,7 +791,8 @@ class DaemonCore:
         height = result.height_above_ground_m
         if not math.isfinite(height):
             height = -result.down_m
-        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling)
+        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling,
+                                                      hovering=bool(result.mission_complete))
         return max(base, self.last_tilt_floor_m)
 
     def _send_static_estimate(self, now_s: float) -> None:
