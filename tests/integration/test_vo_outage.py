@@ -75,10 +75,10 @@ def test_the_vehicle_holds_during_the_outage_and_flies_on_after(foggy):
     assert np.median(speed[after]) > 3.0  # VO back: the mission goes on
 
 
-@pytest.mark.xfail(strict=True, reason="issue 16 regression, open: on the fitted EKF3 stand-in, told at least 4 m "
-                   "of position error, the autopilot's velocity drifts by about 1.2 m/s in the hold (old fake: "
-                   "under 0.8 m/s) and the estimate's error grows by 4.3 m over the 6 s outage (old fake: 1.27 m "
-                   "in all)")
+@pytest.mark.xfail(strict=True, reason="issue 16 regression, open: on the fitted EKF3 stand-in the autopilot's "
+                   "velocity drifts by 1.2 m/s in the hold (median; old fake: under 0.8 m/s); the estimate's error "
+                   "grows by 1.61 m over the 6 s outage since session 22's tilt-coupled floor (4.3 m with the 4 m "
+                   "floor; old fake: 1.27 m)")
 def test_the_hold_stays_put_and_the_error_stays_small(foggy):
     res, rows = foggy
     t = _arrival_s(res, rows)
