@@ -791,8 +791,7 @@ class DaemonCore:
         height = result.height_above_ground_m
         if not math.isfinite(height):
             height = -result.down_m
-        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling,
-                                                      hovering=bool(result.mission_complete))
+        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling)
         return max(base, self.last_tilt_floor_m)
 
     def _send_static_estimate(self, now_s: float) -> None:

@@ -30,19 +30,12 @@ class TiltCouplingConfig:
     #: How long that error stays the same (s): the EKF tilt error of the closed-loop flights changes over
     #: 5-15 s (docs/arducopter.md 4f). 0 turns the term off (the fixed floor alone).
     tilt_error_correlation_s: float = 10.0
-    #: The same over a hover once the mission is complete (s): at rest nothing in the vehicle's motion
-    #: separates the EKF's tilt error from a position error (in flight its accelerations and turns do),
-    #: so it lasts longer; the hover's lean swung with a 15 s period on seed 0 (docs/arducopter.md 4e).
-    hover_correlation_s: float = 20.0
 
 
-def tilt_coupled_floor_m(height_m: float, rate_hz: float, cfg: TiltCouplingConfig = TiltCouplingConfig(),
-                         hovering: bool = False) -> float:
+def tilt_coupled_floor_m(height_m: float, rate_hz: float, cfg: TiltCouplingConfig = TiltCouplingConfig()) -> float:
     """``h * tan(sigma_tilt) * sqrt(max(1, tau * f))``: the per-sample error that weighs ``tau * f``
-    samples sharing one tilt error as one measurement (``tau`` the hover's once ``hovering``); 0 below
-    the ground or with the term off (``tilt_error_correlation_s`` 0 turns the hover's off too)."""
-    tau = max(cfg.tilt_error_correlation_s, cfg.hover_correlation_s) if hovering else cfg.tilt_error_correlation_s
+    samples sharing one tilt error as one measurement; 0 below the ground or with the term off."""
     if height_m <= 0.0 or cfg.tilt_error_correlation_s <= 0.0 or cfg.tilt_error_deg <= 0.0:
         return 0.0
-    n = max(1.0, tau * max(rate_hz, 0.0))
+    n = max(1.0, cfg.tilt_error_correlation_s * max(rate_hz, 0.0))
     return height_m * math.tan(math.radians(cfg.tilt_error_deg)) * math.sqrt(n)

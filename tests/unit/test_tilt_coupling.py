@@ -34,11 +34,3 @@ def test_a_monte_carlo_of_shared_errors_gives_the_variance_the_floor_claims():
     sd_of_mean = samples.mean(axis=1).std()
     claimed = tilt_coupled_floor_m(100.0, 20.0) / math.sqrt(n)  # what n independent samples with the floor give
     assert sd_of_mean == pytest.approx(claimed, rel=0.05)
-
-
-def test_over_the_hover_the_shared_error_lasts_longer():
-    cfg = TiltCouplingConfig()
-    assert tilt_coupled_floor_m(100.0, 20.0, cfg, hovering=True) == pytest.approx(
-        math.sqrt(2.0) * tilt_coupled_floor_m(100.0, 20.0, cfg))
-    off = TiltCouplingConfig(tilt_error_correlation_s=0.0)
-    assert tilt_coupled_floor_m(100.0, 20.0, off, hovering=True) == 0.0
