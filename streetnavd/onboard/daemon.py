@@ -195,7 +195,7 @@ class DaemonCore:
         self._setpoint: Setpoint | None = None
         self._setpoint_estimate: tuple[float, float, float] | None = None  # (north, east, t_s) it came with
         self._holding_by_position = False  # the last setpoint sent was a position target
-        self._estimate_rate_hz: float | None = None  # the rate estimates go out at (smoothed)
+        self._estimate_interval_s: float | None = None  # between estimates sent (smoothed)
         self._last_estimate_t_s: float | None = None
         #: The tilt-coupled floor (m) of the last estimate sent (streetnavd.onboard.tilt_coupling).
         self.last_tilt_floor_m = 0.0
@@ -781,9 +781,10 @@ class DaemonCore:
         """The least error this estimate is sent with: the configured floor (the hold's while holding by
         position target), raised to the tilt-coupled floor at the height and rate the estimates go at."""
         if self._last_estimate_t_s is not None and t_exp_s > self._last_estimate_t_s:
-            rate = 1.0 / (t_exp_s - self._last_estimate_t_s)
-            self._estimate_rate_hz = rate if self._estimate_rate_hz is None else (
-                self._estimate_rate_hz + 0.1 * (rate - self._estimate_rate_hz))
+            # The interval smoothed, not its inverse: two frames a few ms apart must not read as 300 Hz.
+            dt = min(t_exp_s - self._last_estimate_t_s, 2.0)
+            self._estimate_interval_s = dt if self._estimate_interval_s is None else (
+                self._estimate_interval_s + 0.1 * (dt - self._estimate_interval_s))
         self._last_estimate_t_s = t_exp_s
         base = float(getattr(self.link, "estimate_error_floor_m", 0.0))
         if self._holding_by_position and self.s.hold_error_floor_m is not None:
@@ -791,7 +792,8 @@ class DaemonCore:
         height = result.height_above_ground_m
         if not math.isfinite(height):
             height = -result.down_m
-        self.last_tilt_floor_m = tilt_coupled_floor_m(height, self._estimate_rate_hz or 0.0, self.s.tilt_coupling)
+        rate_hz = 1.0 / self._estimate_interval_s if self._estimate_interval_s else 0.0
+        self.last_tilt_floor_m = tilt_coupled_floor_m(height, rate_hz, self.s.tilt_coupling)
         return max(base, self.last_tilt_floor_m)
 
     def _send_static_estimate(self, now_s: float) -> None:
