@@ -20,7 +20,7 @@ mavlink:
                                      # (flight.hold: position); null: estimate_error_floor_m
   tilt_error_deg: 0.5                # and at least height x this x sqrt(tilt_error_correlation_s x rate):
   tilt_error_correlation_s: 10.0     # what our estimates share of the EKF's own tilt error (12 m at
-                                     # 100 m, 20 Hz; docs/arducopter.md 4f); 0 turns it off
+                                     # 100 m, 20 Hz; docs/arducopter.md 4e); 0 turns it off
   signing:
     key_file: null                   # MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)
     require: false                   # reject unsigned messages (needs key_file)

@@ -5,7 +5,7 @@ error ``b`` in the EKF's roll/pitch moves the estimate by ``h * b`` (``h`` the h
 in the direction the EKF then explains as a tilt of the same sign: its position innovation grows with its
 own tilt error. Fused as independent samples at the estimate rate ``f``, with the little noise the fixes
 really have, that loop is unstable on ArduCopter's EKF3 (it learns the x/y gyro bias, a second integrator):
-the vehicle wanders by metres in a hover and flies loops at lower floors (docs/arducopter.md section 4f).
+the vehicle wanders by metres in a hover and flies loops at lower floors (docs/arducopter.md section 4e).
 
 What the samples share is that tilt error: about ``h * sigma_tilt`` with the correlation time ``tau`` of
 the EKF's tilt error. ``n = tau * f`` samples carrying one error are worth one sample, so the honest noise
@@ -28,7 +28,7 @@ class TiltCouplingConfig:
     #: and its error on SITL f1 (1.1-1.2).
     tilt_error_deg: float = 0.5
     #: How long that error stays the same (s): the EKF tilt error of the closed-loop flights changes over
-    #: 5-15 s (docs/arducopter.md 4f). 0 turns the term off (the fixed floor alone).
+    #: 5-15 s (docs/arducopter.md 4e). 0 turns the term off (the fixed floor alone).
     tilt_error_correlation_s: float = 10.0
 
 
