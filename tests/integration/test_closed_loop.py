@@ -55,7 +55,7 @@ def _final_distance(res, paper) -> float:
 
 
 @pytest.mark.xfail(strict=False, reason="not met since session 20: 1.62-1.64 m (1.56 before the last leg brakes "
-                   "at stop_decel_m_s2, which halved the worst 15 s hover over 20 seeds), 1.66 m since session 22; "
+                   "at stop_decel_m_s2, which halved the worst 15 s hover over 20 seeds), 1.70 m since session 22; "
                    "the end distance is the estimate's tilt error there, docs/arducopter.md 4d")
 def test_the_vehicle_ends_within_1_6_m_of_the_last_waypoint(flight, paper):
     assert _final_distance(flight[0], paper) < 1.6
@@ -70,7 +70,7 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert all(n > 0 for n in rep["fixes_per_landmark"].values()), rep["fixes_per_landmark"]
     assert rep["frames"] == len(res.evaluator.records) == len(res.truth_track)
     # The vehicle itself (the autopilot's truth, not the estimate) came by every waypoint and ends
-    # up near the last one. Measured (seed 0): closest approach 0.04-1.55 m (wp5 the worst), 1.66 m
+    # up near the last one. Measured (seed 0): closest approach 0.05-1.29 m (wp5 the worst), 1.70 m
     # from wp7 at the end (1.56 before session 20's braking at the stop rate, 1.64 in session 20). The end is where
     # the daemon *believes* it has been within thr2 (1 m) for 2 s, so the distance is mostly the
     # estimate's own error there (the autopilot's tilt times the height, docs/arducopter.md 4d):
@@ -85,7 +85,7 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["final_true_distance_to_last_waypoint_m"] == pytest.approx(final, abs=0.05)
     # Accuracy: the daemon's logged track against the autopilot's truth at each frame's exposure,
     # over the mission (from the first guided frame; the climb, VO from 20 m up with no guidance,
-    # is reported apart). Measured (seed 0, map gap none): rms 0.564 m, max 1.703 m (0.968 / 1.826 m
+    # is reported apart). Measured (seed 0, map gap none): rms 0.595 m, max 1.980 m (0.968 / 1.826 m
     # before sessions 21-22); the project's targets are rms <= 1.0 and max <= 2.0 m.
     err, _ = _logged_errors(res, out / "log" / "track.csv")
     climb = rep["climb"]["frames"]
@@ -99,8 +99,8 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["max_error_m"] == pytest.approx(worst, abs=0.05)
     # The climb, kept apart (test_the_blind_climb_... below): the report says what the track says.
     assert rep["climb"]["max_error_m"] == pytest.approx(float(err[:climb].max()), abs=0.05)
-    # The path flown (truth) against the route: no loops, no orbits. Measured 434.0 m for 424.9
-    # (1.021; README: at most 1.101 over 20 seeds).
+    # The path flown (truth) against the route: no loops, no orbits. Measured 435.0 m for 424.9
+    # (1.024; README: at most 1.096 over 20 seeds).
     flown = track[climb:]
     path = float(np.hypot(*np.diff(flown[:, 1:], axis=0).T).sum())
     assert path / paper.mission.path_length_m < 1.06, path
@@ -303,12 +303,12 @@ def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_tr
     assert rep["mission_complete"] is True
     assert rep["waypoints_passed"] == [w.name for w in paper.mission.waypoints]
     # The logged track against the autopilot's truth over the mission. Measured (seed 0): rms
-    # 0.59 m (0.90 m before session 21's EKF3 stand-in and session 22's tilt-coupled floor); the
+    # 0.54 m (0.90 m before session 21's EKF3 stand-in and session 22's tilt-coupled floor); the
     # project's targets 1.0 / 2.0 m.
     err, _ = _logged_errors(res, out / "log" / "track.csv")
     mission = err[rep["climb"]["frames"]:]
     rms, worst = float(np.sqrt(np.mean(mission**2))), float(mission.max())
-    assert rms < 1.0, rms  # measured 0.59 m since session 22 (the max: the next test)
+    assert rms < 1.0, rms  # measured 0.54 m since session 22 (the max: the next test)
     assert rep["rms_error_m"] == pytest.approx(rms, abs=0.02) and rep["max_error_m"] == pytest.approx(worst, abs=0.05)
     # The autopilot's own heading at the end against the truth. Measured 0.087 deg; with the
     # compass (EK3_SRC1_YAW=1): 1.1 deg.
@@ -316,11 +316,10 @@ def test_an_autopilot_that_takes_our_heading_flies_the_mission_and_learns_the_tr
 
 
 @pytest.mark.xdist_group(SIGNED_FLIGHT_GROUP)
-@pytest.mark.xfail(strict=True, reason="not met since session 21: max 2.44 m (1.70 before), at 149.7 s on the last "
-                   "leg: VO's along-track drift, 2 m over the 9 s from the previous landmark, until the last "
-                   "landmark's first fix (the EKF's lean there 0.07 deg: not its tilt); the flight changed with the "
-                   "EKF3 stand-in (gyro bias states, the 24.2 s wait to arm)")
 def test_an_autopilot_that_takes_our_heading_stays_within_1_9_m(yaw_source_6_signed_flight):
+    """Measured 1.80 m (1.70 m in session 20; on the EKF3 stand-in 2.23 m with the 4 m floor and 2.44 m with
+    the first tilt-coupled floor, whose rate close frames could spike: VO's drift on the last leg, which
+    small changes of the flight move either way)."""
     res, out = yaw_source_6_signed_flight
     err, _ = _logged_errors(res, out / "log" / "track.csv")
     assert float(err[res.report["climb"]["frames"]:].max()) < 1.9
