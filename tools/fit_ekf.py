@@ -560,14 +560,11 @@ def sitl_alignment(dataflash_gz: Path) -> dict[str, list[float]] | None:
 
 def fake_alignment(fl: TlogFlight, config: EkfConfig) -> dict[str, list[float]]:
     """The same figures for the fake EKF on the f1 replay (time from its first external position)."""
-    from streetnavd.sim.autopilot_ekf import _UT
-
     samples: list[tuple[float, float, float]] = []
 
     def probe(t: float, ekf: FakeEkf) -> None:
-        if ekf._have_position:
-            p = ekf._p
-            samples.append((t, math.degrees(math.sqrt(p[_UT[4][4]].real)), math.degrees(math.sqrt(p[_UT[2][2]].real))))
+        if ekf.has_position:
+            samples.append((t, math.degrees(ekf.xy_gyro_bias_sd_rad_s), math.degrees(ekf.tilt_sd_rad)))
 
     run_ekf(config, F1_TUNING, fl.t_s, fl.pos_ned_m, fl.vel_ned_m_s, fl.yaw_rad, fl.pitch_rad, fl.messages,
             on_step=probe)

@@ -770,31 +770,29 @@ class DaemonCore:
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,
                                 velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0),
-                                error_floor_m=self._estimate_floor_m(result, t_exp))
+                                error_floor_m=self.s.hold_error_floor_m if self._holding_by_position else None,
+                                tilt_floor_m=self._tilt_floor_m(result, t_exp))
         self.counters.estimates_sent += 1
         self._setpoint = result.setpoint
         self._setpoint_estimate = (result.north_m, result.east_m, result.t_s)
         if self.flight_log is not None:
             self.flight_log.write(result, frame_ms, truth_ned)
 
-    def _estimate_floor_m(self, result: NavResult, t_exp_s: float) -> float:
-        """The least error this estimate is sent with: the configured floor (the hold's while holding by
-        position target), raised to the tilt-coupled floor at the height and rate the estimates go at."""
+    def _tilt_floor_m(self, result: NavResult, t_exp_s: float) -> float:
+        """The least error this estimate is sent with for the EKF tilt error it shares with the others
+        (streetnavd.onboard.tilt_coupling), at its height and the rate the estimates go at."""
         if self._last_estimate_t_s is not None and t_exp_s > self._last_estimate_t_s:
             # The interval smoothed, not its inverse: two frames a few ms apart must not read as 300 Hz.
             dt = min(t_exp_s - self._last_estimate_t_s, 2.0)
             self._estimate_interval_s = dt if self._estimate_interval_s is None else (
                 self._estimate_interval_s + 0.1 * (dt - self._estimate_interval_s))
         self._last_estimate_t_s = t_exp_s
-        base = float(getattr(self.link, "estimate_error_floor_m", 0.0))
-        if self._holding_by_position and self.s.hold_error_floor_m is not None:
-            base = self.s.hold_error_floor_m
         height = result.height_above_ground_m
         if not math.isfinite(height):
             height = -result.down_m
         rate_hz = 1.0 / self._estimate_interval_s if self._estimate_interval_s else 0.0
         self.last_tilt_floor_m = tilt_coupled_floor_m(height, rate_hz, self.s.tilt_coupling)
-        return max(base, self.last_tilt_floor_m)
+        return self.last_tilt_floor_m
 
     def _send_static_estimate(self, now_s: float) -> None:
         """Before the navigator runs (on the ground, climbing) the position is the known start point.

@@ -445,15 +445,16 @@ class VehicleLink:
                       pitch_rad: float, yaw_rad: float, cov_ne_m2: np.ndarray, sigma_down_m: float = 1.0,
                       sigma_att_rad: float = 0.05, valid: bool = True,
                       velocity_ned_m_s: tuple[float, float, float] | None = None,
-                      error_floor_m: float | None = None) -> None:
+                      error_floor_m: float | None = None, tilt_floor_m: float = 0.0) -> None:
         """Position estimate in local NED with its covariance (VISION_POSITION_ESTIMATE or ODOMETRY).
 
         ``error_floor_m``: this message's floor instead of ``estimate_error_floor_m`` (a hold).
+        ``tilt_floor_m``: the floor raised to at least this (streetnavd.onboard.tilt_coupling).
 
         ODOMETRY also carries ``velocity_ned_m_s`` when given, in the body frame (child frame
         BODY_FRD, rotated by the attitude sent with it, as ArduPilot's handle_odometry rotates it
         back): fused with EK3_SRC1_VELXY=6, it gives the EKF a velocity that does not lag."""
-        floor_m = self.estimate_error_floor_m if error_floor_m is None else error_floor_m
+        floor_m = max(self.estimate_error_floor_m if error_floor_m is None else error_floor_m, tilt_floor_m)
         if self.estimate_kind == "odometry":
             quality = 0 if not valid else max(1, min(100, round(100 * math.exp(-math.sqrt(
                 max(0.0, float(np.trace(cov_ne_m2)) / 2.0)) / 3.0))))

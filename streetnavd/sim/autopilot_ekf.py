@@ -356,6 +356,17 @@ def fuse_ekf_covariance(p: tuple[complex, ...], index: int, r: float
     return k, s, new
 
 
+def _reset_states(p: tuple[complex, ...], variances: dict[int, float]) -> tuple[complex, ...]:
+    """``p`` with the rows and columns of the states in ``variances`` zeroed and their variances set (EKF3's
+    zeroRows / zeroCols before a reset, or its inhibition of a state)."""
+    out = list(p)
+    for i, var in variances.items():
+        for j in range(_N):
+            out[_UT[min(i, j)][max(i, j)]] = 0.0
+        out[_UT[i][i]] = complex(var, 0.0)
+    return tuple(out)
+
+
 def _diagonal(variances: Sequence[float]) -> tuple[complex, ...]:
     """The upper-triangle tuple of a diagonal covariance."""
     return tuple(complex(variances[i], 0.0) if i == j else 0.0 for i in range(_N) for j in range(i, _N))
@@ -477,7 +488,6 @@ class FakeEkf:
         #: The delayed filter runs (from the first IMU sample: EKF3 starts in constant-position mode).
         self._running = False
         self._next_const_pos_s = 0.0
-        self._last_known = (0.0, 0.0)
         self._last_ext_t_s: float | None = None
         self._last_reset_counter: int | None = None
         self._last_ext_meas: tuple[float, float, float] | None = None
@@ -806,18 +816,13 @@ class FakeEkf:
         """EKF3 CovariancePrediction: on the ground the horizontal accelerometer bias is not observable, so it
         is not learnt: its variance is set aside and its correlations zeroed (no gain), and the variance is
         put back once airborne (dvelBiasAxisInhibit / dvelBiasAxisVarPrev)."""
-        b = _UT[3][3]
         if on_ground:
             if self._bias_var_held is None:
-                self._bias_var_held = self._p[b].real
-            p = list(self._p)
-            for j in range(_N):
-                p[_UT[min(j, 3)][max(j, 3)]] = 0.0
-            p[b] = complex(self._bias_var_held, 0.0)
-            self._p = tuple(p)
+                self._bias_var_held = self._p[_UT[3][3]].real
+            self._p = _reset_states(self._p, {3: self._bias_var_held})
         elif self._bias_var_held is not None:
             p = list(self._p)
-            p[b] = complex(self._bias_var_held, 0.0)
+            p[_UT[3][3]] = complex(self._bias_var_held, 0.0)
             self._p = tuple(p)
             self._bias_var_held = None
 
@@ -897,7 +902,8 @@ class FakeEkf:
         cfg = self.config
         self._next_const_pos_s += cfg.const_pos_interval_s
         noise_m = cfg.const_pos_noise_ground_m if on_ground else cfg.noaid_m_nse_m
-        inn_n, inn_e = self._last_known[0] - self._x[0], self._last_known[1] - self._x[1]
+        # The last known position is the start (0, 0): the fake never falls back from absolute aiding.
+        inn_n, inn_e = -self._x[0], -self._x[1]
         k, _, self._p = fuse_ekf_covariance(self._p, 0, noise_m * noise_m)
         self._apply_gain(k, inn_n, inn_e)
 
@@ -938,7 +944,7 @@ class FakeEkf:
         """ResetPositionNE: the filter jumps to the measurement and the output history moves with it."""
         dn, de = north_m - self._x[0], east_m - self._x[1]
         self._x[0], self._x[1] = north_m, east_m
-        self._p = (complex(variance_m2, 0.0), *([0.0] * (_N - 1)), *self._p[_N:])
+        self._p = _reset_states(self._p, {0: variance_m2})
         for i, delta in ((0, dn), (1, de)):
             self._out[i] += delta
             self._corr[i] += delta
@@ -973,7 +979,6 @@ class FakeEkf:
         gbias0 = cfg.gyro_bias_init_std_rad_s if self._learn_gyro_bias else 0.0
         self._p = _diagonal((cfg.const_pos_noise_ground_m**2, cfg.velne_m_nse_m_s**2, cfg.tilt_init_std_rad**2,
                              bias0 * bias0, gbias0 * gbias0))
-        self._last_known = (0.0, 0.0)
         self._next_const_pos_s = t_s
         self._bias_var_held = None
         self._out[0:4] = [0.0, 0.0, 0.0, 0.0]
@@ -992,13 +997,7 @@ class FakeEkf:
         self._have_position = True
         dn, de = meas[0] - self._x[0], meas[1] - self._x[1]
         self._x[0:4] = [meas[0], meas[1], 0.0, 0.0]
-        p = list(self._p)
-        for i in (0, 1):
-            for j in range(_N):
-                p[_UT[min(i, j)][max(i, j)]] = 0.0
-        p[_UT[0][0]] = complex(noise_m * noise_m, 0.0)
-        p[_UT[1][1]] = complex(cfg.velne_m_nse_m_s**2, 0.0)
-        self._p = tuple(p)
+        self._p = _reset_states(self._p, {0: noise_m * noise_m, 1: cfg.velne_m_nse_m_s**2})
         self._out[0:4] = [meas[0], meas[1], 0.0, 0.0]
         self._corr[0:4] = [0.0, 0.0, 0.0, 0.0]
         self._integral = [0.0, 0.0, 0.0, 0.0]
@@ -1109,6 +1108,21 @@ class FakeEkf:
     @property
     def accel_bias_estimate_body_m_s2(self) -> tuple[float, float]:
         return self._x[6], self._x[7]
+
+    @property
+    def has_position(self) -> bool:
+        """The filter has had its first position (it left the constant-position mode)."""
+        return self._have_position
+
+    @property
+    def tilt_sd_rad(self) -> float:
+        """The filter's own tilt (lean) uncertainty, one sigma per axis."""
+        return math.sqrt(self._p[_UT[2][2]].real)
+
+    @property
+    def xy_gyro_bias_sd_rad_s(self) -> float:
+        """Its x/y gyro bias uncertainty, one sigma per axis."""
+        return math.sqrt(self._p[_UT[4][4]].real)
 
     @property
     def xy_gyro_bias_estimate_body_rad_s(self) -> tuple[float, float]:

@@ -37,8 +37,9 @@ def test_a_monte_carlo_of_shared_errors_gives_the_variance_the_floor_claims():
 
 
 def test_the_daemon_sends_the_floor_at_the_rate_its_estimates_go_out():
-    """DaemonCore._estimate_floor_m: the configured 4 m floor on the ground and low, the tilt-coupled one at
-    height, at the smoothed rate (a frame 3 ms after the last does not make it 300 Hz)."""
+    """DaemonCore._tilt_floor_m (VehicleLink.send_estimate sends the larger of it and the configured 4 m):
+    the tilt-coupled floor at height, at the smoothed rate (a frame 3 ms after the last does not make it
+    300 Hz); low, below the 4 m."""
     from types import SimpleNamespace
 
     from streetnavd.core.mission import Mission, Origin, Waypoint
@@ -46,14 +47,14 @@ def test_the_daemon_sends_the_floor_at_the_rate_its_estimates_go_out():
 
     mission = Mission(name="m", altitude_m=100.0, waypoints=(Waypoint("a", 10.0, 0.0),),
                       origin=Origin(56.0, 84.0, 100.0))
-    core = DaemonCore(mission, SimpleNamespace(complete=False), SimpleNamespace(estimate_error_floor_m=4.0),
-                      CoreSettings())
+    core = DaemonCore(mission, SimpleNamespace(complete=False), SimpleNamespace(), CoreSettings())
     at_100 = SimpleNamespace(height_above_ground_m=100.0, down_m=-100.0)
     t, floors = 0.0, []
     for k in range(200):
         t += 0.003 if k == 120 else 0.05
-        floors.append(core._estimate_floor_m(at_100, t))
+        floors.append(core._tilt_floor_m(at_100, t))
     assert floors[-1] == pytest.approx(tilt_coupled_floor_m(100.0, 20.0), rel=0.02)
     assert max(floors[100:]) < 1.1 * tilt_coupled_floor_m(100.0, 20.0)
     low = SimpleNamespace(height_above_ground_m=math.nan, down_m=-20.0)  # no scale measured: the baro height
-    assert core._estimate_floor_m(low, t + 0.05) == 4.0  # 20 m x 0.873 % x sqrt(200) = 2.5 m < 4 m
+    # 20 m x 0.873 % x sqrt(200) = 2.5 m: the configured 4 m floor is what goes out there.
+    assert core._tilt_floor_m(low, t + 0.05) == pytest.approx(2.47, abs=0.02)
