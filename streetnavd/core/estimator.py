@@ -50,6 +50,11 @@ class EstimatorConfig:
     #: could not be learnt whole (seeds 3, 9: the autopilot 22.5 and 21.3 deg off).
     max_yaw_offset_rad: float = math.radians(40.0)
     blend_tau_s: float = 1.5
+    #: A fix that moves the estimate by more than this (m) is sent at once as a new anchor
+    #: (VISION_POSITION_ESTIMATE's reset_counter goes up: EKF3 ResetPositionNE) instead of being
+    #: blended in: what the EKF would otherwise fuse as its own inertial error is our VO's drift,
+    #: and it explains it with tilt. 0 blends every correction (blend_tau_s).
+    reanchor_jump_m: float = 0.0
     #: VO positions are re-solved against a keyframe every frame: each carries its own noise of
     #: a few decimetres that does not accumulate. The state follows the VO track through a
     #: constant-velocity predictor, taking this share of the difference per frame (1 = raw VO).
@@ -104,6 +109,8 @@ class PositionEstimator:
         self._vo_track = np.array([self.north_m, self.east_m])  # the position VO alone says
         self._history: deque[tuple[float, float, float]] = deque(maxlen=64)
         self.fixes_applied = 0
+        #: Corrections sent as a new anchor rather than blended (EstimatorConfig.reanchor_jump_m).
+        self.reanchors = 0
         #: VO increments are (1 + vo_scale_error) times too long; they are divided by it.
         self.vo_scale_error = 0.0
         self._scale_info = 1.0 / self.config.scale_prior_sigma**2
@@ -272,6 +279,10 @@ class PositionEstimator:
         self._vo_track = self._vo_track + correction
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
+        jump = self.config.reanchor_jump_m
+        if jump > 0.0 and float(np.hypot(*self._display_offset)) > jump:
+            self._display_offset = np.zeros(2)
+            self.reanchors += 1
 
     def _set_common(self, var_m2: float) -> None:
         """A new level of the shared error (the height changed): keep its correlation with the position."""

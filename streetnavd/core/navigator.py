@@ -169,6 +169,9 @@ class NavResult:
     #: The height above the ground under the camera (m): the baro corrected by the image scale
     #: (streetnavd.core.ground_height); what VO and the landmark search are scaled by.
     height_above_ground_m: float = math.nan
+    #: How many corrections so far were sent as a new anchor (PositionEstimator.reanchors): when it
+    #: goes up, the estimate jumped and the autopilot should re-anchor (reset_counter).
+    reanchors: int = 0
 
 
 @dataclass
@@ -633,7 +636,7 @@ class Navigator:
             passed_by_orbit=passed is not None and self.health.waypoints_passed_by_orbit[-1:] == [passed],
             flying=frame.fly, diagnostics=frame.diag,
             velocity_ne_m_s=(float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1])) if vo.ok else None,
-            height_above_ground_m=frame.alt_m,
+            height_above_ground_m=frame.alt_m, reanchors=est.reanchors,
         )
 
     def _vo_health(self, vo: VoResult, t_s: float) -> str:

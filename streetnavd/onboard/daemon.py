@@ -197,6 +197,7 @@ class DaemonCore:
         self._holding_by_position = False  # the last setpoint sent was a position target
         self._estimate_interval_s: float | None = None  # between estimates sent (smoothed)
         self._last_estimate_t_s: float | None = None
+        self._reanchors = 0  # NavResult.reanchors last seen
         #: The tilt-coupled floor (m) of the last estimate sent (streetnavd.onboard.tilt_coupling).
         self.last_tilt_floor_m = 0.0
         self._last_setpoint_s: float | None = None
@@ -767,6 +768,9 @@ class DaemonCore:
         # learns the true heading; sent back as it came, it would only confirm its own.
         self._check_autopilot_heading(att.yaw_rad, result, now_s)
         vel = getattr(result, "velocity_ne_m_s", None)
+        if result.reanchors != self._reanchors:
+            self._reanchors = result.reanchors
+            self.position_restarted("landmark_reanchor")
         self.link.send_estimate(int(t_exp * 1e6), result.reported_north_m, result.reported_east_m,
                                 result.down_m, att.roll_rad, att.pitch_rad, result.yaw_rad, result.cov_ne_m2,
                                 velocity_ned_m_s=None if vel is None else (vel[0], vel[1], 0.0),

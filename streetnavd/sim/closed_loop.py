@@ -117,6 +117,8 @@ class SimOptions:
     rotation_blur: bool = False
     #: The estimator carries the error the fixes share (EstimatorConfig.model_shared_fix_error).
     shared_fix_error: bool = False
+    #: EstimatorConfig.reanchor_jump_m: a fix correction larger than this re-anchors the autopilot.
+    reanchor_jump_m: float = 0.0
     #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
     #: as from a real capture pipeline (sensor readout, driver and ISP buffers, decoding). None:
     #: drawn per seed from ``camera_latency_range_s``; 0: frames stamped at their exposure.
@@ -256,7 +258,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
     nav = Navigator(mission, camera, NavConfig(
         use_landmarks=opts.use_landmarks, **({} if opts.hold_trim else {"hold_trim": TrimParams(tau_s=0.0)}),
         hold_by_position=opts.hold == "position",
-        **({"estimator": EstimatorConfig(model_shared_fix_error=True)} if opts.shared_fix_error else {})))
+        estimator=EstimatorConfig(model_shared_fix_error=opts.shared_fix_error,
+                                  reanchor_jump_m=opts.reanchor_jump_m)))
     if opts.guidance_overrides:
         nav.guidance = dataclasses.replace(nav.guidance, **opts.guidance_overrides)
     effects = SensorEffects(motion_blur=opts.motion_blur, rotation_blur=opts.rotation_blur)
