@@ -87,6 +87,9 @@ class MavlinkConfig:
     #: height x tilt_error_deg x sqrt(tilt_error_correlation_s x estimate rate); 0 s turns it off.
     tilt_error_deg: float = 0.5
     tilt_error_correlation_s: float = 10.0
+    #: A landmark correction larger than this (m) is sent at once with reset_counter raised, so that
+    #: ArduPilot (VISO_TYPE 1) re-anchors instead of fusing it (streetnavd.onboard.reanchor); 0: blend all.
+    reanchor_jump_m: float = 0.5
     signing: SigningConfig = field(default_factory=SigningConfig)
 
 
@@ -187,7 +190,7 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                                                             "setpoint_rate_hz", "heartbeat_timeout_s", "signing",
                                                             "yaw_source", "estimate_error_floor_m",
                                                             "hold_error_floor_m", "tilt_error_deg",
-                                                            "tilt_error_correlation_s"})
+                                                            "tilt_error_correlation_s", "reanchor_jump_m"})
         if m is not None:
             vals: dict[str, Any] = {}
             if "url" in m and (u := chk.string(m["url"], "mavlink.url")) is not None:
@@ -214,7 +217,8 @@ def parse_config(data: Any, source: Path) -> DaemonConfig:
                                                                             "mavlink.hold_error_floor_m",
                                                                             minimum=0.0, maximum=100.0)) is not None:
                 vals["hold_error_floor_m"] = v
-            for key, hi in (("tilt_error_deg", 10.0), ("tilt_error_correlation_s", 600.0)):
+            for key, hi in (("tilt_error_deg", 10.0), ("tilt_error_correlation_s", 600.0),
+                            ("reanchor_jump_m", 100.0)):
                 if key in m and (v := chk.number(m[key], f"mavlink.{key}", minimum=0.0, maximum=hi)) is not None:
                     vals[key] = v
             if "yaw_source" in m and (y := chk.string(m["yaw_source"], "mavlink.yaw_source",

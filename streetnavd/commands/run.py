@@ -295,10 +295,12 @@ async def _serve(daemon, control) -> None:
 
 
 def nav_config_of(cfg):
-    """The navigator's settings the daemon config chooses (``flight.hold``)."""
+    """The navigator's settings the daemon config chooses (``flight.hold``, ``mavlink.reanchor_jump_m``)."""
+    from streetnavd.core.estimator import EstimatorConfig
     from streetnavd.core.navigator import NavConfig
 
-    return NavConfig(hold_by_position=cfg.flight.hold == "position")
+    return NavConfig(hold_by_position=cfg.flight.hold == "position",
+                     estimator=EstimatorConfig(reanchor_jump_m=cfg.mavlink.reanchor_jump_m))
 
 
 def camera_model_of(cfg):

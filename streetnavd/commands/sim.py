@@ -140,6 +140,10 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--tilt-error-correlation-s", type=bounded_float(0.0, 600.0), default=None,
                    help="how long that error lasts (mavlink.tilt_error_correlation_s; default 10; 0: the fixed "
                         "floor alone, as before session 22)")
+    g.add_argument("--reanchor-jump-m", type=bounded_float(0.0, 100.0), default=None,
+                   help="a landmark correction larger than this goes out at once with the estimate's reset_counter "
+                        "raised, so that the autopilot (VISO_TYPE 1) re-anchors instead of fusing it as a lean "
+                        "(mavlink.reanchor_jump_m; default 0.5; 0: every correction blended, as before session 23)")
     g.add_argument("--ekf-without-gyro-bias", action="store_true",
                    help="the fake autopilot's EKF without EKF3's x/y gyro bias states (the stand-in before "
                         "session 21, for comparison; docs/arducopter.md 4e)")
@@ -181,7 +185,9 @@ def vehicle_options(args: argparse.Namespace) -> dict:
         core["estimate_camera_latency"] = False
     floor = args.estimate_error_floor_m
     tilt_corr = args.tilt_error_correlation_s
+    reanchor = args.reanchor_jump_m
     if args.legacy:
+        reanchor = 0.0 if reanchor is None else reanchor
         core["climb_drift_m_s"] = 0.0
         floor = 0.0 if floor is None else floor
         tilt_corr = 0.0 if tilt_corr is None else tilt_corr
@@ -197,6 +203,7 @@ def vehicle_options(args: argparse.Namespace) -> dict:
             "match_viso_delay": args.match_viso_delay,
             "ekf_learn_gyro_bias": not args.ekf_without_gyro_bias,
             "tilt_error_deg": args.tilt_error_deg, "tilt_error_correlation_s": tilt_corr,
+            **({} if reanchor is None else {"reanchor_jump_m": reanchor}),
             "compass_bias_deg": args.compass_bias_deg, "lens_distortion": args.lens_distortion,
             "shared_fix_error": args.shared_fix_error,
             "rolling_shutter_s": args.rolling_shutter_ms / 1000.0, "rotation_blur": args.rotation_blur,

@@ -53,7 +53,9 @@ class EstimatorConfig:
     #: A fix that moves the estimate by more than this (m) is sent at once as a new anchor
     #: (VISION_POSITION_ESTIMATE's reset_counter goes up: EKF3 ResetPositionNE) instead of being
     #: blended in: what the EKF would otherwise fuse as its own inertial error is our VO's drift,
-    #: and it explains it with tilt. 0 blends every correction (blend_tau_s).
+    #: and it explains it with lean (streetnavd.onboard.reanchor). Only while
+    #: PositionEstimator.reanchor_enabled (the daemon sets it when the autopilot re-anchors on
+    #: the counter); 0 blends every correction (blend_tau_s).
     reanchor_jump_m: float = 0.0
     #: VO positions are re-solved against a keyframe every frame: each carries its own noise of
     #: a few decimetres that does not accumulate. The state follows the VO track through a
@@ -109,7 +111,9 @@ class PositionEstimator:
         self._vo_track = np.array([self.north_m, self.east_m])  # the position VO alone says
         self._history: deque[tuple[float, float, float]] = deque(maxlen=64)
         self.fixes_applied = 0
-        #: Corrections sent as a new anchor rather than blended (EstimatorConfig.reanchor_jump_m).
+        #: Corrections sent as a new anchor rather than blended (EstimatorConfig.reanchor_jump_m),
+        #: when enabled: the autopilot re-anchors on reset_counter (streetnavd.onboard.reanchor).
+        self.reanchor_enabled = False
         self.reanchors = 0
         #: VO increments are (1 + vo_scale_error) times too long; they are divided by it.
         self.vo_scale_error = 0.0
@@ -280,7 +284,7 @@ class PositionEstimator:
         self._display_offset += before - self.position_ne
         self.fixes_applied += 1
         jump = self.config.reanchor_jump_m
-        if jump > 0.0 and float(np.hypot(*self._display_offset)) > jump:
+        if self.reanchor_enabled and jump > 0.0 and float(np.hypot(*self._display_offset)) > jump:
             self._display_offset = np.zeros(2)
             self.reanchors += 1
 

@@ -56,6 +56,7 @@ from streetnavd.onboard.camera.health import FrameHealth, FrameHealthConfig, Fra
 from streetnavd.onboard.camera.sources import Frame
 from streetnavd.onboard.estimate_delay import EstimateDelayCheck
 from streetnavd.onboard.hold_target import position_target_ned
+from streetnavd.onboard.reanchor import ReanchorCheck
 from streetnavd.onboard.tilt_coupling import TiltCouplingConfig, tilt_coupled_floor_m
 from streetnavd.onboard.yaw_source import YAW_EXTERNAL, YawSourceCheck
 
@@ -234,6 +235,8 @@ class DaemonCore:
         self._timing_wait_since_s: float | None = None
         self._last_nav_exposure_s: float | None = None  # of the last frame given to the navigator
         self.delay_check = EstimateDelayCheck()
+        est_cfg = getattr(getattr(navigator, "config", None), "estimator", None)
+        self.reanchor = ReanchorCheck(wanted=getattr(est_cfg, "reanchor_jump_m", 0.0) > 0.0)
         self.yaw_source = YawSourceCheck(settings.yaw_source, mission.start_yaw_known)
         self._yaw_source_applied = False
         self._processing_ms = 0.0  # a running mean of the frame processing time
@@ -278,6 +281,7 @@ class DaemonCore:
         self._maybe_send_origin(now_s)
         self._check_estimate_delay(now_s)
         self._check_yaw_source(now_s)
+        self._check_reanchor(now_s)
         if self.phase == PHASE_WAIT_LINK and not (link.state.armed and link.state.alt_m is None):
             # (armed: the height tells a restart in flight from a start on the ground; wait for it)
             self.phase = PHASE_AIRBORNE_START if self._airborne_at_start() else PHASE_READY
@@ -856,6 +860,22 @@ class DaemonCore:
         if ask is not None:
             self.link.request_param(ask)
         self._apply_yaw_source()
+
+    def _check_reanchor(self, now_s: float) -> None:
+        """Does the autopilot re-anchor on reset_counter (streetnavd.onboard.reanchor)? Asked once."""
+        rc = self.reanchor
+        if rc.decided:
+            return
+        st = self.link.state
+        ask = rc.step(now_s, st.autopilot_type, st.params)
+        if ask is not None:
+            self.link.request_param(ask)
+        if rc.decided:
+            est = getattr(self.navigator, "estimator", None)
+            if est is not None:
+                est.reanchor_enabled = bool(rc.enabled)
+            log.info("reanchor", **rc.report(),
+                     corrections="sent as a new anchor past the jump" if rc.enabled else "blended")
 
     def _heading_settled(self) -> bool:
         """The heading mode is needed now (the navigator or the mission starts): decide it if the

@@ -117,8 +117,9 @@ class SimOptions:
     rotation_blur: bool = False
     #: The estimator carries the error the fixes share (EstimatorConfig.model_shared_fix_error).
     shared_fix_error: bool = False
-    #: EstimatorConfig.reanchor_jump_m: a fix correction larger than this re-anchors the autopilot.
-    reanchor_jump_m: float = 0.0
+    #: EstimatorConfig.reanchor_jump_m (mavlink.reanchor_jump_m): a fix correction larger than
+    #: this goes out as a new anchor (reset_counter), when the autopilot's VISO_TYPE is 1.
+    reanchor_jump_m: float = 0.5
     #: Exposure to arrival of a frame (s): frames reach the daemon this late, stamped on arrival,
     #: as from a real capture pipeline (sensor readout, driver and ISP buffers, decoding). None:
     #: drawn per seed from ``camera_latency_range_s``; 0: frames stamped at their exposure.
@@ -198,6 +199,9 @@ def autopilot_params_for(opts: SimOptions, camera_latency_s: float) -> dict[str,
     """The fake autopilot's parameter overrides: ``opts.autopilot_params``, and with
     ``match_viso_delay`` VISO_DELAY_MS = the camera's latency + ``VISO_PROCESSING_MS`` unless given."""
     params = dict(opts.autopilot_params)
+    # What docs/deployment.md and deploy/sitl/streetnavd-sitl.parm set: the MAVLink backend, on
+    # which a reset_counter change reaches EKF3 (the fake's own default is 3, VOXL: absorbed).
+    params.setdefault("VISO_TYPE", 1.0)
     if opts.match_viso_delay:
         params.setdefault("VISO_DELAY_MS", float(round(camera_latency_s * 1e3 + VISO_PROCESSING_MS)))
     return params
@@ -472,6 +476,8 @@ def run_simulation(scenario: Scenario, opts: SimOptions, progress=None) -> SimRe
         camera_latency_mismatch=core.latency_mismatch,
         autopilot_heading_mismatch=core.heading_mismatch,
         yaw_source=core.yaw_source.report(),
+        reanchor={**core.reanchor.report(), "jump_m": opts.reanchor_jump_m, "count": nav.estimator.reanchors,
+                  "autopilot_resets": ap.counters().get("ext_nav_resets", 0)},
     )
     _focal_share(result.report, ev, camera, lens)
     flown = result.report.get("path_length_m")
