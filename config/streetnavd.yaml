@@ -21,6 +21,9 @@ mavlink:
   tilt_error_deg: 0.5                # and at least height x this x sqrt(tilt_error_correlation_s x rate):
   tilt_error_correlation_s: 10.0     # what our estimates share of the EKF's own tilt error (12 m at
                                      # 100 m, 20 Hz; docs/arducopter.md 4e); 0 turns it off
+  reanchor_jump_m: 0.5               # a landmark correction larger than this goes out at once with
+                                     # reset_counter raised: EKF3 resets its position instead of leaning
+                                     # to explain our VO drift (needs VISO_TYPE 1; 0 blends every one)
   signing:
     key_file: null                   # MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)
     require: false                   # reject unsigned messages (needs key_file)

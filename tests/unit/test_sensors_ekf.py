@@ -152,3 +152,32 @@ def test_velocity_error_is_small_while_aided_and_grows_dead_reckoning():
     for k in range(3000, 9000):
         ekf.predict(0.01, (0.0, 0.0, 0.0), 0.01 * k, 0.0)
     assert np.linalg.norm(ekf.velocity_error()[:2]) > np.mean(errs)
+
+
+@pytest.mark.parametrize("error_m", [4.0, 12.0])
+def test_a_jump_fused_makes_the_filter_lean_and_a_reset_does_not(error_m):
+    """Why the daemon re-anchors on a large landmark correction (streetnavd.onboard.reanchor): our
+    estimate jumping 2 m while the vehicle sits still is, to an EKF that fuses it, an inertial error
+    it explains partly as lean (0.41-0.55 deg measured here: 0.7-1 m on the ground from 100 m, which
+    every later estimate, levelled with that attitude, carries). Sent with reset_counter raised
+    under VISO_TYPE 1 the position resets to it and the lean stays where it was."""
+    leans = {}
+    for reset in (False, True):
+        ekf = FakeEkf(EXACT, np.random.default_rng(0))
+        ekf.set_origin(ORIGIN)
+        t, k, lean, counter = 0.0, 0, 0.0, 0
+        while t < ALIGN_S + 20.0:
+            t += DT
+            k += 1
+            ekf.predict(DT, (0.0, 0.0, 0.0), t, 0.0)
+            if k % 10 == 0:
+                jumped = t >= ALIGN_S
+                counter = 1 if (jumped and reset) else 0
+                ekf.fuse_external(t, (2.0 if jumped else 0.0, 0.0, 0.0), counter, 1, error_m)
+            if t >= ALIGN_S:
+                lean = max(lean, float(np.hypot(*ekf.lean_rad())))
+        leans[reset] = np.degrees(lean)
+        if reset:
+            assert _snap(ekf, t).north_m == pytest.approx(2.0, abs=1e-3)
+    assert leans[False] > 0.3, leans
+    assert leans[True] < 0.01, leans
