@@ -46,7 +46,7 @@ def test_documented_defaults_are_the_defaults():
     assert set(data) == {"mavlink", "camera", "mission", "flight", "safety", "logging", "state_dir", "control"}
     assert set(data["mavlink"]) == {"url", "system_id", "component_id", "estimate", "setpoint_rate_hz",
                                     "heartbeat_timeout_s", "yaw_source", "estimate_error_floor_m", "hold_error_floor_m",
-                                    "tilt_error_deg", "tilt_error_correlation_s", "signing"}
+                                    "tilt_error_deg", "tilt_error_correlation_s", "reanchor_jump_m", "signing"}
     assert set(data["camera"]) == {"source", "device", "folder", "fps", "calibration", "sim_seed", "latency_ms",
                                    "estimate_latency", "rolling_shutter_ms"}
     assert set(data["flight"]) == {"auto_takeoff", "takeoff_alt_m", "on_complete", "hold"}
