@@ -75,10 +75,6 @@ def test_the_vehicle_holds_during_the_outage_and_flies_on_after(foggy):
     assert np.median(speed[after]) > 3.0  # VO back: the mission goes on
 
 
-@pytest.mark.xfail(strict=True, reason="issue 16 regression, open: on the fitted EKF3 stand-in the autopilot's "
-                   "velocity drifts by 1.2 m/s in the hold (median; old fake: under 0.8 m/s); the estimate's error "
-                   "grows by 1.61 m over the 6 s outage since session 22's tilt-coupled floor (4.3 m with the 4 m "
-                   "floor; old fake: 1.27 m)")
 def test_the_hold_stays_put_and_the_error_stays_small(foggy):
     res, rows = foggy
     t = _arrival_s(res, rows)
@@ -90,6 +86,11 @@ def test_the_hold_stays_put_and_the_error_stays_small(foggy):
     err = _f(rows, "error_m")
     window = (t > FOG_S[0] - 1.0) & (t < FOG_S[1] + 3.0)
     growth = err[window].max() - err[(t > FOG_S[0] - 1) & (t < FOG_S[0])].max()
+    # An expected failure from session 20 to 22 (the fitted EKF3 stand-in: the autopilot's velocity
+    # drifted by 1.2 m/s in the hold, the error grew by 1.61 m); met again since session 23's
+    # re-anchoring on large landmark corrections (streetnavd.onboard.reanchor): the EKF no longer
+    # leans to explain the last landmark's correction before the leg.
+    print(f"\nhold: median speed {np.median(speed[held]):.2f} m/s, error growth {growth:.2f} m")
     assert np.median(speed[held]) < 0.8 and growth < 2.0
 
 
@@ -105,6 +106,6 @@ def test_no_jump_and_a_bounded_error_through_the_outage(foggy):
     print(f"\nfog {FOG_S}: error before {err[(t > FOG_S[0] - 1) & (t < FOG_S[0])].max():.2f} m, "
           f"max through the outage {err[window].max():.2f} m, largest reported step {step.max():.3f} m")
     before_max = err[(t > FOG_S[0] - 1) & (t < FOG_S[0])].max()
-    # Bounded: dead reckoning follows the stop as commanded. (How small it should be: the xfail
+    # Bounded: dead reckoning follows the stop as commanded. (How small it should be: the
     # test above; coasting on the last VO velocity had added 5 m over 4 s on the old fake.)
     assert err[window].max() - before_max < 5.0
