@@ -107,6 +107,15 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert rep["path_length_m"] == pytest.approx(path, abs=0.5)
 
 
+def test_large_corrections_re_anchor_the_autopilot_over_mavlink(flight):
+    """The daemon read VISO_TYPE 1 from the fake autopilot (PARAM_REQUEST_READ over UDP), sent the
+    landmark corrections over 0.5 m as new anchors, and each raised reset_counter reached the fake
+    EKF as a position reset (streetnavd.onboard.reanchor). Measured (seed 0, map gap none): 2."""
+    rep = flight[0].report["reanchor"]
+    assert rep["enabled"] is True and rep["basis"] == "param" and rep["param_value"] == 1.0
+    assert rep["count"] >= 1 and rep["autopilot_resets"] == rep["count"], rep
+
+
 def test_the_street_map_measures_heading_and_height_between_landmarks(flight, paper):
     res, out = flight
     nav = res.report["navigation"]
