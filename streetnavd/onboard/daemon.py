@@ -876,6 +876,11 @@ class DaemonCore:
                 est.reanchor_enabled = bool(rc.enabled)
             log.info("reanchor", **rc.report(),
                      corrections="sent as a new anchor past the jump" if rc.enabled else "blended")
+            if not rc.enabled and rc.basis == "param":
+                log.warning("reanchor_unavailable", param=rc.param_value,
+                            hint="with VISO_TYPE 1 a large landmark correction resets the EKF's position; "
+                                 "under this value it is blended in and the EKF may lean to explain it "
+                                 "(docs/deployment.md)")
 
     def _heading_settled(self) -> bool:
         """The heading mode is needed now (the navigator or the mission starts): decide it if the

@@ -55,3 +55,73 @@ def test_a_large_correction_goes_out_whole_once_enabled():
 def test_a_small_correction_is_blended():
     est, reported = _fixed(True, jump_m=5.0)
     assert est.reanchors == 0 and np.allclose(reported, [0.0, 0.0])
+
+
+class _ParamLink:
+    """A scripted ArduPilot link that answers VISO_TYPE with ``viso_type`` (None: never)."""
+
+    def __init__(self, viso_type):
+        from tests.unit.test_daemon_core import ScriptedLink
+
+        self._inner = ScriptedLink()
+        self.state = self._inner.state
+        self.state.autopilot_type = MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.viso_type = viso_type
+        self.asked: list[str] = []
+        self.reset_counter = 0
+
+    def request_param(self, name):
+        self.asked.append(name)
+        if name == "VISO_TYPE" and self.viso_type is not None:
+            self.state.params[name] = float(self.viso_type)
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
+@pytest.mark.parametrize(("viso_type", "enabled", "warned"), [(1, True, False), (3, False, True), (None, False, False)])
+def test_the_daemon_asks_and_enables_the_estimator_only_under_viso_type_1(viso_type, enabled, warned):
+    from types import SimpleNamespace
+
+    from structlog.testing import capture_logs
+
+    from streetnavd.core.mission import Mission, Origin, Waypoint
+    from streetnavd.onboard.daemon import CoreSettings, DaemonCore
+
+    est = SimpleNamespace(reanchor_enabled=False)
+    nav = SimpleNamespace(complete=False, estimator=est,
+                          config=SimpleNamespace(estimator=EstimatorConfig(reanchor_jump_m=0.5)))
+    mission = Mission(name="m", altitude_m=100.0, waypoints=(Waypoint("a", 10.0, 0.0),),
+                      origin=Origin(56.0, 84.0, 100.0))
+    link = _ParamLink(viso_type)
+    link.state.alt_m = 0.0
+    core = DaemonCore(mission, nav, link, CoreSettings(setpoint_rate_hz=10.0))
+    with capture_logs() as logs:
+        for k in range(140):  # 7 s: the retries run out without an answer
+            core.tick(0.05 * k)
+    assert "VISO_TYPE" in link.asked and core.reanchor.decided
+    assert est.reanchor_enabled is enabled and core.reanchor.enabled is enabled
+    assert any(e["event"] == "reanchor_unavailable" for e in logs) is warned
+
+
+def test_a_re_anchored_estimate_goes_out_with_the_counter_raised():
+    from streetnavd.core.guidance import Setpoint
+    from streetnavd.core.navigator import NavResult
+    from streetnavd.onboard.camera.sources import Frame
+    from tests.unit.test_safety_core import _flying
+
+    core, link = _flying()
+    link.reset_counter = 0
+
+    def res(reanchors):
+        return NavResult(t_s=1.0, mode="landmark", waypoint_index=0, north_m=0.0, east_m=0.0, down_m=-50.0,
+                         yaw_rad=0.0, cov_ne_m2=np.eye(2), reported_north_m=0.0, reported_east_m=0.0,
+                         setpoint=Setpoint(0.0, 0.0, 0.0, 0.0), fix_applied=True, mission_complete=False,
+                         vo_ok=True, vo_reason=None, fix_reason=None, reanchors=reanchors)
+
+    frame = Frame(np.zeros((8, 8), np.uint8), 1.0, 1)
+    counts = []
+    for n, reanchors in enumerate((0, 0, 1, 1, 3)):
+        core.publish(frame, res(reanchors), 1.0 + 0.05 * n)
+        counts.append(link.reset_counter)
+    assert counts == [0, 0, 1, 1, 2]  # raised once per change, on the estimate that carries the jump
