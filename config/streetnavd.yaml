@@ -49,8 +49,8 @@ flight:
   auto_takeoff: false                # GUIDED, arm and take off by itself (only when you mean it)
   takeoff_alt_m: null                # null: the mission altitude
   on_complete: null                  # hover | land; null: the mission's guidance.on_complete
-  hold: velocity                     # holding over a point (a landmark's fix awaited, the hover at the end):
-                                     # velocity (ours) | position (a target the autopilot's controller holds)
+  hold: position                     # holding over a point (a landmark's fix awaited, the hover at the end):
+                                     # position (a target the autopilot's controller holds) | velocity (ours)
 
 safety:                              # what the daemon does when things go wrong: README "Failure behaviour"
   resume_on_guided: true             # after the pilot took over (left GUIDED): fly on when GUIDED returns;

@@ -25,7 +25,7 @@ flight:
   auto_takeoff: false              # arm and take off by itself (only when you mean it)
   takeoff_alt_m: null              # default: the mission altitude
   on_complete: null                # hover | land (default: the mission's)
-  hold: velocity                   # a hold over a point: velocity (ours) | position (a target the autopilot holds)
+  hold: position                   # a hold over a point: position (a target the autopilot holds) | velocity (ours)
 safety:                            # README "Failure behaviour"
   resume_on_guided: true           # after a pilot takeover, fly on when GUIDED returns (false: stay silent)
   camera_timeout_s: 0.5            # no frame for this long is a camera failure
@@ -118,8 +118,8 @@ class FlightConfig:
     on_complete: str | None = None
     #: A hold over a point (waiting for a fix, the hover at the end): "position" sends it as a
     #: position target the autopilot's own controller holds (streetnavd.onboard.hold_target),
-    #: "velocity" as our velocity commands.
-    hold: str = "velocity"
+    #: "velocity" as our velocity commands. Position since session 23 (docs/arducopter.md 4f).
+    hold: str = "position"
 
 
 @dataclass(frozen=True)

@@ -123,10 +123,10 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-hold-trim", action="store_true",
                    help="hold over a point without trimming the commands by the autopilot's velocity bias "
                         "learnt from VO (streetnavd.core.tracking_trim)")
-    g.add_argument("--hold", choices=("position", "velocity"), default="velocity",
-                   help="how a hold over a point is flown: our velocity commands (the default), or a position "
-                        "target in the autopilot's frame, which its own position controller holds "
-                        "(streetnavd.onboard.hold_target)")
+    g.add_argument("--hold", choices=("position", "velocity"), default="position",
+                   help="how a hold over a point is flown: a position target in the autopilot's frame, which its "
+                        "own position controller holds (streetnavd.onboard.hold_target; the default since session "
+                        "23), or our velocity commands (flight.hold)")
     g.add_argument("--match-viso-delay", action="store_true",
                    help="the autopilot is told the estimate's delay, as docs/deployment.md asks: VISO_DELAY_MS = "
                         "the camera's latency + 10 ms of processing (default: ArduPilot's 10 ms, an unconfigured "

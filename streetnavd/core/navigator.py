@@ -130,9 +130,9 @@ class NavConfig:
     #: Holding over a point, the setpoint also carries the point (Setpoint.hold_at), which the
     #: daemon sends as a position target in the autopilot's frame: the autopilot's own position
     #: controller then holds it, instead of our velocity loop through its lag (docs/arducopter.md
-    #: 4c: better over 20 seeds' hovers, worse at the end of the suite's seed-0 flights; off until
-    #: that is understood). False: velocity only.
-    hold_by_position: bool = False
+    #: 4c; on since session 23's re-anchoring, 4f: hover within 1.5 m on 14 of 20 seeds against 10
+    #: with the velocity hold). False: velocity only.
+    hold_by_position: bool = True
 
 
 @dataclass(frozen=True)

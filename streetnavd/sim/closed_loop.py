@@ -160,8 +160,8 @@ class SimOptions:
     #: Trim a hold's commands by the autopilot's learnt velocity bias (NavConfig.hold_trim).
     hold_trim: bool = True
     #: A hold over a point: "position" (a position target the autopilot holds) or "velocity"
-    #: (NavConfig.hold_by_position).
-    hold: str = "velocity"
+    #: (NavConfig.hold_by_position; position since session 23).
+    hold: str = "position"
     #: While holding by position target, the least position error the EKF is told (None: the floor).
     hold_error_floor_m: float | None = None
     #: The daemon's tilt-coupled error floor (streetnavd.onboard.tilt_coupling; None: its default).

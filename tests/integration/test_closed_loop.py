@@ -55,9 +55,10 @@ def _final_distance(res, paper) -> float:
 
 
 def test_the_vehicle_ends_within_1_6_m_of_the_last_waypoint(flight, paper):
-    """Measured 1.04 m since session 23's re-anchoring on large landmark corrections (an expected
-    failure from session 20 to 22: 1.62-1.70 m, the EKF leaning after the last landmark's first
-    fixes, which every estimate then carried: docs/arducopter.md 4f)."""
+    """Measured 0.78 m since session 23 (re-anchoring on large landmark corrections, and the hold by
+    position target by default: 1.04 m with the velocity hold); an expected failure from session 20
+    to 22: 1.62-1.70 m, the EKF leaning after the last landmark's first fixes, which every estimate
+    then carried (docs/arducopter.md 4f)."""
     assert _final_distance(flight[0], paper) < 1.6
 
 
@@ -70,11 +71,11 @@ def test_paper_mission_completes_near_every_waypoint(flight, paper):
     assert all(n > 0 for n in rep["fixes_per_landmark"].values()), rep["fixes_per_landmark"]
     assert rep["frames"] == len(res.evaluator.records) == len(res.truth_track)
     # The vehicle itself (the autopilot's truth, not the estimate) came by every waypoint and ends
-    # up near the last one. Measured (seed 0): closest approach 0.05-1.29 m (wp5 the worst), 1.04 m
-    # from wp7 at the end (1.70 in session 22, before the re-anchoring of session 23). The end is where
-    # the daemon *believes* it has been within thr2 (1 m) for 2 s, so the distance is mostly the
-    # estimate's own error there (the autopilot's tilt times the height, docs/arducopter.md 4d):
-    # 2.0 m is the project's max-error target; the tighter 1.6 m this test had is
+    # up near the last one. Measured (seed 0): closest approach 0.05-1.29 m (wp5 the worst), 0.78 m
+    # from wp7 at the end (1.70 in session 22, before the re-anchoring and the position hold of
+    # session 23). The end is where the daemon *believes* it has been within thr2 (1 m) for 2 s,
+    # so the distance is mostly the estimate's own error there (the autopilot's tilt times the
+    # height, docs/arducopter.md 4d): 2.0 m is the project's max-error target; the tighter 1.6 m this test had is
     # test_the_vehicle_ends_within_1_6_m_of_the_last_waypoint above.
     track = np.array(res.truth_track)
     for w in paper.mission.waypoints:

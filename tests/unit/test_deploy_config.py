@@ -97,10 +97,14 @@ def test_the_hold_keys_reach_the_navigator_and_the_daemon(tmp_path):
     from streetnavd.commands.run import nav_config_of
 
     cfg_file = tmp_path / "c.yaml"
-    cfg_file.write_text("mavlink: {hold_error_floor_m: 9}\nflight: {hold: position}\n")
+    cfg_file.write_text("mavlink: {hold_error_floor_m: 9}\nflight: {hold: velocity}\n")
     cfg = load_config(cfg_file)
-    assert cfg.mavlink.hold_error_floor_m == 9.0 and nav_config_of(cfg).hold_by_position
-    assert not nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
+    assert cfg.mavlink.hold_error_floor_m == 9.0 and not nav_config_of(cfg).hold_by_position
+    # The position hold is the default since session 23 (docs/arducopter.md 4f).
+    assert nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).hold_by_position
+    cfg_file.write_text("mavlink: {reanchor_jump_m: 0}\n")
+    assert nav_config_of(load_config(cfg_file)).estimator.reanchor_jump_m == 0.0
+    assert nav_config_of(load_config(ROOT / "config" / "streetnavd.yaml")).estimator.reanchor_jump_m == 0.5
     cfg_file.write_text("mavlink: {tilt_error_deg: 0.3, tilt_error_correlation_s: 0}\n")
     assert (load_config(cfg_file).mavlink.tilt_error_deg, load_config(cfg_file).mavlink.tilt_error_correlation_s) == (
         0.3, 0.0)
