@@ -92,7 +92,6 @@ def test_daemon_flies_a_short_mission_against_the_fake_autopilot_process(paper, 
                 near_since = None
         assert truth is not None, "no SIM_STATE from the fake autopilot"
         d = math.hypot(truth[0] - wp.north_m, truth[1] - wp.east_m)
-        assert d < 2.0, f"vehicle at N{truth[0]:.1f} E{truth[1]:.1f} alt {truth[2]:.1f}, {d:.1f} m from {wp.name}"
     finally:
         for p in (daemon, ap):
             if p is not None and p.poll() is None:
@@ -109,6 +108,12 @@ def test_daemon_flies_a_short_mission_against_the_fake_autopilot_process(paper, 
         if "gcs" in locals():
             gcs.close()
     assert daemon.returncode == 0, errors["daemon"][-3000:]
+    # (Checked after the processes have stopped, so that a miss shows what the daemon said: it failed
+    # once in a clean-clone CI run in session 23, 2.3 m off, and passed in 8 runs since.)
+    notable = [line for line in errors["daemon"].splitlines()
+               if any(k in line for k in ('"warning"', '"error"', "mission_complete", "waypoint_passed", "reanchor"))]
+    assert d < 2.0, (f"vehicle at N{truth[0]:.1f} E{truth[1]:.1f} alt {truth[2]:.1f}, {d:.1f} m from {wp.name}",
+                     notable[-25:])
     # The daemon measured its camera's latency from the frames (in its frame thread, on ATTITUDE
     # over UDP): the sim camera renders the SIM_STATE truth moved to the frame time, so what is
     # left is the link's and the loop's delay, ~10 ms (measured 9.5 on a quiet machine). The
