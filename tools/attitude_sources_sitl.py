@@ -26,27 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from streetnavd.core.geometry import rotation_ned_from_body, rotations_from_vectors
+
 
 def _unpacked(path: Path, tmp: Path) -> str:
     out = tmp / path.name.removesuffix(".gz")
     with gzip.open(path, "rb") as src, open(out, "wb") as dst:
         shutil.copyfileobj(src, dst)
     return str(out)
-
-
-def _rot(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.array([[cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-                     [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-                     [-sp, sr * cp, cr * cp]])
-
-
-def _exp(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + k
-    return np.eye(3) + np.sin(th) / th * k + (1.0 - np.cos(th)) / th**2 * k @ k
 
 
 def _tilt_deg(ra: np.ndarray, rb: np.ndarray) -> float:
@@ -91,7 +79,7 @@ def rate_integration_drift(tlog_path: str, windows_s=(10, 20)) -> dict[int, dict
         drift: dict[str, list[float]] = {"true rates": [], "ATTITUDE rates": []}
         for i0 in range(len(sim_a) // 5, len(sim_a) - n, 10 * rate_hz):
             for name, drifts in drift.items():
-                r = _rot(*sim_a[i0, 1:4])
+                r = rotation_ned_from_body(*sim_a[i0, 1:4])
                 for i in range(i0 + 1, i0 + n):
                     dt = sim_a[i, 0] - sim_a[i - 1, 0]
                     if name == "true rates":
@@ -99,8 +87,8 @@ def rate_integration_drift(tlog_path: str, windows_s=(10, 20)) -> dict[int, dict
                     else:
                         j = min(int(np.searchsorted(att_a[:, 0], sim_a[i, 0])), len(att_a) - 1)
                         w = att_a[j, 1:4]
-                    r = r @ _exp(w * dt)
-                drifts.append(_tilt_deg(r, _rot(*sim_a[i0 + n - 1, 1:4])))
+                    r = r @ rotations_from_vectors(w * dt)[0]
+                drifts.append(_tilt_deg(r, rotation_ned_from_body(*sim_a[i0 + n - 1, 1:4])))
         out[win] = {k: float(np.median(v)) for k, v in drift.items()}
     return out
 

@@ -15,9 +15,10 @@ Pure decisions; the daemon does the asking and the logging.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from streetnavd.mavlink.constants import MAV_AUTOPILOT_ARDUPILOTMEGA
+from streetnavd.onboard.param_request import ASK, ParamRequests
 
 MAV_AUTOPILOT_PX4 = 12
 
@@ -26,17 +27,14 @@ DELAY_PARAMS = {MAV_AUTOPILOT_ARDUPILOTMEGA: "VISO_DELAY_MS", MAV_AUTOPILOT_PX4:
 
 
 @dataclass
-class EstimateDelayCheck:
+class EstimateDelayCheck(ParamRequests):
     tolerance_ms: float = 25.0  # a mismatch smaller than this is not worth a word
-    retry_s: float = 2.0
-    max_requests: int = 5
-    requests: int = 0
+    retry_s: float = field(default=2.0, kw_only=True)
     param: str | None = None
     param_ms: float | None = None
     recommended_ms: float | None = None
     processing_ms: float | None = None  # the frame processing time in the recommendation (running mean)
     warned: bool = False
-    _last_request_s: float | None = None
 
     def step(self, now_s: float, autopilot_type: int | None, params: dict[str, float], latency_s: float,
              processing_ms: float) -> tuple[str | None, dict | None]:
@@ -48,12 +46,7 @@ class EstimateDelayCheck:
         self.processing_ms = round(float(processing_ms), 1)
         self.recommended_ms = round(latency_s * 1e3 + processing_ms)
         if name not in params:
-            due = self._last_request_s is None or now_s - self._last_request_s >= self.retry_s
-            if due and self.requests < self.max_requests:
-                self._last_request_s = now_s
-                self.requests += 1
-                return name, None
-            return None, None
+            return (name if self._pace(now_s) == ASK else None), None
         self.param_ms = float(params[name])
         if self.warned or abs(self.param_ms - self.recommended_ms) <= self.tolerance_ms:
             return None, None

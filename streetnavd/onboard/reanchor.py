@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from streetnavd.mavlink.constants import MAV_AUTOPILOT_ARDUPILOTMEGA
+from streetnavd.onboard.param_request import ASK, EXHAUSTED, ParamRequests
 
 PARAM = "VISO_TYPE"
 #: ArduPilot VISO_TYPE values: 0 none, 1 MAVLink (resets reach EKF3), 2 IntelT265, 3 VOXL (resets absorbed).
@@ -30,18 +31,14 @@ VISO_TYPE_MAVLINK = 1
 
 
 @dataclass
-class ReanchorCheck:
+class ReanchorCheck(ParamRequests):
     """Decides once whether the autopilot re-anchors on reset_counter; :meth:`step` every tick."""
 
     wanted: bool = True  # the configuration asks for it (mavlink.reanchor_jump_m > 0)
-    retry_s: float = 1.0
-    max_requests: int = 5
-    requests: int = 0
     enabled: bool | None = None  # None until decided
     #: Why: "config_off", "param", "no_answer" or "not_ardupilot".
     basis: str | None = None
     param_value: float | None = None
-    _last_request_s: float | None = None
 
     def __post_init__(self) -> None:
         if not self.wanted:
@@ -62,14 +59,10 @@ class ReanchorCheck:
             self.param_value = float(params[PARAM])
             self._decide(int(self.param_value) == VISO_TYPE_MAVLINK, "param")
             return None
-        if self._last_request_s is not None and now_s - self._last_request_s < self.retry_s:
-            return None
-        if self.requests >= self.max_requests:
+        pace = self._pace(now_s)
+        if pace == EXHAUSTED:
             self._decide(False, "no_answer")
-            return None
-        self._last_request_s = now_s
-        self.requests += 1
-        return PARAM
+        return PARAM if pace == ASK else None
 
     def _decide(self, enabled: bool, basis: str) -> None:
         self.enabled, self.basis = enabled, basis

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from streetnavd.mavlink.constants import MAV_AUTOPILOT_ARDUPILOTMEGA
+from streetnavd.onboard.param_request import ASK, EXHAUSTED, ParamRequests
 
 MAV_AUTOPILOT_PX4 = 12
 
@@ -57,22 +58,18 @@ def mode_from_param(autopilot_type: int, value: float) -> tuple[str | None, str 
 
 
 @dataclass
-class YawSourceCheck:
+class YawSourceCheck(ParamRequests):
     """Decides the heading mode once; call :meth:`step` every tick until :attr:`decided`."""
 
     configured: str = "auto"
     #: The mission gives the heading the vehicle was set down with (start.yaw_deg).
     start_heading_known: bool = False
-    retry_s: float = 1.0
-    max_requests: int = 5
-    requests: int = 0
     mode: str | None = None
     refused: str | None = None
     #: How the decision was made: "config", "param", "no_answer" or "not_ardupilot_px4".
     basis: str | None = None
     param: str | None = None
     param_value: float | None = None
-    _last_request_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.configured not in YAW_SOURCE_CHOICES:
@@ -100,15 +97,10 @@ class YawSourceCheck:
             mode, reason = mode_from_param(autopilot_type, self.param_value)
             self._decide(mode, reason, "param")
             return None
-        due = self._last_request_s is None or now_s - self._last_request_s >= self.retry_s
-        if not due:
-            return None
-        if self.requests >= self.max_requests:
+        pace = self._pace(now_s)
+        if pace == EXHAUSTED:
             self.give_up()
-            return None
-        self._last_request_s = now_s
-        self.requests += 1
-        return name
+        return name if pace == ASK else None
 
     def give_up(self) -> None:
         """No answer (or no time left to wait): the safe choice. With a start heading our heading
